@@ -1,0 +1,150 @@
+//! Small dense linear-algebra helpers shared by validation, noise and the filters: symmetry and
+//! definiteness tests, a factor that works for semi-definite covariances, and matrix ↔ rows.
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+
+/// Relative tolerance for symmetry: `|A - Aᵀ| ≤ SYMMETRY_TOL · max(1, max|A|)` element-wise.
+pub const SYMMETRY_TOL: f64 = 1e-9;
+
+/// Relative tolerance for semi-definiteness: eigenvalues down to `-PSD_TOL · max(1, max|λ|)` count as 0.
+pub const PSD_TOL: f64 = 1e-12;
+
+fn scale(m: &DMatrix<f64>) -> f64 {
+    m.iter().fold(1.0_f64, |acc, v| acc.max(v.abs()))
+}
+
+/// Largest element-wise asymmetry `max |A_ij − A_ji|`, and whether it is within tolerance.
+pub fn asymmetry(m: &DMatrix<f64>) -> (f64, bool) {
+    let mut worst = 0.0_f64;
+    for i in 0..m.nrows() {
+        for j in (i + 1)..m.ncols() {
+            worst = worst.max((m[(i, j)] - m[(j, i)]).abs());
+        }
+    }
+    (worst, worst <= SYMMETRY_TOL * scale(m))
+}
+
+/// Eigenvalues of a symmetric matrix in ascending order.
+pub fn symmetric_eigenvalues(m: &DMatrix<f64>) -> Vec<f64> {
+    let mut ev: Vec<f64> = SymmetricEigen::new(m.clone())
+        .eigenvalues
+        .iter()
+        .copied()
+        .collect();
+    ev.sort_by(f64::total_cmp);
+    ev
+}
+
+/// Definiteness of a symmetric matrix, judged on its smallest eigenvalue.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Definiteness {
+    Positive,
+    SemiPositive,
+    /// Holds the smallest eigenvalue.
+    Indefinite(f64),
+}
+
+pub fn definiteness(m: &DMatrix<f64>) -> Definiteness {
+    if m.nrows() == 0 {
+        return Definiteness::Positive;
+    }
+    let ev = symmetric_eigenvalues(m);
+    let lo = ev[0];
+    let hi = ev[ev.len() - 1].abs().max(1.0);
+    if lo > PSD_TOL * hi {
+        Definiteness::Positive
+    } else if lo >= -PSD_TOL * hi {
+        Definiteness::SemiPositive
+    } else {
+        Definiteness::Indefinite(lo)
+    }
+}
+
+/// A factor `L` with `L Lᵀ = Σ` for a symmetric positive *semi*-definite `Σ` (eigen-decomposition,
+/// negative round-off eigenvalues clamped to zero). Cholesky would refuse the zero-noise blocks of
+/// static obstacles, which are legitimate.
+pub fn psd_factor(sigma: &DMatrix<f64>) -> DMatrix<f64> {
+    let eig = SymmetricEigen::new(sigma.clone());
+    let mut l = eig.eigenvectors;
+    for (j, lambda) in eig.eigenvalues.iter().enumerate() {
+        let s = lambda.max(0.0).sqrt();
+        l.column_mut(j).scale_mut(s);
+    }
+    l
+}
+
+/// Rows of a matrix, the JSON convention of this project ("matrices are arrays of rows").
+pub fn to_rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect())
+        .collect()
+}
+
+pub fn vec_to_vec(v: &DVector<f64>) -> Vec<f64> {
+    v.iter().copied().collect()
+}
+
+/// Wraps an angle to (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::PI;
+    let mut r = a % (2.0 * PI);
+    if r <= -PI {
+        r += 2.0 * PI;
+    } else if r > PI {
+        r -= 2.0 * PI;
+    }
+    r
+}
+
+/// Serde adapters that write matrices as arrays of rows.
+pub mod serde_rows {
+    use nalgebra::DMatrix;
+    use serde::Serializer;
+
+    pub fn serialize<S: Serializer>(m: &DMatrix<f64>, s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(&super::to_rows(m), s)
+    }
+}
+
+/// Serde adapter that writes a vector as a plain array.
+pub mod serde_vec {
+    use nalgebra::DVector;
+    use serde::Serializer;
+
+    pub fn serialize<S: Serializer>(v: &DVector<f64>, s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(&super::vec_to_vec(v), s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn factor_reproduces_semi_definite_matrix() {
+        let s = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-3, 2e-3, 0.0, 0.0]));
+        let l = psd_factor(&s);
+        assert!((&l * l.transpose() - &s).abs().max() < 1e-15);
+        assert_eq!(definiteness(&s), Definiteness::SemiPositive);
+    }
+
+    #[test]
+    fn definiteness_classes() {
+        let pd = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 1.0]);
+        let indef = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        assert_eq!(definiteness(&pd), Definiteness::Positive);
+        match definiteness(&indef) {
+            Definiteness::Indefinite(l) => assert!((l + 1.0).abs() < 1e-12),
+            other => panic!("expected indefinite, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn wrap_angle_range() {
+        use std::f64::consts::PI;
+        assert_eq!(wrap_angle(PI), PI);
+        assert!((wrap_angle(-PI) - PI).abs() < 1e-15);
+        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-15);
+        assert!((wrap_angle(0.1) - 0.1).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,271 @@
+//! Motion models: `RobotModel` (unicycle, kinematic bicycle) and `JointModel`, the robot plus the
+//! tracked obstacles (static or constant velocity), Euler-discretized, with exact Jacobians.
+//!
+//! All functions read slices and write into caller-owned slices, so that fixed-size (`SVector`)
+//! and preallocated dynamic callers alike evaluate the model without allocating. Jacobians are
+//! written column-major (nalgebra's layout): element (i, j) at `out[i + j * rows]`.
+
+use serde::Serialize;
+
+/// The robot's own dynamics (paper eqs. for the unicycle and the kinematic bicycle).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum RobotModel {
+    /// State `[x, y, θ]`, input `[v, ω]`.
+    Unicycle,
+    /// State `[x, y, ψ, v]`, input `[a, δ]`; `ψ̇ = v tan(δ) / L`.
+    Bicycle { wheelbase_m: f64 },
+}
+
+impl RobotModel {
+    pub const fn state_dim(&self) -> usize {
+        match self {
+            RobotModel::Unicycle => 3,
+            RobotModel::Bicycle { .. } => 4,
+        }
+    }
+
+    pub const fn input_dim(&self) -> usize {
+        2
+    }
+
+    pub const fn name(&self) -> &'static str {
+        match self {
+            RobotModel::Unicycle => "unicycle",
+            RobotModel::Bicycle { .. } => "bicycle",
+        }
+    }
+
+    /// Names of the state components, for messages and JSON.
+    pub const fn state_names(&self) -> &'static [&'static str] {
+        match self {
+            RobotModel::Unicycle => &["x", "y", "theta"],
+            RobotModel::Bicycle { .. } => &["x", "y", "psi", "v"],
+        }
+    }
+
+    pub const fn input_names(&self) -> &'static [&'static str] {
+        match self {
+            RobotModel::Unicycle => &["v", "omega"],
+            RobotModel::Bicycle { .. } => &["a", "delta"],
+        }
+    }
+
+    /// `x⁺ = x + dt · f_c(x, u)`. Writes `state_dim` values.
+    #[inline]
+    pub fn step(&self, dt: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        match *self {
+            RobotModel::Unicycle => {
+                let (s, c) = x[2].sin_cos();
+                out[0] = x[0] + dt * u[0] * c;
+                out[1] = x[1] + dt * u[0] * s;
+                out[2] = x[2] + dt * u[1];
+            }
+            RobotModel::Bicycle { wheelbase_m } => {
+                let (s, c) = x[2].sin_cos();
+                out[0] = x[0] + dt * x[3] * c;
+                out[1] = x[1] + dt * x[3] * s;
+                out[2] = x[2] + dt * x[3] * u[1].tan() / wheelbase_m;
+                out[3] = x[3] + dt * u[0];
+            }
+        }
+    }
+
+    /// `∂x⁺/∂x` (column-major, `n × n`, identity included).
+    #[inline]
+    pub fn jacobian_x(&self, dt: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let n = self.state_dim();
+        out[..n * n].fill(0.0);
+        for i in 0..n {
+            out[i + i * n] = 1.0;
+        }
+        match *self {
+            RobotModel::Unicycle => {
+                let (s, c) = x[2].sin_cos();
+                out[2 * n] = -dt * u[0] * s;
+                out[1 + 2 * n] = dt * u[0] * c;
+            }
+            RobotModel::Bicycle { wheelbase_m } => {
+                let (s, c) = x[2].sin_cos();
+                out[2 * n] = -dt * x[3] * s;
+                out[1 + 2 * n] = dt * x[3] * c;
+                out[3 * n] = dt * c;
+                out[1 + 3 * n] = dt * s;
+                out[2 + 3 * n] = dt * u[1].tan() / wheelbase_m;
+            }
+        }
+    }
+
+    /// `∂x⁺/∂u` (column-major, `n × 2`).
+    #[inline]
+    pub fn jacobian_u(&self, dt: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let n = self.state_dim();
+        out[..n * 2].fill(0.0);
+        match *self {
+            RobotModel::Unicycle => {
+                let (s, c) = x[2].sin_cos();
+                out[0] = dt * c;
+                out[1] = dt * s;
+                out[2 + n] = dt;
+            }
+            RobotModel::Bicycle { wheelbase_m } => {
+                let sec = 1.0 / u[1].cos();
+                out[3] = dt;
+                out[2 + n] = dt * x[3] * sec * sec / wheelbase_m;
+            }
+        }
+    }
+}
+
+/// The environmental state `Z = [x; X_O]` of the paper: the robot state followed by the position
+/// `(x, y)` of each tracked obstacle, which moves at a known constant velocity (zero when static).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointModel {
+    pub robot: RobotModel,
+    pub dt_s: f64,
+    /// Velocity of each tracked obstacle, in joint-state order.
+    pub obstacle_velocities_mps: Vec<[f64; 2]>,
+}
+
+impl JointModel {
+    pub fn robot_dim(&self) -> usize {
+        self.robot.state_dim()
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.robot.input_dim()
+    }
+
+    pub fn tracked_obstacles(&self) -> usize {
+        self.obstacle_velocities_mps.len()
+    }
+
+    /// `n_z = n + 2 F`.
+    pub fn state_dim(&self) -> usize {
+        self.robot_dim() + 2 * self.tracked_obstacles()
+    }
+
+    /// Index in `Z` of the x coordinate of tracked obstacle `k`.
+    pub fn obstacle_index(&self, k: usize) -> usize {
+        self.robot_dim() + 2 * k
+    }
+
+    /// `f̃(Z, u)` (paper eq. env_st_dynamics) without noise.
+    #[inline]
+    pub fn step(&self, z: &[f64], u: &[f64], out: &mut [f64]) {
+        let n = self.robot_dim();
+        self.robot.step(self.dt_s, &z[..n], u, &mut out[..n]);
+        for (k, v) in self.obstacle_velocities_mps.iter().enumerate() {
+            let i = n + 2 * k;
+            out[i] = z[i] + self.dt_s * v[0];
+            out[i + 1] = z[i + 1] + self.dt_s * v[1];
+        }
+    }
+
+    /// `∂f̃/∂Z` (column-major, `n_z × n_z`).
+    pub fn jacobian_z(&self, z: &[f64], u: &[f64], out: &mut [f64]) {
+        let nz = self.state_dim();
+        let n = self.robot_dim();
+        out[..nz * nz].fill(0.0);
+        for i in n..nz {
+            out[i + i * nz] = 1.0;
+        }
+        // The robot block is the top-left n × n corner; copy it in column by column.
+        let mut block = [0.0; 16];
+        self.robot.jacobian_x(self.dt_s, &z[..n], u, &mut block);
+        for j in 0..n {
+            out[j * nz..j * nz + n].copy_from_slice(&block[j * n..j * n + n]);
+        }
+    }
+
+    /// `∂f̃/∂u` (column-major, `n_z × m`); obstacle rows are zero.
+    pub fn jacobian_u(&self, z: &[f64], u: &[f64], out: &mut [f64]) {
+        let nz = self.state_dim();
+        let n = self.robot_dim();
+        let m = self.input_dim();
+        out[..nz * m].fill(0.0);
+        let mut block = [0.0; 8];
+        self.robot.jacobian_u(self.dt_s, &z[..n], u, &mut block);
+        for j in 0..m {
+            out[j * nz..j * nz + n].copy_from_slice(&block[j * n..j * n + n]);
+        }
+    }
+
+    /// Position of the robot in `Z`.
+    pub fn robot_position(z: &[f64]) -> [f64; 2] {
+        [z[0], z[1]]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Central differences, the independent check on the hand-written Jacobians.
+    fn fd_jacobian(f: &dyn Fn(&[f64], &mut [f64]), x: &[f64], rows: usize) -> Vec<f64> {
+        let h = 1e-6;
+        let mut out = vec![0.0; rows * x.len()];
+        let (mut xp, mut xm) = (x.to_vec(), x.to_vec());
+        let (mut fp, mut fm) = (vec![0.0; rows], vec![0.0; rows]);
+        for j in 0..x.len() {
+            xp[j] = x[j] + h;
+            xm[j] = x[j] - h;
+            f(&xp, &mut fp);
+            f(&xm, &mut fm);
+            for i in 0..rows {
+                out[i + j * rows] = (fp[i] - fm[i]) / (2.0 * h);
+            }
+            xp[j] = x[j];
+            xm[j] = x[j];
+        }
+        out
+    }
+
+    fn joint(robot: RobotModel) -> JointModel {
+        JointModel {
+            robot,
+            dt_s: 0.2,
+            obstacle_velocities_mps: vec![[0.1, -0.2], [0.0, 0.0]],
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn jacobians_match_finite_differences(
+            bicycle in any::<bool>(),
+            zs in prop::collection::vec(-3.0f64..3.0, 8),
+            u0 in -2.0f64..2.0,
+            u1 in -1.0f64..1.0,
+        ) {
+            let robot = if bicycle { RobotModel::Bicycle { wheelbase_m: 2.9 } } else { RobotModel::Unicycle };
+            let m = joint(robot);
+            let nz = m.state_dim();
+            let z = &zs[..nz];
+            let u = [u0, u1];
+            let mut jz = vec![0.0; nz * nz];
+            m.jacobian_z(z, &u, &mut jz);
+            let fd = fd_jacobian(&|zz, out| m.step(zz, &u, out), z, nz);
+            for (a, b) in jz.iter().zip(&fd) {
+                prop_assert!((a - b).abs() < 1e-7, "dz: {a} vs {b}");
+            }
+            let mut ju = vec![0.0; nz * 2];
+            m.jacobian_u(z, &u, &mut ju);
+            let fdu = fd_jacobian(&|uu, out| m.step(z, uu, out), &u, nz);
+            for (a, b) in ju.iter().zip(&fdu) {
+                prop_assert!((a - b).abs() < 1e-7, "du: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn obstacles_move_at_their_velocity() {
+        let m = joint(RobotModel::Unicycle);
+        let z = [0.0, 0.0, 0.0, 1.0, 1.0, 2.0, 2.0];
+        let mut out = [0.0; 7];
+        m.step(&z, &[0.5, 0.0], &mut out);
+        assert_eq!(out[0], 0.1);
+        assert!((out[3] - 1.02).abs() < 1e-15 && (out[4] - 0.96).abs() < 1e-15);
+        assert_eq!(&out[5..], &[2.0, 2.0]);
+    }
+}

@@ -1,0 +1,239 @@
+//! Scenario files: `Scenario` (validated, ready to build models, filters, solvers and the planner),
+//! parsed from TOML text by [`Scenario::from_toml_str`], and `ScenarioError`, which names the file,
+//! the key path and what was expected.
+//!
+//! The library never reads files: the caller passes the text and a name for it (the path), so the
+//! same code validates files, embedded scenarios and test fixtures. Keys are documented in
+//! `docs/scenario.md`.
+
+mod raw;
+mod validate;
+
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
+
+use crate::geometry::{ConvexPolygon, Rect};
+use crate::linalg::{serde_rows, serde_vec};
+use crate::model::{JointModel, RobotModel};
+use crate::noise::Distribution;
+use crate::risk::{CheckKind, RiskAllocation};
+use crate::sensor::SensorModel;
+
+/// What class of problem a scenario file has. Each has its own message; tests match on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum ErrorKind {
+    /// Not TOML at all.
+    Syntax,
+    UnknownKey,
+    MissingKey,
+    WrongType,
+    /// A value of the right type outside the accepted set (e.g. an unknown model name).
+    InvalidValue,
+    /// NaN or ±inf.
+    NonFinite,
+    /// A vector or matrix whose size does not match the model.
+    WrongLength,
+    NotSymmetric,
+    NotPositiveDefinite,
+    NotPositiveSemiDefinite,
+    /// `Σw − M Σv⁻¹ Mᵀ` is not positive semi-definite: the joint (w, v) covariance is invalid.
+    DecorrelatedNotPositive,
+    /// A risk α or β outside (0, 0.5].
+    RiskOutOfRange,
+    OutsideWorld,
+    StartInObstacle,
+    GoalInObstacle,
+    /// Geometry that is not a convex polygon.
+    BadPolygon,
+}
+
+/// A scenario that cannot be used, with where and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{origin}: {path}: {message}")]
+pub struct ScenarioError {
+    /// The file (or other source) the text came from.
+    pub origin: String,
+    /// Dotted key path, e.g. `noise.process` or `obstacles[2].rect`; `<root>` for the whole file.
+    pub path: String,
+    pub kind: ErrorKind,
+    pub message: String,
+}
+
+/// The robot's state distribution at `t = 0`, over the joint state.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StateDistribution {
+    #[serde(with = "serde_vec")]
+    pub mean: DVector<f64>,
+    #[serde(with = "serde_rows")]
+    pub covariance: DMatrix<f64>,
+}
+
+/// One obstacle as checked.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Obstacle {
+    pub name: String,
+    /// The obstacle's own shape at `t = 0`.
+    pub polygon: ConvexPolygon,
+    /// The shape inflated by the robot radius: the set the robot *centre* must avoid.
+    pub inflated: ConvexPolygon,
+    /// Position covariance `[xx, xy, yy]` of an untracked obstacle (tracked ones take theirs from
+    /// the joint state estimate).
+    pub covariance: [f64; 3],
+    pub velocity_mps: [f64; 2],
+    /// Index among the tracked obstacles (its position is `Z[n + 2k .. n + 2k + 2]`), if tracked.
+    pub tracked: Option<usize>,
+}
+
+impl Obstacle {
+    /// Where the obstacle's reference point (vertex centroid) is at time `t_s` if it keeps its
+    /// constant velocity.
+    pub fn predicted_offset(&self, t_s: f64) -> [f64; 2] {
+        [self.velocity_mps[0] * t_s, self.velocity_mps[1] * t_s]
+    }
+}
+
+/// How process noise enters the dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProcessGain {
+    /// `Z⁺ = f(Z, u) + Δt w` (paper eqs. st_unicycle and st_bicycle).
+    Dt,
+    /// `Z⁺ = f(Z, u) + w`.
+    Unit,
+}
+
+/// Noise statistics. `process`, `measurement` and `cross` are as written in the file (Σw, Σv, M);
+/// the `effective_*` fields are what is added per step, with the process gain applied.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NoiseSpec {
+    pub distribution: Distribution,
+    pub process_gain: ProcessGain,
+    #[serde(with = "serde_rows")]
+    pub process: DMatrix<f64>,
+    #[serde(with = "serde_rows")]
+    pub measurement: DMatrix<f64>,
+    #[serde(with = "serde_rows")]
+    pub cross: DMatrix<f64>,
+    /// `G Σw Gᵀ` with `G = Δt I` or `I`.
+    #[serde(with = "serde_rows")]
+    pub effective_process: DMatrix<f64>,
+    /// `G M`.
+    #[serde(with = "serde_rows")]
+    pub effective_cross: DMatrix<f64>,
+}
+
+/// Van der Merwe scaled sigma-point parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UkfParams {
+    pub alpha: f64,
+    pub beta: f64,
+    pub kappa: f64,
+}
+
+/// Box bounds on the input.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InputBounds {
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+/// Weights and horizon of one NMPC role (steering or tracking), over the robot state.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NmpcWeights {
+    pub horizon: usize,
+    #[serde(with = "serde_rows")]
+    pub q: DMatrix<f64>,
+    #[serde(with = "serde_rows")]
+    pub r: DMatrix<f64>,
+    #[serde(with = "serde_rows")]
+    pub q_terminal: DMatrix<f64>,
+}
+
+/// The planner's distance metric (paper eq. nonhol_dist).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum DistanceMetric {
+    Euclidean,
+    Nonholonomic { k_phi: f64, k_delta: f64 },
+}
+
+/// Region and heading range the planner samples targets from.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SampleRegion {
+    pub region: Rect,
+    pub heading_rad: [f64; 2],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlannerSettings {
+    pub iterations: usize,
+    pub gamma: f64,
+    pub mu_max: f64,
+    pub distance: DistanceMetric,
+    pub check: CheckKind,
+    pub seed: u64,
+    /// Probability of sampling the goal region instead of the whole sample region.
+    pub goal_bias: f64,
+    /// Longest straight-line distance from the nearest node to a steering target.
+    pub saturation_m: f64,
+    pub sample: SampleRegion,
+    /// Stop once this many goal nodes exist.
+    pub goal_nodes: Option<usize>,
+    /// Stop after this much planning time (anytime planning).
+    pub time_budget_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimSettings {
+    pub seed: u64,
+    pub max_steps: usize,
+}
+
+/// A validated scenario: every size matches the model, every covariance is usable, every risk is in
+/// (0, 0.5], and the start is a free, in-world state.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    /// Robot plus tracked obstacles, with `dt`.
+    pub model: JointModel,
+    pub world: Rect,
+    pub robot_radius_m: f64,
+    pub obstacles: Vec<Obstacle>,
+    pub start: StateDistribution,
+    pub goal: Rect,
+    pub sensor: SensorModel,
+    /// Number of measurement outputs `p`.
+    pub output_dim: usize,
+    pub noise: NoiseSpec,
+    pub ukf: UkfParams,
+    pub inputs: InputBounds,
+    pub steering: NmpcWeights,
+    pub tracking: NmpcWeights,
+    pub planner: PlannerSettings,
+    pub risk: RiskAllocation,
+    pub sim: SimSettings,
+}
+
+impl Scenario {
+    /// Parses and validates a scenario. `origin` (usually the file path) prefixes every error.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        validate::parse(text, origin)
+    }
+
+    pub fn robot(&self) -> RobotModel {
+        self.model.robot
+    }
+
+    /// `n_z`.
+    pub fn state_dim(&self) -> usize {
+        self.model.state_dim()
+    }
+
+    /// The region the robot centre must stay in: the world shrunk by the robot radius.
+    pub fn free_world(&self) -> Rect {
+        self.world.shrunk(self.robot_radius_m)
+    }
+}

@@ -1,0 +1,766 @@
+//! Stage two of the configuration: TOML text → `RawScenario` → checked `Scenario`, with an error that
+//! names the key path for every class of problem.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::raw::*;
+use super::*;
+use crate::linalg::{Definiteness, asymmetry, definiteness};
+
+type Result<T> = std::result::Result<T, ScenarioError>;
+
+/// Builds errors for one origin.
+struct Ctx<'a> {
+    origin: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(
+        &self,
+        path: impl Into<String>,
+        kind: ErrorKind,
+        message: impl Into<String>,
+    ) -> ScenarioError {
+        ScenarioError {
+            origin: self.origin.to_string(),
+            path: path.into(),
+            kind,
+            message: message.into(),
+        }
+    }
+}
+
+pub(super) fn parse(text: &str, origin: &str) -> Result<Scenario> {
+    let cx = Ctx { origin };
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        cx.err(
+            "<root>",
+            ErrorKind::Syntax,
+            format!("not valid TOML: {}", e.to_string().trim()),
+        )
+    })?;
+    let value = toml::Value::Table(table);
+    reject_non_finite(&cx, &value, String::new())?;
+    let raw: RawScenario = serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        classify_serde_error(&cx, path, first_line(&e.into_inner().to_string()))
+    })?;
+    build(&cx, raw)
+}
+
+/// TOML accepts `nan` and `inf`; no setting of ours does.
+fn reject_non_finite(cx: &Ctx, v: &toml::Value, path: String) -> Result<()> {
+    match v {
+        toml::Value::Float(f) if !f.is_finite() => Err(cx.err(
+            path,
+            ErrorKind::NonFinite,
+            format!("expected a finite number, found {f}"),
+        )),
+        toml::Value::Array(items) => items
+            .iter()
+            .enumerate()
+            .try_for_each(|(i, it)| reject_non_finite(cx, it, format!("{path}[{i}]"))),
+        toml::Value::Table(t) => t.iter().try_for_each(|(k, it)| {
+            let p = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
+            reject_non_finite(cx, it, p)
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn classify_serde_error(cx: &Ctx, path: String, msg: String) -> ScenarioError {
+    let path = if path == "." || path.is_empty() {
+        String::new()
+    } else {
+        path
+    };
+    let join = |field: &str| {
+        if path.is_empty() {
+            field.to_string()
+        } else {
+            format!("{path}.{field}")
+        }
+    };
+    let quoted = |m: &str| m.split('`').nth(1).map(str::to_string);
+    if msg.starts_with("missing field") {
+        let field = quoted(&msg).unwrap_or_default();
+        cx.err(
+            join(&field),
+            ErrorKind::MissingKey,
+            format!("missing key `{field}`"),
+        )
+    } else if msg.starts_with("unknown field") {
+        // serde_path_to_error already points at the offending key.
+        let field = quoted(&msg).unwrap_or_default();
+        let p = if path.ends_with(&field) {
+            path.clone()
+        } else {
+            join(&field)
+        };
+        let expected = msg
+            .split_once(", expected")
+            .map(|(_, e)| e.trim())
+            .unwrap_or("");
+        cx.err(
+            p,
+            ErrorKind::UnknownKey,
+            format!("unknown key `{field}`; expected {expected}"),
+        )
+    } else if msg.starts_with("invalid length") {
+        cx.err(or_root(path), ErrorKind::WrongLength, msg)
+    } else if msg.starts_with("invalid type") {
+        cx.err(or_root(path), ErrorKind::WrongType, msg)
+    } else {
+        cx.err(or_root(path), ErrorKind::InvalidValue, msg)
+    }
+}
+
+/// toml appends a multi-line "in `table`" context that repeats the path we already give.
+fn first_line(msg: &str) -> String {
+    msg.lines().next().unwrap_or("").trim().to_string()
+}
+
+fn or_root(path: String) -> String {
+    if path.is_empty() {
+        "<root>".into()
+    } else {
+        path
+    }
+}
+
+/// A matrix in one of three shapes: a number `s` (s·I, or the zero matrix when not square), an
+/// array (a diagonal), or an array of rows.
+fn matrix(cx: &Ctx, path: &str, v: &toml::Value, rows: usize, cols: usize) -> Result<DMatrix<f64>> {
+    let num = |x: &toml::Value, p: &str| -> Result<f64> {
+        match x {
+            toml::Value::Float(f) => Ok(*f),
+            toml::Value::Integer(i) => Ok(*i as f64),
+            other => Err(cx.err(
+                p,
+                ErrorKind::WrongType,
+                format!("expected a number, found {}", other.type_str()),
+            )),
+        }
+    };
+    match v {
+        toml::Value::Float(_) | toml::Value::Integer(_) => {
+            let s = num(v, path)?;
+            if rows == cols {
+                Ok(DMatrix::identity(rows, cols) * s)
+            } else if s == 0.0 {
+                Ok(DMatrix::zeros(rows, cols))
+            } else {
+                Err(cx.err(path, ErrorKind::WrongLength, format!(
+                    "a number stands for s·I, which needs a square matrix; this one is {rows}×{cols}: give 0 or an array of {rows} rows of {cols}"
+                )))
+            }
+        }
+        toml::Value::Array(items) if items.iter().all(|x| !x.is_array()) => {
+            if rows != cols {
+                return Err(cx.err(path, ErrorKind::WrongLength, format!(
+                    "a flat array is a diagonal, which needs a square matrix; this one is {rows}×{cols}"
+                )));
+            }
+            if items.len() != rows {
+                return Err(cx.err(
+                    path,
+                    ErrorKind::WrongLength,
+                    format!(
+                        "expected a diagonal of {rows} entries, found {}",
+                        items.len()
+                    ),
+                ));
+            }
+            let d: Vec<f64> = items
+                .iter()
+                .enumerate()
+                .map(|(i, x)| num(x, &format!("{path}[{i}]")))
+                .collect::<Result<_>>()?;
+            Ok(DMatrix::from_diagonal(&DVector::from_vec(d)))
+        }
+        toml::Value::Array(items) => {
+            if items.len() != rows {
+                return Err(cx.err(
+                    path,
+                    ErrorKind::WrongLength,
+                    format!("expected {rows} rows of {cols}, found {} rows", items.len()),
+                ));
+            }
+            let mut m = DMatrix::zeros(rows, cols);
+            for (i, row) in items.iter().enumerate() {
+                let rp = format!("{path}[{i}]");
+                let row = row.as_array().ok_or_else(|| {
+                    cx.err(
+                        &rp,
+                        ErrorKind::WrongType,
+                        "expected a row (array of numbers)",
+                    )
+                })?;
+                if row.len() != cols {
+                    return Err(cx.err(
+                        &rp,
+                        ErrorKind::WrongLength,
+                        format!("expected {cols} entries in row {i}, found {}", row.len()),
+                    ));
+                }
+                for (j, x) in row.iter().enumerate() {
+                    m[(i, j)] = num(x, &format!("{rp}[{j}]"))?;
+                }
+            }
+            Ok(m)
+        }
+        other => Err(cx.err(
+            path,
+            ErrorKind::WrongType,
+            format!(
+                "expected a number (s·I), an array (diagonal) or an array of rows, found {}",
+                other.type_str()
+            ),
+        )),
+    }
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Need {
+    PositiveDefinite,
+    SemiDefinite,
+}
+
+/// A symmetric covariance-like matrix of the given size and definiteness.
+fn covariance(cx: &Ctx, path: &str, v: &toml::Value, n: usize, need: Need) -> Result<DMatrix<f64>> {
+    let m = matrix(cx, path, v, n, n)?;
+    check_covariance(cx, path, &m, need)?;
+    Ok(m)
+}
+
+fn check_covariance(cx: &Ctx, path: &str, m: &DMatrix<f64>, need: Need) -> Result<()> {
+    let (worst, ok) = asymmetry(m);
+    if !ok {
+        return Err(cx.err(
+            path,
+            ErrorKind::NotSymmetric,
+            format!("expected a symmetric matrix; largest |A_ij − A_ji| is {worst:e}"),
+        ));
+    }
+    match (definiteness(m), need) {
+        (Definiteness::Positive, _) | (Definiteness::SemiPositive, Need::SemiDefinite) => Ok(()),
+        (Definiteness::SemiPositive, Need::PositiveDefinite) => Err(cx.err(
+            path,
+            ErrorKind::NotPositiveDefinite,
+            "expected a positive definite matrix; it is singular (an eigenvalue is 0)",
+        )),
+        (Definiteness::Indefinite(l), Need::PositiveDefinite) => Err(cx.err(
+            path,
+            ErrorKind::NotPositiveDefinite,
+            format!("expected a positive definite matrix; its smallest eigenvalue is {l:.3e}"),
+        )),
+        (Definiteness::Indefinite(l), Need::SemiDefinite) => Err(cx.err(
+            path,
+            ErrorKind::NotPositiveSemiDefinite,
+            format!("expected a positive semi-definite matrix; its smallest eigenvalue is {l:.3e}"),
+        )),
+    }
+}
+
+fn positive(cx: &Ctx, path: &str, v: f64) -> Result<f64> {
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(cx.err(
+            path,
+            ErrorKind::InvalidValue,
+            format!("expected a positive number, found {v}"),
+        ))
+    }
+}
+
+fn interval(cx: &Ctx, path: &str, v: [f64; 2]) -> Result<[f64; 2]> {
+    if v[0] < v[1] {
+        Ok(v)
+    } else {
+        Err(cx.err(
+            path,
+            ErrorKind::InvalidValue,
+            format!(
+                "expected [min, max] with min < max, found [{}, {}]",
+                v[0], v[1]
+            ),
+        ))
+    }
+}
+
+fn rect(cx: &Ctx, path: &str, r: &RawRect) -> Result<Rect> {
+    Ok(Rect {
+        x: interval(cx, &format!("{path}.x"), r.x)?,
+        y: interval(cx, &format!("{path}.y"), r.y)?,
+    })
+}
+
+fn risk_level(cx: &Ctx, path: &str, v: f64, name: &str) -> Result<f64> {
+    if v > 0.0 && v <= 0.5 {
+        Ok(v)
+    } else {
+        Err(cx.err(
+            path,
+            ErrorKind::RiskOutOfRange,
+            format!("{name} must be in (0, 0.5], found {v}"),
+        ))
+    }
+}
+
+fn contained(outer: &Rect, inner: &Rect) -> bool {
+    inner.x[0] >= outer.x[0]
+        && inner.x[1] <= outer.x[1]
+        && inner.y[0] >= outer.y[0]
+        && inner.y[1] <= outer.y[1]
+}
+
+fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
+    let dt_s = positive(cx, "dt_s", raw.dt_s)?;
+    let world = rect(cx, "world", &raw.world)?;
+
+    let radius = raw.robot.radius_m;
+    if radius < 0.0 {
+        return Err(cx.err(
+            "robot.radius_m",
+            ErrorKind::InvalidValue,
+            format!("expected a radius ≥ 0, found {radius}"),
+        ));
+    }
+    if world.x[1] - world.x[0] <= 2.0 * radius || world.y[1] - world.y[0] <= 2.0 * radius {
+        return Err(cx.err(
+            "robot.radius_m",
+            ErrorKind::InvalidValue,
+            "the robot does not fit in the world",
+        ));
+    }
+    let robot = match (raw.model, raw.robot.wheelbase_m) {
+        (RawModelKind::Unicycle, None) => RobotModel::Unicycle,
+        (RawModelKind::Unicycle, Some(_)) => {
+            return Err(cx.err(
+                "robot.wheelbase_m",
+                ErrorKind::InvalidValue,
+                "a wheelbase only applies to model = \"bicycle\"",
+            ));
+        }
+        (RawModelKind::Bicycle, Some(l)) => RobotModel::Bicycle {
+            wheelbase_m: positive(cx, "robot.wheelbase_m", l)?,
+        },
+        (RawModelKind::Bicycle, None) => {
+            return Err(cx.err(
+                "robot.wheelbase_m",
+                ErrorKind::MissingKey,
+                "missing key `wheelbase_m` (required by model = \"bicycle\")",
+            ));
+        }
+    };
+    let n = robot.state_dim();
+    let m = robot.input_dim();
+
+    // Obstacles.
+    let mut obstacles = Vec::with_capacity(raw.obstacles.len());
+    let mut velocities = Vec::new();
+    for (i, o) in raw.obstacles.iter().enumerate() {
+        let p = format!("obstacles[{i}]");
+        let polygon = match (&o.rect, &o.vertices) {
+            (Some(r), None) => {
+                positive(cx, &format!("{p}.rect[2]"), r[2])?;
+                positive(cx, &format!("{p}.rect[3]"), r[3])?;
+                ConvexPolygon::rect(r[0], r[1], r[2], r[3]).map_err(|e| {
+                    cx.err(format!("{p}.rect"), ErrorKind::BadPolygon, e.to_string())
+                })?
+            }
+            (None, Some(v)) => ConvexPolygon::new(v.clone()).map_err(|e| {
+                cx.err(
+                    format!("{p}.vertices"),
+                    ErrorKind::BadPolygon,
+                    e.to_string(),
+                )
+            })?,
+            _ => {
+                return Err(cx.err(&p, ErrorKind::InvalidValue,
+                    "give exactly one of `rect = [x_min, y_min, width, height]` or `vertices = [[x, y], …]`"));
+            }
+        };
+        let cov = match (&o.covariance, o.tracked) {
+            (Some(_), true) => {
+                return Err(cx.err(format!("{p}.covariance"), ErrorKind::InvalidValue,
+                    "a tracked obstacle's covariance comes from start.covariance and the filter; remove this key"));
+            }
+            (Some(v), false) => {
+                let c = covariance(cx, &format!("{p}.covariance"), v, 2, Need::SemiDefinite)?;
+                [c[(0, 0)], c[(0, 1)], c[(1, 1)]]
+            }
+            (None, _) => [0.0; 3],
+        };
+        let velocity = o.velocity_mps.unwrap_or([0.0, 0.0]);
+        let tracked = if o.tracked {
+            velocities.push(velocity);
+            Some(velocities.len() - 1)
+        } else {
+            None
+        };
+        obstacles.push(Obstacle {
+            name: o.name.clone().unwrap_or_else(|| format!("obstacle {i}")),
+            inflated: polygon.inflated(radius),
+            polygon,
+            covariance: cov,
+            velocity_mps: velocity,
+            tracked,
+        });
+    }
+    let model = JointModel {
+        robot,
+        dt_s,
+        obstacle_velocities_mps: velocities,
+    };
+    let nz = model.state_dim();
+
+    // Start.
+    if raw.start.state.len() != n {
+        return Err(cx.err(
+            "start.state",
+            ErrorKind::WrongLength,
+            format!(
+                "expected {n} values ({}) for model \"{}\", found {}",
+                robot.state_names().join(", "),
+                robot.name(),
+                raw.start.state.len()
+            ),
+        ));
+    }
+    let mut mean = DVector::zeros(nz);
+    mean.rows_mut(0, n).copy_from_slice(&raw.start.state);
+    for o in &obstacles {
+        if let Some(k) = o.tracked {
+            let c = o.polygon.centroid();
+            mean[n + 2 * k] = c[0];
+            mean[n + 2 * k + 1] = c[1];
+        }
+    }
+    let start_cov = covariance(
+        cx,
+        "start.covariance",
+        &raw.start.covariance,
+        nz,
+        Need::PositiveDefinite,
+    )
+    .map_err(|e| with_size_hint(e, nz, &model))?;
+    let start_p = [mean[0], mean[1]];
+    let free = world.shrunk(radius);
+    if !free.contains(start_p) {
+        return Err(cx.err("start.state", ErrorKind::OutsideWorld, format!(
+            "the start position ({}, {}) is not inside the world x ∈ [{}, {}], y ∈ [{}, {}] shrunk by the robot radius {radius}",
+            start_p[0], start_p[1], world.x[0], world.x[1], world.y[0], world.y[1]
+        )));
+    }
+    for (i, o) in obstacles.iter().enumerate() {
+        let d = o.polygon.distance(start_p);
+        if d < radius || o.polygon.contains(start_p) {
+            return Err(cx.err("start.state", ErrorKind::StartInObstacle, format!(
+                "the start position ({}, {}) is inside obstacle {i} (\"{}\"): it is {d} m from it, less than the robot radius {radius}",
+                start_p[0], start_p[1], o.name
+            )));
+        }
+    }
+
+    // Goal.
+    let goal = rect(cx, "goal", &raw.goal)?;
+    if !contained(&free, &goal) {
+        return Err(cx.err(
+            "goal",
+            ErrorKind::OutsideWorld,
+            "the goal region is not inside the world shrunk by the robot radius",
+        ));
+    }
+    if obstacles.iter().any(|o| o.inflated.contains(goal.center())) {
+        return Err(cx.err(
+            "goal",
+            ErrorKind::GoalInObstacle,
+            "the centre of the goal region is inside an (inflated) obstacle",
+        ));
+    }
+
+    // Sensor and noise.
+    let sensor = match raw.sensor {
+        RawSensor::FullState => SensorModel::FullState,
+        RawSensor::RangeBearing {
+            landmark,
+            distortion_rad,
+        } => SensorModel::RangeBearing {
+            landmark,
+            distortion_rad,
+        },
+    };
+    let p = sensor.output_dim(nz, n);
+    let process = covariance(
+        cx,
+        "noise.process",
+        &raw.noise.process,
+        nz,
+        Need::SemiDefinite,
+    )
+    .map_err(|e| with_size_hint(e, nz, &model))?;
+    let measurement = covariance(
+        cx,
+        "noise.measurement",
+        &raw.noise.measurement,
+        p,
+        Need::PositiveDefinite,
+    )?;
+    let cross = matrix(cx, "noise.cross", &raw.noise.cross, nz, p)?;
+    let sv_inv = measurement
+        .clone()
+        .cholesky()
+        .expect("Σv was just checked positive definite")
+        .inverse();
+    let decorrelated = &process - &cross * &sv_inv * cross.transpose();
+    let decorrelated = (&decorrelated + decorrelated.transpose()) * 0.5;
+    if let Definiteness::Indefinite(l) = definiteness(&decorrelated) {
+        return Err(cx.err("noise.cross", ErrorKind::DecorrelatedNotPositive, format!(
+            "Σw − M Σv⁻¹ Mᵀ must be positive semi-definite (the joint covariance of (w, v) must be a covariance); its smallest eigenvalue is {l:.3e}"
+        )));
+    }
+    let (process_gain, g) = match raw.noise.process_gain {
+        RawProcessGain::Dt => (ProcessGain::Dt, dt_s),
+        RawProcessGain::Unit => (ProcessGain::Unit, 1.0),
+    };
+    let noise = NoiseSpec {
+        distribution: raw.noise.distribution,
+        process_gain,
+        effective_process: &process * (g * g),
+        effective_cross: &cross * g,
+        process,
+        measurement,
+        cross,
+    };
+
+    // UKF.
+    let ukf = UkfParams {
+        alpha: raw.ukf.alpha,
+        beta: raw.ukf.beta,
+        kappa: raw.ukf.kappa,
+    };
+    positive(cx, "ukf.alpha", ukf.alpha)?;
+    if nz as f64 + ukf.kappa <= 0.0 {
+        return Err(cx.err(
+            "ukf.kappa",
+            ErrorKind::InvalidValue,
+            format!(
+                "n + κ must be positive for the sigma points to exist (n = {nz}), found κ = {}",
+                ukf.kappa
+            ),
+        ));
+    }
+
+    // Inputs.
+    for (key, v) in [
+        ("inputs.min", &raw.inputs.min),
+        ("inputs.max", &raw.inputs.max),
+    ] {
+        if v.len() != m {
+            return Err(cx.err(
+                key,
+                ErrorKind::WrongLength,
+                format!(
+                    "expected {m} values ({}), found {}",
+                    robot.input_names().join(", "),
+                    v.len()
+                ),
+            ));
+        }
+    }
+    for j in 0..m {
+        if raw.inputs.min[j] >= raw.inputs.max[j] {
+            return Err(cx.err(
+                format!("inputs.min[{j}]"),
+                ErrorKind::InvalidValue,
+                format!(
+                    "the lower bound of {} must be below the upper bound",
+                    robot.input_names()[j]
+                ),
+            ));
+        }
+    }
+    let inputs = InputBounds {
+        min: raw.inputs.min,
+        max: raw.inputs.max,
+    };
+
+    let nmpc = |key: &str, r: &RawNmpc| -> Result<NmpcWeights> {
+        if r.horizon == 0 {
+            return Err(cx.err(
+                format!("{key}.horizon"),
+                ErrorKind::InvalidValue,
+                "expected a horizon ≥ 1",
+            ));
+        }
+        Ok(NmpcWeights {
+            horizon: r.horizon,
+            q: covariance(cx, &format!("{key}.q"), &r.q, n, Need::SemiDefinite)?,
+            r: covariance(cx, &format!("{key}.r"), &r.r, m, Need::PositiveDefinite)?,
+            q_terminal: covariance(
+                cx,
+                &format!("{key}.q_terminal"),
+                &r.q_terminal,
+                n,
+                Need::SemiDefinite,
+            )?,
+        })
+    };
+    let steering = nmpc("steering", &raw.steering)?;
+    let tracking = nmpc("tracking", &raw.tracking)?;
+
+    // Planner.
+    let rp = &raw.planner;
+    if rp.iterations == 0 {
+        return Err(cx.err(
+            "planner.iterations",
+            ErrorKind::InvalidValue,
+            "expected at least 1 iteration",
+        ));
+    }
+    positive(cx, "planner.gamma", rp.gamma)?;
+    positive(cx, "planner.mu_max", rp.mu_max)?;
+    positive(cx, "planner.saturation_m", rp.saturation_m)?;
+    if !(0.0..=1.0).contains(&rp.goal_bias) {
+        return Err(cx.err(
+            "planner.goal_bias",
+            ErrorKind::InvalidValue,
+            format!("expected a probability in [0, 1], found {}", rp.goal_bias),
+        ));
+    }
+    let distance = match rp.distance {
+        RawDistance::Euclidean => DistanceMetric::Euclidean,
+        RawDistance::Nonholonomic { k_phi, k_delta } => DistanceMetric::Nonholonomic {
+            k_phi: positive(cx, "planner.distance.k_phi", k_phi)?,
+            k_delta: positive(cx, "planner.distance.k_delta", k_delta)?,
+        },
+    };
+    let sample_region = Rect {
+        x: interval(cx, "planner.sample.x", rp.sample.x)?,
+        y: interval(cx, "planner.sample.y", rp.sample.y)?,
+    };
+    if !contained(&world, &sample_region) {
+        return Err(cx.err(
+            "planner.sample",
+            ErrorKind::OutsideWorld,
+            "the sample region is not inside the world",
+        ));
+    }
+    if rp.sample.heading_rad[0] > rp.sample.heading_rad[1] {
+        return Err(cx.err(
+            "planner.sample.heading_rad",
+            ErrorKind::InvalidValue,
+            "expected [min, max] with min ≤ max",
+        ));
+    }
+    if let Some(0) = rp.goal_nodes {
+        return Err(cx.err(
+            "planner.goal_nodes",
+            ErrorKind::InvalidValue,
+            "expected at least 1 goal node",
+        ));
+    }
+    if let Some(t) = rp.time_budget_s {
+        positive(cx, "planner.time_budget_s", t)?;
+    }
+    let planner = PlannerSettings {
+        iterations: rp.iterations,
+        gamma: rp.gamma,
+        mu_max: rp.mu_max,
+        distance,
+        check: rp.check,
+        seed: rp.seed,
+        goal_bias: rp.goal_bias,
+        saturation_m: rp.saturation_m,
+        sample: SampleRegion {
+            region: sample_region,
+            heading_rad: rp.sample.heading_rad,
+        },
+        goal_nodes: rp.goal_nodes,
+        time_budget_s: rp.time_budget_s,
+    };
+
+    // Risk.
+    let rr = &raw.risk;
+    let (alpha_step, beta, steps) = match (rr.alpha, rr.beta, rr.steps) {
+        (Some(a), None, None) => (
+            risk_level(cx, "risk.alpha", a, "the step risk α")?,
+            None,
+            None,
+        ),
+        (None, Some(b), Some(t)) => {
+            let b = risk_level(cx, "risk.beta", b, "the plan risk β")?;
+            if t == 0 {
+                return Err(cx.err(
+                    "risk.steps",
+                    ErrorKind::InvalidValue,
+                    "expected at least 1 step",
+                ));
+            }
+            (b / (t as f64 + 1.0), Some(b), Some(t))
+        }
+        _ => {
+            return Err(cx.err("risk", ErrorKind::InvalidValue,
+                "give either `alpha` (risk per step) or both `beta` (plan risk) and `steps` (the horizon T it is spread over)"));
+        }
+    };
+    let faces: Vec<usize> = obstacles.iter().map(|o| o.polygon.face_count()).collect();
+    let risk = RiskAllocation::new(alpha_step, beta, steps, &faces, rr.world_probabilistic);
+
+    if raw.sim.max_steps == 0 {
+        return Err(cx.err(
+            "sim.max_steps",
+            ErrorKind::InvalidValue,
+            "expected at least 1 step",
+        ));
+    }
+    let sim = SimSettings {
+        seed: raw.sim.seed,
+        max_steps: raw.sim.max_steps,
+    };
+
+    Ok(Scenario {
+        name: raw.name,
+        description: raw.description,
+        model,
+        world,
+        robot_radius_m: radius,
+        obstacles,
+        start: StateDistribution {
+            mean,
+            covariance: start_cov,
+        },
+        goal,
+        sensor,
+        output_dim: p,
+        noise,
+        ukf,
+        inputs,
+        steering,
+        tracking,
+        planner,
+        risk,
+        sim,
+    })
+}
+
+/// Size errors on joint-state matrices are easier to fix when the message says what the joint
+/// state is made of.
+fn with_size_hint(mut e: ScenarioError, nz: usize, model: &JointModel) -> ScenarioError {
+    if e.kind == ErrorKind::WrongLength {
+        e.message = format!(
+            "{} (the joint state has {nz} components: the {} robot state {} plus x, y of each of the {} tracked obstacles)",
+            e.message,
+            model.robot.name(),
+            model.robot.state_names().join(", "),
+            model.tracked_obstacles()
+        );
+    }
+    e
+}

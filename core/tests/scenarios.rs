@@ -1,0 +1,143 @@
+//! Scenario files end to end through the library: the shipped scenarios load with the paper's
+//! values, and every fixture under `tests/fixtures/invalid` is rejected with its own kind and path.
+
+use std::path::{Path, PathBuf};
+
+use nrb_core::scenario::ErrorKind;
+use nrb_core::{RobotModel, Scenario};
+use proptest::prelude::*;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn load(rel: &str) -> Result<Scenario, nrb_core::ScenarioError> {
+    let path = repo().join(rel);
+    let text = std::fs::read_to_string(&path).unwrap();
+    Scenario::from_toml_str(&text, rel)
+}
+
+#[test]
+fn unicycle_scenario_has_the_papers_values() {
+    let s = load("scenarios/unicycle.toml").unwrap();
+    assert_eq!(s.robot(), RobotModel::Unicycle);
+    assert_eq!(s.state_dim(), 5);
+    assert_eq!(s.output_dim, 5);
+    assert_eq!(s.obstacles.len(), 5);
+    assert_eq!(s.start.mean.as_slice(), &[4.0, 4.0, 0.0, 1.75, 2.6]);
+    assert_eq!(s.risk.constraints, 24);
+    assert!((s.risk.alpha_step - 0.1 / 1001.0).abs() < 1e-18);
+    // Δt-scaled process noise: (0.2)² · 1e-7.
+    assert!((s.noise.effective_process[(0, 0)] - 4e-9).abs() < 1e-22);
+    assert_eq!(s.steering.horizon, 30);
+    assert_eq!(s.tracking.q_terminal[(0, 0)], 1000.0);
+}
+
+#[test]
+fn bicycle_scenario_has_the_papers_values() {
+    let s = load("scenarios/bicycle.toml").unwrap();
+    assert_eq!(s.robot(), RobotModel::Bicycle { wheelbase_m: 2.9 });
+    assert_eq!(s.state_dim(), 6);
+    assert_eq!(s.output_dim, 4);
+    assert_eq!(s.risk.alpha_per_obstacle, vec![0.05]);
+    assert_eq!(s.risk.alpha_world, None);
+    assert_eq!(s.noise.process[(5, 5)], 0.0);
+    assert_eq!(s.planner.goal_nodes, Some(2));
+}
+
+fn kind_name(k: ErrorKind) -> String {
+    serde_json::to_value(k)
+        .unwrap()
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
+#[test]
+fn every_invalid_fixture_is_rejected_with_its_own_kind_and_path() {
+    let dir = repo().join("tests/fixtures/invalid");
+    let mut seen_kinds = std::collections::BTreeSet::new();
+    let mut count = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let header = text.lines().next().unwrap();
+        let mut expect = header
+            .strip_prefix("# expect: ")
+            .expect("fixture header")
+            .split(' ');
+        let (kind, key) = (expect.next().unwrap(), expect.next().unwrap());
+        let origin = path.file_name().unwrap().to_string_lossy().to_string();
+        let err = Scenario::from_toml_str(&text, &origin).expect_err(&origin);
+        assert_eq!(kind_name(err.kind), kind, "{origin}: {err}");
+        assert_eq!(err.path, key, "{origin}: {err}");
+        let shown = err.to_string();
+        assert!(shown.starts_with(&format!("{origin}: {key}: ")), "{shown}");
+        seen_kinds.insert(kind.to_string());
+        count += 1;
+    }
+    assert!(count >= 15, "only {count} fixtures");
+    for required in [
+        "syntax",
+        "unknown_key",
+        "missing_key",
+        "wrong_type",
+        "non_finite",
+        "not_symmetric",
+        "not_positive_definite",
+        "decorrelated_not_positive",
+        "risk_out_of_range",
+        "outside_world",
+        "start_in_obstacle",
+        "wrong_length",
+    ] {
+        assert!(seen_kinds.contains(required), "no fixture for {required}");
+    }
+}
+
+fn with_start_covariance(c: &str) -> String {
+    let base = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    base.replace(
+        "covariance = 0.1            # 0.1 · I over the joint state",
+        &format!("covariance = {c}"),
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    /// Any symmetric matrix with a negative eigenvalue is refused as a start covariance, and any
+    /// `A Aᵀ + εI` accepted.
+    #[test]
+    fn start_covariance_definiteness_decides(entries in prop::collection::vec(-1.0f64..1.0, 25), shift in 0.01f64..2.0) {
+        let a = nalgebra::DMatrix::from_row_slice(5, 5, &entries);
+        let pd = &a * a.transpose() + nalgebra::DMatrix::identity(5, 5) * 0.01;
+        let rows = |m: &nalgebra::DMatrix<f64>| {
+            let r: Vec<String> = (0..5).map(|i| format!("[{}]", (0..5).map(|j| format!("{:e}", m[(i, j)])).collect::<Vec<_>>().join(", "))).collect();
+            format!("[{}]", r.join(", "))
+        };
+        let text = with_start_covariance(&rows(&pd));
+        prop_assert!(Scenario::from_toml_str(&text, "pd").is_ok());
+        let lo = pd.clone().symmetric_eigenvalues().min();
+        let indefinite = &pd - nalgebra::DMatrix::identity(5, 5) * (lo + shift);
+        let text = with_start_covariance(&rows(&indefinite));
+        let err = Scenario::from_toml_str(&text, "indefinite").unwrap_err();
+        prop_assert_eq!(err.kind, ErrorKind::NotPositiveDefinite);
+        prop_assert_eq!(err.path, "start.covariance");
+    }
+
+    /// α anywhere outside (0, 0.5] is refused, anywhere inside accepted.
+    #[test]
+    fn alpha_range(alpha in -1.0f64..2.0) {
+        let base = std::fs::read_to_string(repo().join("scenarios/bicycle.toml")).unwrap();
+        let text = base.replace("alpha = 0.05\n", &format!("alpha = {alpha:e}\n"));
+        let r = Scenario::from_toml_str(&text, "alpha");
+        if alpha > 0.0 && alpha <= 0.5 {
+            prop_assert!(r.is_ok());
+        } else {
+            prop_assert_eq!(r.unwrap_err().kind, ErrorKind::RiskOutOfRange);
+        }
+    }
+}
