@@ -32,6 +32,8 @@ pub enum PolygonError {
     TooFewVertices(usize),
     #[error("the vertices are not convex (or repeat / are collinear) at vertex {0}")]
     NotConvex(usize),
+    #[error("vertex {0} is not finite")]
+    NonFinite(usize),
 }
 
 /// A convex polygon with vertices in counter-clockwise order and one half-plane per edge.
@@ -53,6 +55,12 @@ impl ConvexPolygon {
         if n < 3 {
             return Err(PolygonError::TooFewVertices(n));
         }
+        if let Some(i) = vertices
+            .iter()
+            .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+        {
+            return Err(PolygonError::NonFinite(i));
+        }
         let area2: f64 = (0..n)
             .map(|i| cross(vertices[i], vertices[(i + 1) % n]))
             .sum();
@@ -70,6 +78,9 @@ impl ConvexPolygon {
             if cross(sub(b, a), sub(c, b)) <= 1e-12 * scale * scale {
                 return Err(PolygonError::NotConvex((i + 1) % n));
             }
+        }
+        if !area2.is_finite() {
+            return Err(PolygonError::NonFinite(0));
         }
         let mut normals = Vec::with_capacity(n);
         let mut offsets = Vec::with_capacity(n);

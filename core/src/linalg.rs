@@ -3,14 +3,15 @@
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
-/// Relative tolerance for symmetry: `|A - Aᵀ| ≤ SYMMETRY_TOL · max(1, max|A|)` element-wise.
+/// Relative tolerance for symmetry: `|A − Aᵀ| ≤ SYMMETRY_TOL · max|A|` element-wise.
 pub const SYMMETRY_TOL: f64 = 1e-9;
 
-/// Relative tolerance for semi-definiteness: eigenvalues down to `-PSD_TOL · max(1, max|λ|)` count as 0.
+/// Relative tolerance for definiteness: eigenvalues within `PSD_TOL · max|λ|` of 0 count as 0.
+/// Covariances of 1e-7 are common here, so the tolerances must scale with the matrix.
 pub const PSD_TOL: f64 = 1e-12;
 
 fn scale(m: &DMatrix<f64>) -> f64 {
-    m.iter().fold(1.0_f64, |acc, v| acc.max(v.abs()))
+    m.iter().fold(0.0_f64, |acc, v| acc.max(v.abs()))
 }
 
 /// Largest element-wise asymmetry `max |A_ij − A_ji|`, and whether it is within tolerance.
@@ -50,7 +51,10 @@ pub fn definiteness(m: &DMatrix<f64>) -> Definiteness {
     }
     let ev = symmetric_eigenvalues(m);
     let lo = ev[0];
-    let hi = ev[ev.len() - 1].abs().max(1.0);
+    let hi = ev[0].abs().max(ev[ev.len() - 1].abs());
+    if hi == 0.0 {
+        return Definiteness::SemiPositive;
+    }
     if lo > PSD_TOL * hi {
         Definiteness::Positive
     } else if lo >= -PSD_TOL * hi {
@@ -137,6 +141,19 @@ mod tests {
             Definiteness::Indefinite(l) => assert!((l + 1.0).abs() < 1e-12),
             other => panic!("expected indefinite, got {other:?}"),
         }
+    }
+
+    #[test]
+    fn tolerances_scale_with_the_matrix() {
+        let tiny = DMatrix::from_row_slice(2, 2, &[1e-7, 1e-9, 0.0, 1e-7]);
+        assert!(
+            !asymmetry(&tiny).1,
+            "1% asymmetry at the 1e-7 scale is not symmetric"
+        );
+        let small_pd = DMatrix::identity(2, 2) * 1e-14;
+        assert_eq!(definiteness(&small_pd), Definiteness::Positive);
+        let dented = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-7, -1e-13]));
+        assert!(matches!(definiteness(&dented), Definiteness::Indefinite(_)));
     }
 
     #[test]

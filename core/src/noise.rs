@@ -76,14 +76,23 @@ impl NoiseSampler {
     }
 }
 
-/// The pair `(w, v)` with `Cov([w; v]) = [[Σw, M], [Mᵀ, Σv]]` (paper eq. w_v_cross_correl), drawn
-/// jointly so that the cross-covariance is exact. With Laplace noise one `E` scales both, which is
-/// the multivariate Laplace law of the stacked vector.
+/// The pair `(w, v)` with `Cov([w; v]) = [[Σw, M], [Mᵀ, Σv]]` (paper eq. w_v_cross_correl).
+///
+/// With `M ≠ 0` the stacked vector is drawn jointly, so the cross-covariance is exact (with Laplace
+/// noise one `E` then scales both: the multivariate Laplace law of `[w; v]`). With `M = 0` the two
+/// are drawn by separate samplers, so they are independent, as the paper assumes, and not merely
+/// uncorrelated (a shared `E` would couple their magnitudes).
 #[derive(Debug, Clone)]
 pub struct JointNoise {
-    sampler: NoiseSampler,
+    kind: JointKind,
     process_dim: usize,
     buffer: DVector<f64>,
+}
+
+#[derive(Debug, Clone)]
+enum JointKind {
+    Joint(NoiseSampler),
+    Independent(NoiseSampler, NoiseSampler),
 }
 
 impl JointNoise {
@@ -95,6 +104,16 @@ impl JointNoise {
     ) -> Self {
         let nw = process.nrows();
         let nv = measurement.nrows();
+        if cross.iter().all(|v| *v == 0.0) {
+            return Self {
+                kind: JointKind::Independent(
+                    NoiseSampler::new(distribution, process),
+                    NoiseSampler::new(distribution, measurement),
+                ),
+                process_dim: nw,
+                buffer: DVector::zeros(0),
+            };
+        }
         let mut joint = DMatrix::zeros(nw + nv, nw + nv);
         joint.view_mut((0, 0), (nw, nw)).copy_from(process);
         joint.view_mut((nw, nw), (nv, nv)).copy_from(measurement);
@@ -103,7 +122,7 @@ impl JointNoise {
             .view_mut((nw, 0), (nv, nw))
             .copy_from(&cross.transpose());
         Self {
-            sampler: NoiseSampler::new(distribution, &joint),
+            kind: JointKind::Joint(NoiseSampler::new(distribution, &joint)),
             process_dim: nw,
             buffer: DVector::zeros(nw + nv),
         }
@@ -111,10 +130,18 @@ impl JointNoise {
 
     /// Writes one draw of `w` and `v`.
     pub fn sample_into(&mut self, rng: &mut Rng, w: &mut [f64], v: &mut [f64]) {
-        self.sampler.sample_into(rng, self.buffer.as_mut_slice());
-        let nw = self.process_dim;
-        w[..nw].copy_from_slice(&self.buffer.as_slice()[..nw]);
-        v[..self.buffer.len() - nw].copy_from_slice(&self.buffer.as_slice()[nw..]);
+        match &mut self.kind {
+            JointKind::Joint(s) => {
+                s.sample_into(rng, self.buffer.as_mut_slice());
+                let nw = self.process_dim;
+                w[..nw].copy_from_slice(&self.buffer.as_slice()[..nw]);
+                v[..self.buffer.len() - nw].copy_from_slice(&self.buffer.as_slice()[nw..]);
+            }
+            JointKind::Independent(sw, sv) => {
+                sw.sample_into(rng, w);
+                sv.sample_into(rng, v);
+            }
+        }
     }
 }
 

@@ -125,8 +125,10 @@ pub struct RiskAllocation {
     pub constraints: usize,
     /// `α n_i / n_total` for each obstacle, in scenario order.
     pub alpha_per_obstacle: Vec<f64>,
-    /// `α n_env / n_total` for the world boundary, when it is treated probabilistically.
-    pub alpha_world: Option<f64>,
+    /// `α / n_total` for **each** of the 4 world sides, when the boundary is treated
+    /// probabilistically. The world check is a conjunction of its sides, so each side is tightened
+    /// with its own share and the world as a whole spends `4 α / n_total`.
+    pub alpha_world_side: Option<f64>,
 }
 
 impl RiskAllocation {
@@ -149,7 +151,7 @@ impl RiskAllocation {
             alpha_step,
             constraints: total,
             alpha_per_obstacle: faces.iter().map(|&n| per(n)).collect(),
-            alpha_world: world_probabilistic.then(|| per(world_faces)),
+            alpha_world_side: world_probabilistic.then(|| per(1)),
         }
     }
 }
@@ -166,7 +168,7 @@ pub fn weighted_norm(s: [f64; 3], a: Point) -> f64 {
 /// polygon with risk at most `alpha` if **some** face j satisfies
 /// `a_jᵀ p̂ ≥ b_j + k(α) ‖(D + Σc)^{1/2} a_j‖`,
 /// where `D` is the robot position covariance and `Σc` the obstacle's (both `[xx, xy, yy]`).
-/// Returns the best face margin (≥ 0 means safe), so callers can report clearance in risk terms.
+/// Returns the best face margin ([`is_safe`] when > 0), so callers can report clearance in risk terms.
 #[inline]
 pub fn obstacle_margin(
     mean: Point,
@@ -195,9 +197,10 @@ pub fn is_safe(margin: f64) -> bool {
     margin > 0.0
 }
 
-/// The world constraint: every side satisfied with the tightening `factor` (0 checks the mean only).
+/// The world constraint: every side satisfied with the tightening `factor` (0 checks the mean only;
+/// otherwise the factor of the per-side risk `alpha_world_side`).
 /// `world` is the region the robot centre must stay in (already shrunk by the robot radius).
-/// Returns the smallest side margin (≥ 0 means inside).
+/// Returns the smallest side margin ([`is_safe`] when > 0).
 #[inline]
 pub fn world_margin(mean: Point, robot_cov: [f64; 3], world: &Rect, factor: f64) -> f64 {
     world
@@ -268,11 +271,11 @@ mod tests {
         let alpha = beta / 1001.0;
         let r = RiskAllocation::new(alpha, Some(beta), Some(1000), &[4, 4, 4, 4, 4], true);
         assert_eq!(r.constraints, 24);
-        let sum: f64 = r.alpha_per_obstacle.iter().sum::<f64>() + r.alpha_world.unwrap();
+        let sum: f64 = r.alpha_per_obstacle.iter().sum::<f64>() + 4.0 * r.alpha_world_side.unwrap();
         assert!((sum - alpha).abs() < 1e-18);
         assert!((r.alpha_per_obstacle[0] - alpha * 4.0 / 24.0).abs() < 1e-18);
         let car = RiskAllocation::new(0.05, None, None, &[4], false);
         assert_eq!(car.alpha_per_obstacle, vec![0.05]);
-        assert_eq!(car.alpha_world, None);
+        assert_eq!(car.alpha_world_side, None);
     }
 }

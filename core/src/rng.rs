@@ -27,10 +27,12 @@ impl Rng {
         }
     }
 
-    /// An independent stream for a sub-task (a trial, a process), derived from this seed and `index`.
-    /// Streams for different indices do not overlap in practice (distinct SplitMix64 seeds).
+    /// An independent stream for a sub-task (a trial, a process), derived from `seed` and `index`.
+    /// It never equals `seed_from_u64(seed)` itself, and different indices give different streams.
     pub fn derive(seed: u64, index: u64) -> Self {
-        Self::seed_from_u64(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03).rotate_left(17))
+        let mut base = Self::seed_from_u64(seed);
+        let salt = base.next_u64();
+        Self::seed_from_u64(salt ^ (index.wrapping_add(1)).wrapping_mul(0xD1B5_4A32_D192_ED03))
     }
 
     pub fn next_u64(&mut self) -> u64 {
@@ -99,6 +101,22 @@ mod tests {
         let zs: Vec<u64> = (0..16).map(|_| c.next_u64()).collect();
         assert_eq!(xs, ys);
         assert_ne!(xs, zs);
+    }
+
+    #[test]
+    fn derived_streams_differ_from_the_base_and_each_other() {
+        let base: Vec<u64> = {
+            let mut r = Rng::seed_from_u64(5);
+            (0..4).map(|_| r.next_u64()).collect()
+        };
+        let mut firsts = std::collections::BTreeSet::new();
+        for i in 0..100 {
+            let mut r = Rng::derive(5, i);
+            let s: Vec<u64> = (0..4).map(|_| r.next_u64()).collect();
+            assert_ne!(s, base);
+            firsts.insert(s[0]);
+        }
+        assert_eq!(firsts.len(), 100);
     }
 
     #[test]

@@ -43,7 +43,7 @@ fn bicycle_scenario_has_the_papers_values() {
     assert_eq!(s.state_dim(), 6);
     assert_eq!(s.output_dim, 4);
     assert_eq!(s.risk.alpha_per_obstacle, vec![0.05]);
-    assert_eq!(s.risk.alpha_world, None);
+    assert_eq!(s.risk.alpha_world_side, None);
     assert_eq!(s.noise.process[(5, 5)], 0.0);
     assert_eq!(s.planner.goal_nodes, Some(2));
 }
@@ -63,6 +63,9 @@ fn every_invalid_fixture_is_rejected_with_its_own_kind_and_path() {
     let mut count = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
         let text = std::fs::read_to_string(&path).unwrap();
         let header = text.lines().next().unwrap();
         let mut expect = header
@@ -101,7 +104,7 @@ fn every_invalid_fixture_is_rejected_with_its_own_kind_and_path() {
 fn with_start_covariance(c: &str) -> String {
     let base = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
     base.replace(
-        "covariance = 0.1            # 0.1 · I over the joint state",
+        "covariance = [0.1, 0.1, 0.1, 1e-4, 1e-4]",
         &format!("covariance = {c}"),
     )
 }

@@ -41,6 +41,9 @@ fn invalid_fixtures_exit_2_naming_file_and_key() {
     let mut n = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
         let rel = path
             .strip_prefix(repo_root())
             .unwrap()

@@ -74,10 +74,12 @@ pub(crate) struct RawStart {
     pub covariance: toml::Value,
 }
 
+// Unit variants of an internally tagged enum ignore `deny_unknown_fields` (serde #2123): the empty
+// struct variants make `{ kind = "full_state", landmark = … }` an error as it should be.
 #[derive(Debug, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub(crate) enum RawSensor {
-    FullState,
+    FullState {},
     RangeBearing {
         landmark: [f64; 2],
         distortion_rad: f64,
@@ -128,7 +130,7 @@ pub(crate) struct RawNmpc {
 #[derive(Debug, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub(crate) enum RawDistance {
-    Euclidean,
+    Euclidean {},
     Nonholonomic { k_phi: f64, k_delta: f64 },
 }
 

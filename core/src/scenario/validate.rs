@@ -96,7 +96,7 @@ fn classify_serde_error(cx: &Ctx, path: String, msg: String) -> ScenarioError {
     } else if msg.starts_with("unknown field") {
         // serde_path_to_error already points at the offending key.
         let field = quoted(&msg).unwrap_or_default();
-        let p = if path.ends_with(&field) {
+        let p = if path == field || path.ends_with(&format!(".{field}")) {
             path.clone()
         } else {
             join(&field)
@@ -234,7 +234,8 @@ enum Need {
 fn covariance(cx: &Ctx, path: &str, v: &toml::Value, n: usize, need: Need) -> Result<DMatrix<f64>> {
     let m = matrix(cx, path, v, n, n)?;
     check_covariance(cx, path, &m, need)?;
-    Ok(m)
+    // Within tolerance is not exactly symmetric; downstream factorizations want exact symmetry.
+    Ok((&m + m.transpose()) * 0.5)
 }
 
 fn check_covariance(cx: &Ctx, path: &str, m: &DMatrix<f64>, need: Need) -> Result<()> {
@@ -487,7 +488,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
 
     // Sensor and noise.
     let sensor = match raw.sensor {
-        RawSensor::FullState => SensorModel::FullState,
+        RawSensor::FullState {} => SensorModel::FullState,
         RawSensor::RangeBearing {
             landmark,
             distortion_rad,
@@ -516,7 +517,13 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let sv_inv = measurement
         .clone()
         .cholesky()
-        .expect("Σv was just checked positive definite")
+        .ok_or_else(|| {
+            cx.err(
+                "noise.measurement",
+                ErrorKind::NotPositiveDefinite,
+                "expected a positive definite matrix; its Cholesky factorization fails (condition number too large)",
+            )
+        })?
         .inverse();
     let decorrelated = &process - &cross * &sv_inv * cross.transpose();
     let decorrelated = (&decorrelated + decorrelated.transpose()) * 0.5;
@@ -586,6 +593,19 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             ));
         }
     }
+    if let RobotModel::Bicycle { .. } = robot {
+        let limit = std::f64::consts::FRAC_PI_2;
+        for (key, v) in [
+            ("inputs.min[1]", raw.inputs.min[1]),
+            ("inputs.max[1]", raw.inputs.max[1]),
+        ] {
+            if v.abs() >= limit {
+                return Err(cx.err(key, ErrorKind::InvalidValue, format!(
+                    "the steering angle bound must lie in (−π/2, π/2), where tan δ is finite; found {v}"
+                )));
+            }
+        }
+    }
     let inputs = InputBounds {
         min: raw.inputs.min,
         max: raw.inputs.max,
@@ -635,7 +655,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         ));
     }
     let distance = match rp.distance {
-        RawDistance::Euclidean => DistanceMetric::Euclidean,
+        RawDistance::Euclidean {} => DistanceMetric::Euclidean,
         RawDistance::Nonholonomic { k_phi, k_delta } => DistanceMetric::Nonholonomic {
             k_phi: positive(cx, "planner.distance.k_phi", k_phi)?,
             k_delta: positive(cx, "planner.distance.k_delta", k_delta)?,
