@@ -81,8 +81,8 @@ fn compare<const N: usize, const P: usize>(
         let est = ukf.estimate();
         let m_ref = vector(&means[t]);
         let p_ref = matrix(&covs[t]);
-        for i in 0..N {
-            worst_mean = worst_mean.max((est.mean[i] - m_ref[i]).abs() / m_ref[i].abs().max(1.0));
+        for (ours, theirs) in est.mean.iter().zip(&m_ref) {
+            worst_mean = worst_mean.max((ours - theirs).abs() / theirs.abs().max(1.0));
         }
         let scale = p_ref.abs().max();
         for i in 0..N {
