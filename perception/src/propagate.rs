@@ -1,7 +1,9 @@
 //! `Propagator`: (mean, covariance) along a nominal input sequence, for the planner's steered
-//! edges (design.md §2): the UKF runs with the *expected* measurement in place of a real one, so
-//! the covariance shrinks as it would under feedback from the sensor while the mean follows the
-//! nominal dynamics.
+//! edges (design.md §2): the UKF runs with the *expected* measurement `S(Z̄_k)` of the nominal
+//! trajectory `Z̄` (the noise-free Euler rollout of the inputs from the start mean, i.e. the
+//! NMPC's predicted states) in place of a real one. The covariance then shrinks as it would under
+//! feedback from the sensor, and the mean is pulled onto the nominal as far as the sensor
+//! observes it (instead of drifting with the unscented transform's second-order terms).
 
 use nalgebra::SVector;
 
@@ -13,6 +15,7 @@ pub struct Propagator<const N: usize, const P: usize> {
     filter: Ukf<N, P>,
     robot_dim: usize,
     sensor: nrb_core::SensorModel,
+    model: nrb_core::JointModel,
 }
 
 impl<const N: usize, const P: usize> Propagator<N, P> {
@@ -25,6 +28,7 @@ impl<const N: usize, const P: usize> Propagator<N, P> {
             filter,
             robot_dim: model.robot_dim(),
             sensor,
+            model: model.clone(),
         }
     }
 
@@ -47,10 +51,14 @@ impl<const N: usize, const P: usize> Propagator<N, P> {
     ) -> Result<(), FilterError> {
         out.clear();
         self.filter.set_estimate(*start);
+        let mut nominal = start.mean;
+        let mut next = SVector::<f64, N>::zeros();
         for u in inputs.chunks_exact(input_dim) {
-            let y_prev = self.expected(&self.filter.estimate().mean);
+            let y_prev = self.expected(&nominal);
             self.filter.predict(u, Some(&y_prev))?;
-            let y = self.expected(&self.filter.estimate().mean);
+            self.model.step(nominal.as_slice(), u, next.as_mut_slice());
+            nominal = next;
+            let y = self.expected(&nominal);
             self.filter.update(&y)?;
             out.push(*self.filter.estimate());
         }
