@@ -89,8 +89,19 @@ pub fn vec_to_vec(v: &DVector<f64>) -> Vec<f64> {
 }
 
 /// Wraps an angle to (−π, π].
+#[inline]
 pub fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::PI;
+    // Residuals are almost always already in range or one turn off: skip the division then.
+    if a > -PI && a <= PI {
+        return a;
+    }
+    if a > -3.0 * PI && a <= 3.0 * PI {
+        let r = if a > PI { a - 2.0 * PI } else { a + 2.0 * PI };
+        if r > -PI && r <= PI {
+            return r;
+        }
+    }
     let mut r = a % (2.0 * PI);
     if r <= -PI {
         r += 2.0 * PI;
@@ -163,5 +174,12 @@ mod tests {
         assert!((wrap_angle(-PI) - PI).abs() < 1e-15);
         assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-15);
         assert!((wrap_angle(0.1) - 0.1).abs() < 1e-15);
+        for k in -40..40 {
+            let a = k as f64 * 0.77;
+            let w = wrap_angle(a);
+            assert!(w > -PI && w <= PI);
+            let turns = (a - w) / (2.0 * PI);
+            assert!((turns - turns.round()).abs() < 1e-9, "{a} → {w}");
+        }
     }
 }

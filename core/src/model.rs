@@ -54,6 +54,26 @@ impl RobotModel {
     /// `x⁺ = x + dt · f_c(x, u)`. Writes `state_dim` values.
     #[inline]
     pub fn step(&self, dt: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        self.step_prepared(dt, x, &self.prepare(u), out);
+    }
+
+    /// The input-only terms of a step (`tan δ`), for applying one input to many states (sigma
+    /// points, shooting nodes) without recomputing them.
+    #[inline]
+    pub fn prepare(&self, u: &[f64]) -> PreparedInput {
+        PreparedInput {
+            u: [u[0], u[1]],
+            turn_rate_per_speed: match *self {
+                RobotModel::Unicycle => 0.0,
+                RobotModel::Bicycle { wheelbase_m } => u[1].tan() / wheelbase_m,
+            },
+        }
+    }
+
+    /// [`RobotModel::step`] with the input terms computed by [`RobotModel::prepare`].
+    #[inline]
+    pub fn step_prepared(&self, dt: f64, x: &[f64], p: &PreparedInput, out: &mut [f64]) {
+        let u = p.u;
         match *self {
             RobotModel::Unicycle => {
                 let (s, c) = x[2].sin_cos();
@@ -61,11 +81,11 @@ impl RobotModel {
                 out[1] = x[1] + dt * u[0] * s;
                 out[2] = x[2] + dt * u[1];
             }
-            RobotModel::Bicycle { wheelbase_m } => {
+            RobotModel::Bicycle { .. } => {
                 let (s, c) = x[2].sin_cos();
                 out[0] = x[0] + dt * x[3] * c;
                 out[1] = x[1] + dt * x[3] * s;
-                out[2] = x[2] + dt * x[3] * u[1].tan() / wheelbase_m;
+                out[2] = x[2] + dt * x[3] * p.turn_rate_per_speed;
                 out[3] = x[3] + dt * u[0];
             }
         }
@@ -117,6 +137,14 @@ impl RobotModel {
     }
 }
 
+/// An input with its derived terms; see [`RobotModel::prepare`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PreparedInput {
+    u: [f64; 2],
+    /// `tan δ / L` for the bicycle (0 for the unicycle).
+    turn_rate_per_speed: f64,
+}
+
 /// The environmental state `Z = [x; X_O]` of the paper: the robot state followed by the position
 /// `(x, y)` of each tracked obstacle, which moves at a known constant velocity (zero when static).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -153,8 +181,15 @@ impl JointModel {
     /// `f̃(Z, u)` (paper eq. env_st_dynamics) without noise.
     #[inline]
     pub fn step(&self, z: &[f64], u: &[f64], out: &mut [f64]) {
+        self.step_prepared(z, &self.robot.prepare(u), out);
+    }
+
+    /// [`JointModel::step`] with the input prepared once by [`RobotModel::prepare`].
+    #[inline]
+    pub fn step_prepared(&self, z: &[f64], u: &PreparedInput, out: &mut [f64]) {
         let n = self.robot_dim();
-        self.robot.step(self.dt_s, &z[..n], u, &mut out[..n]);
+        self.robot
+            .step_prepared(self.dt_s, &z[..n], u, &mut out[..n]);
         for (k, v) in self.obstacle_velocities_mps.iter().enumerate() {
             let i = n + 2 * k;
             out[i] = z[i] + self.dt_s * v[0];

@@ -17,6 +17,10 @@ pub enum SensorModel {
     RangeBearing {
         landmark: [f64; 2],
         distortion_rad: f64,
+        /// `[cos θ*, sin θ*]`, computed once by [`SensorModel::range_bearing`]: the filters
+        /// evaluate the sensor at every sigma point.
+        #[serde(skip)]
+        obstacle_gains: [f64; 2],
     },
 }
 
@@ -32,6 +36,14 @@ pub enum SensorError {
 const MIN_RANGE_M: f64 = 1e-9;
 
 impl SensorModel {
+    pub fn range_bearing(landmark: [f64; 2], distortion_rad: f64) -> Self {
+        SensorModel::RangeBearing {
+            landmark,
+            distortion_rad,
+            obstacle_gains: [distortion_rad.cos(), distortion_rad.sin()],
+        }
+    }
+
     /// Number of outputs `p` for a joint state of `nz` components with `robot_dim` robot states.
     pub fn output_dim(&self, nz: usize, robot_dim: usize) -> usize {
         match self {
@@ -55,13 +67,13 @@ impl SensorModel {
             SensorModel::FullState => out[..z.len()].copy_from_slice(z),
             SensorModel::RangeBearing {
                 landmark,
-                distortion_rad,
+                obstacle_gains: [c, s],
+                ..
             } => {
                 let dx = z[0] - landmark[0];
                 let dy = z[1] - landmark[1];
                 out[0] = (dx * dx + dy * dy).sqrt();
                 out[1] = wrap_angle(dy.atan2(dx) - z[2]);
-                let (s, c) = distortion_rad.sin_cos();
                 let k = (z.len() - robot_dim) / 2;
                 for j in 0..k {
                     out[2 + 2 * j] = c * z[robot_dim + 2 * j];
@@ -89,7 +101,8 @@ impl SensorModel {
             }
             SensorModel::RangeBearing {
                 landmark,
-                distortion_rad,
+                obstacle_gains: [c, s],
+                ..
             } => {
                 let dx = z[0] - landmark[0];
                 let dy = z[1] - landmark[1];
@@ -103,7 +116,6 @@ impl SensorModel {
                 out[1] = -dy / r2;
                 out[1 + p] = dx / r2;
                 out[1 + 2 * p] = -1.0;
-                let (s, c) = distortion_rad.sin_cos();
                 let k = (nz - robot_dim) / 2;
                 for j in 0..k {
                     let col = robot_dim + 2 * j;
@@ -137,7 +149,7 @@ mod tests {
         fn range_bearing_jacobian_matches_finite_differences(
             zs in prop::collection::vec(-5.0f64..5.0, 6),
         ) {
-            let s = SensorModel::RangeBearing { landmark: [7.0, -7.0], distortion_rad: 0.01 };
+            let s = SensorModel::range_bearing([7.0, -7.0], 0.01);
             let nz = 6;
             let robot_dim = 4;
             let p = s.output_dim(nz, robot_dim);
@@ -163,10 +175,7 @@ mod tests {
 
     #[test]
     fn jacobian_at_the_landmark_is_an_error() {
-        let s = SensorModel::RangeBearing {
-            landmark: [1.0, 2.0],
-            distortion_rad: 0.01,
-        };
+        let s = SensorModel::range_bearing([1.0, 2.0], 0.01);
         let mut jac = vec![0.0; 4 * 6];
         let err = s
             .jacobian(&[1.0, 2.0, 0.0, 0.0, 0.0, 0.0], 4, &mut jac)
@@ -176,10 +185,7 @@ mod tests {
 
     #[test]
     fn bearing_residual_is_wrapped() {
-        let s = SensorModel::RangeBearing {
-            landmark: [0.0, 0.0],
-            distortion_rad: 0.0,
-        };
+        let s = SensorModel::range_bearing([0.0, 0.0], 0.0);
         let mut r = [0.0; 2];
         s.residual(&[1.0, 3.1], &[1.0, -3.1], &mut r);
         assert!((r[1] - (6.2 - 2.0 * std::f64::consts::PI)).abs() < 1e-12);

@@ -9,11 +9,13 @@
 //! paper's `α = 1, κ = 3 − n` can cause, since `W0` is then negative) is reported, never a panic.
 #![forbid(unsafe_code)]
 
+mod any;
 mod ekf;
 mod noise;
 mod propagate;
 mod ukf;
 
+pub use any::{AnyEkf, AnyUkf, MAX_TRACKED_OBSTACLES};
 pub use ekf::Ekf;
 pub use noise::Decorrelated;
 pub use propagate::Propagator;
@@ -50,6 +52,11 @@ pub enum FilterError {
     },
     #[error(transparent)]
     Sensor(#[from] nrb_core::SensorError),
+    #[error(
+        "no filter is compiled for a joint state of {state} with {outputs} outputs (at most {} tracked obstacles)",
+        crate::MAX_TRACKED_OBSTACLES
+    )]
+    Unsupported { state: usize, outputs: usize },
 }
 
 /// A state distribution by its first two moments.

@@ -1,8 +1,10 @@
 //! `Ukf`: the Unscented Kalman Filter of paper §5.1 over the joint state, with Van der Merwe scaled
 //! sigma points and the pseudo dynamics `f* = f − H S + H y` for cross-correlated noise.
 //!
-//! Sizes are const generics (`N` = joint state, `P` = outputs): every matrix lives on the stack or
-//! in buffers allocated in [`Ukf::new`], so `predict` and `update` allocate nothing.
+//! Sizes are const generics (`N` = joint state, `P` = outputs). The 2N + 1 sigma points are kept
+//! as the centre plus two `N × N` matrices (the `+` and `−` columns), so every quantity is a
+//! fixed-size matrix, `predict` and `update` allocate nothing, and the weighted outer-product sums
+//! become small matrix products.
 
 use nalgebra::{SMatrix, SVector};
 use nrb_core::linalg::wrap_angle;
@@ -42,16 +44,6 @@ impl SigmaWeights {
             spread: (n + lambda).sqrt(),
         })
     }
-
-    #[inline]
-    fn mean(&self, i: usize) -> f64 {
-        if i == 0 { self.mean0 } else { self.rest }
-    }
-
-    #[inline]
-    fn cov(&self, i: usize) -> f64 {
-        if i == 0 { self.cov0 } else { self.rest }
-    }
 }
 
 /// Symmetrizes in place: round-off makes `P − K S Kᵀ` slightly asymmetric, and the asymmetry grows.
@@ -71,6 +63,34 @@ pub(crate) fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>)
     m.iter().all(|v| v.is_finite())
 }
 
+/// The 2N + 1 points: `centre`, and column j of `plus` / `minus`, in filterpy's order
+/// (centre, plus 1…N, minus 1…N).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Points<const R: usize, const N: usize> {
+    centre: SVector<f64, R>,
+    plus: SMatrix<f64, R, N>,
+    minus: SMatrix<f64, R, N>,
+}
+
+impl<const R: usize, const N: usize> Points<R, N> {
+    fn zeros() -> Self {
+        Self {
+            centre: SVector::zeros(),
+            plus: SMatrix::zeros(),
+            minus: SMatrix::zeros(),
+        }
+    }
+
+    /// `W0 c + W Σ_j (p_j + m_j)`.
+    fn weighted_mean(&self, w0: f64, w: f64) -> SVector<f64, R> {
+        let mut sum = SVector::<f64, R>::zeros();
+        for j in 0..N {
+            sum += self.plus.column(j) + self.minus.column(j);
+        }
+        self.centre * w0 + sum * w
+    }
+}
+
 /// The UKF. Holds the current estimate; `predict` then `update` advance it by one step.
 #[derive(Debug, Clone)]
 pub struct Ukf<const N: usize, const P: usize> {
@@ -78,11 +98,11 @@ pub struct Ukf<const N: usize, const P: usize> {
     sensor: SensorModel,
     noise: Decorrelated<N, P>,
     weights: SigmaWeights,
+    /// `M ≠ 0`: the pseudo dynamics need the previous measurement.
+    correlated: bool,
     estimate: Gaussian<N>,
-    /// Sigma points (2N + 1): drawn from the estimate, then propagated in place by `predict`.
-    sigmas: Vec<SVector<f64, N>>,
-    /// `Θ_i = S(ξ_i)`.
-    outputs: Vec<SVector<f64, P>>,
+    /// Sigma points: drawn from the estimate, propagated in place by `predict`.
+    sigmas: Points<N, N>,
     /// The last measurement mean and innovation covariance, for NIS.
     innovation: Option<(SVector<f64, P>, SMatrix<f64, P, P>)>,
 }
@@ -107,11 +127,11 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         Ok(Self {
             model,
             sensor,
+            correlated: noise.is_correlated(),
             noise,
             weights: SigmaWeights::new(N, params)?,
             estimate: initial,
-            sigmas: vec![SVector::zeros(); 2 * N + 1],
-            outputs: vec![SVector::zeros(); 2 * N + 1],
+            sigmas: Points::zeros(),
             innovation: None,
         })
     }
@@ -145,20 +165,34 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         self.innovation.as_ref()
     }
 
-    fn measure(&self, z: &SVector<f64, N>) -> SVector<f64, P> {
-        let mut y = SVector::<f64, P>::zeros();
-        self.sensor
-            .measure(z.as_slice(), self.model.robot_dim(), y.as_mut_slice());
-        y
+    #[inline]
+    fn measure_into(&self, z: &[f64], out: &mut [f64]) {
+        self.sensor.measure(z, self.model.robot_dim(), out);
     }
 
-    /// `y − ŷ` with angular outputs wrapped.
-    fn residual(&self, y: &SVector<f64, P>, y_hat: &SVector<f64, P>) -> SVector<f64, P> {
-        let mut r = y - y_hat;
+    #[inline]
+    fn wrap_outputs<const C: usize>(&self, m: &mut SMatrix<f64, P, C>) {
         for &i in self.sensor.angular_outputs() {
-            r[i] = wrap_angle(r[i]);
+            for j in 0..C {
+                m[(i, j)] = wrap_angle(m[(i, j)]);
+            }
         }
-        r
+    }
+
+    /// Sigma points `χ_i` of the current estimate.
+    fn draw_sigmas(&mut self, stage: Stage) -> Result<(), FilterError> {
+        let spread2 = self.weights.spread * self.weights.spread;
+        let chol = (self.estimate.covariance * spread2)
+            .cholesky()
+            .ok_or(FilterError::NotPositiveDefinite { stage })?;
+        let l = chol.l();
+        let x = self.estimate.mean;
+        self.sigmas.centre = x;
+        for j in 0..N {
+            self.sigmas.plus.set_column(j, &(x + l.column(j)));
+            self.sigmas.minus.set_column(j, &(x - l.column(j)));
+        }
+        Ok(())
     }
 
     /// Time update with input `u` (the input applied at the previous step). `previous_measurement`
@@ -170,31 +204,47 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
     ) -> Result<(), FilterError> {
         let w = self.weights;
         self.draw_sigmas(Stage::Posterior)?;
-        let decorrelate = self
-            .noise
-            .is_correlated()
-            .then_some(previous_measurement)
-            .flatten();
+        let decorrelate = self.correlated.then_some(previous_measurement).flatten();
         let mut next = SVector::<f64, N>::zeros();
-        for i in 0..(2 * N + 1) {
-            let chi = self.sigmas[i];
-            self.model.step(chi.as_slice(), u, next.as_mut_slice());
+        let mut y_chi = SVector::<f64, P>::zeros();
+        let prepared = self.model.robot.prepare(u);
+        let mut propagate = |this: &Self, chi: &SVector<f64, N>| -> SVector<f64, N> {
+            this.model
+                .step_prepared(chi.as_slice(), &prepared, next.as_mut_slice());
             if let Some(y) = decorrelate {
                 // f* = f − H S(χ) + H y = f + H (y − S(χ)), with the angular residual wrapped.
-                let r = self.residual(y, &self.measure(&chi));
-                next += self.noise.gain * r;
+                this.measure_into(chi.as_slice(), y_chi.as_mut_slice());
+                let mut r = y - y_chi;
+                for &i in this.sensor.angular_outputs() {
+                    r[i] = wrap_angle(r[i]);
+                }
+                next += this.noise.gain * r;
             }
-            self.sigmas[i] = next;
+            next
+        };
+        let centre = propagate(self, &self.sigmas.centre);
+        let mut plus = SMatrix::<f64, N, N>::zeros();
+        let mut minus = SMatrix::<f64, N, N>::zeros();
+        for j in 0..N {
+            let p = self.sigmas.plus.column(j).into_owned();
+            let m = self.sigmas.minus.column(j).into_owned();
+            plus.set_column(j, &propagate(self, &p));
+            minus.set_column(j, &propagate(self, &m));
         }
-        let mut mean = SVector::<f64, N>::zeros();
-        for (i, s) in self.sigmas.iter().enumerate() {
-            mean += s * w.mean(i);
+        self.sigmas = Points {
+            centre,
+            plus,
+            minus,
+        };
+        let mean = self.sigmas.weighted_mean(w.mean0, w.rest);
+        let d0 = centre - mean;
+        for j in 0..N {
+            plus.set_column(j, &(plus.column(j) - mean));
+            minus.set_column(j, &(minus.column(j) - mean));
         }
-        let mut cov = self.noise.process;
-        for (i, s) in self.sigmas.iter().enumerate() {
-            let d = s - mean;
-            cov += (d * d.transpose()) * w.cov(i);
-        }
+        let mut cov = self.noise.process + d0 * d0.transpose() * w.cov0;
+        cov.gemm(w.rest, &plus, &plus.transpose(), 1.0);
+        cov.gemm(w.rest, &minus, &minus.transpose(), 1.0);
         symmetrize(&mut cov);
         if !all_finite(&mean) || !all_finite(&cov) {
             return Err(FilterError::NonFinite {
@@ -208,22 +258,6 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         Ok(())
     }
 
-    /// Sigma points `χ_i` of the current estimate into `self.sigmas`.
-    fn draw_sigmas(&mut self, stage: Stage) -> Result<(), FilterError> {
-        let spread2 = self.weights.spread * self.weights.spread;
-        let chol = (self.estimate.covariance * spread2)
-            .cholesky()
-            .ok_or(FilterError::NotPositiveDefinite { stage })?;
-        let l = chol.l();
-        let x = self.estimate.mean;
-        self.sigmas[0] = x;
-        for j in 0..N {
-            self.sigmas[1 + j] = x + l.column(j);
-            self.sigmas[1 + N + j] = x - l.column(j);
-        }
-        Ok(())
-    }
-
     /// Measurement update with `y_t` (paper eq. ukf).
     ///
     /// The sigma points are drawn afresh from the predicted distribution, as filterpy does, rather
@@ -233,39 +267,65 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
     pub fn update(&mut self, y: &SVector<f64, P>) -> Result<(), FilterError> {
         let w = self.weights;
         self.draw_sigmas(Stage::Prior)?;
-        for i in 0..(2 * N + 1) {
-            self.outputs[i] = self.measure(&self.sigmas[i]);
+        let mut out = Points::<P, N>::zeros();
+        self.measure_into(self.sigmas.centre.as_slice(), out.centre.as_mut_slice());
+        for j in 0..N {
+            let p = self.sigmas.plus.column(j).into_owned();
+            let m = self.sigmas.minus.column(j).into_owned();
+            self.measure_into(p.as_slice(), out.plus.column_mut(j).as_mut_slice());
+            self.measure_into(m.as_slice(), out.minus.column_mut(j).as_mut_slice());
         }
         // Angular means are taken relative to the central sigma point so that a spread across
         // ±π averages correctly; without wrapping this equals the plain weighted sum.
-        let reference = self.outputs[0];
-        let mut y_mean = SVector::<f64, P>::zeros();
-        for (i, o) in self.outputs.iter().enumerate() {
-            y_mean += self.residual(o, &reference) * w.mean(i);
+        let reference = out.centre;
+        let mut rel = out;
+        rel.centre = SVector::zeros();
+        for j in 0..N {
+            rel.plus.set_column(j, &(out.plus.column(j) - reference));
+            rel.minus.set_column(j, &(out.minus.column(j) - reference));
         }
-        y_mean += reference;
+        self.wrap_outputs(&mut rel.plus);
+        self.wrap_outputs(&mut rel.minus);
+        let mut y_mean = reference + rel.weighted_mean(w.mean0, w.rest);
         for &i in self.sensor.angular_outputs() {
             y_mean[i] = wrap_angle(y_mean[i]);
         }
-        let mut s = self.noise.measurement;
-        let mut pxy = SMatrix::<f64, N, P>::zeros();
-        let x = self.estimate.mean;
-        for i in 0..(2 * N + 1) {
-            let dy = self.residual(&self.outputs[i], &y_mean);
-            let dx = self.sigmas[i] - x;
-            s += (dy * dy.transpose()) * w.cov(i);
-            pxy += (dx * dy.transpose()) * w.cov(i);
+        // Residuals Θ_i − ȳ (wrapped) and the matching state deviations ±L_j.
+        let mut dy0 = out.centre - y_mean;
+        for &i in self.sensor.angular_outputs() {
+            dy0[i] = wrap_angle(dy0[i]);
         }
+        let mut dplus = out.plus;
+        let mut dminus = out.minus;
+        for j in 0..N {
+            dplus.set_column(j, &(out.plus.column(j) - y_mean));
+            dminus.set_column(j, &(out.minus.column(j) - y_mean));
+        }
+        self.wrap_outputs(&mut dplus);
+        self.wrap_outputs(&mut dminus);
+        let x = self.estimate.mean;
+        let mut s = self.noise.measurement + dy0 * dy0.transpose() * w.cov0;
+        s.gemm(w.rest, &dplus, &dplus.transpose(), 1.0);
+        s.gemm(w.rest, &dminus, &dminus.transpose(), 1.0);
         symmetrize(&mut s);
-        let s_inv = s
-            .cholesky()
-            .ok_or(FilterError::NotPositiveDefinite {
-                stage: Stage::Innovation,
-            })?
-            .inverse();
-        let k = pxy * s_inv;
-        let mean = x + k * self.residual(y, &y_mean);
-        let mut cov = self.estimate.covariance - k * s * k.transpose();
+        // The centre's state deviation is zero; the others are ±L_j, so
+        // Pxy = W Σ_j L_j (dy⁺_j − dy⁻_j)ᵀ.
+        let mut lx = self.sigmas.plus;
+        for j in 0..N {
+            lx.set_column(j, &(self.sigmas.plus.column(j) - x));
+        }
+        let pxy: SMatrix<f64, N, P> = lx * (dplus - dminus).transpose() * w.rest;
+        let chol = s.cholesky().ok_or(FilterError::NotPositiveDefinite {
+            stage: Stage::Innovation,
+        })?;
+        // K = Pxy S⁻¹ by a solve rather than an inverse; K S Kᵀ = Pxy Kᵀ saves a product.
+        let k = chol.solve(&pxy.transpose()).transpose();
+        let mut innovation = y - y_mean;
+        for &i in self.sensor.angular_outputs() {
+            innovation[i] = wrap_angle(innovation[i]);
+        }
+        let mean = x + k * innovation;
+        let mut cov = self.estimate.covariance - pxy * k.transpose();
         symmetrize(&mut cov);
         if !all_finite(&mean) || !all_finite(&cov) {
             return Err(FilterError::NonFinite {

@@ -59,9 +59,23 @@ fn linear_case(cross_scale: f64) {
     p0[(0, 1)] = 0.03;
     p0[(1, 0)] = 0.03;
     let x0 = SVector::<f64, N>::from([1.0, -2.0, 0.3, 2.0, 2.5]);
-    let initial = Gaussian { mean: x0, covariance: p0 };
-    let params = UkfParams { alpha: 1.0, beta: 2.0, kappa: 3.0 - N as f64 };
-    let mut ukf = Ukf::new(model.clone(), SensorModel::FullState, noise.clone(), params, initial).unwrap();
+    let initial = Gaussian {
+        mean: x0,
+        covariance: p0,
+    };
+    let params = UkfParams {
+        alpha: 1.0,
+        beta: 2.0,
+        kappa: 3.0 - N as f64,
+    };
+    let mut ukf = Ukf::new(
+        model.clone(),
+        SensorModel::FullState,
+        noise.clone(),
+        params,
+        initial,
+    )
+    .unwrap();
     let mut ekf = Ekf::new(model, SensorModel::FullState, noise.clone(), initial).unwrap();
     let dyn_m = |s: &SMatrix<f64, N, N>| DMatrix::from_column_slice(N, N, s.as_slice());
     let mut kf = Kalman {
@@ -91,7 +105,10 @@ fn linear_case(cross_scale: f64) {
         for (name, est) in [("ukf", ukf.estimate()), ("ekf", ekf.estimate())] {
             let scale = kf.p.abs().max();
             for i in 0..N {
-                assert!((est.mean[i] - kf.x[i]).abs() < 1e-12 * kf.x[i].abs().max(1.0), "{name} t={t} mean {i}");
+                assert!(
+                    (est.mean[i] - kf.x[i]).abs() < 1e-12 * kf.x[i].abs().max(1.0),
+                    "{name} t={t} mean {i}"
+                );
                 for j in 0..N {
                     assert!(
                         (est.covariance[(i, j)] - kf.p[(i, j)]).abs() < 1e-12 * scale,
@@ -132,7 +149,11 @@ struct Consistency {
 
 /// 200 runs of plant + UKF; per step, the average NEES and NIS over the runs against the 95%
 /// band of χ²(runs · dim) / runs.
-fn monte_carlo<const N: usize, const P: usize>(s: &Scenario, steps: usize, input: impl Fn(usize) -> [f64; 2]) -> Consistency {
+fn monte_carlo<const N: usize, const P: usize>(
+    s: &Scenario,
+    steps: usize,
+    input: impl Fn(usize) -> [f64; 2],
+) -> Consistency {
     let runs = 200;
     let mut nees = vec![0.0; steps];
     let mut nis = vec![0.0; steps];
@@ -167,9 +188,14 @@ fn monte_carlo<const N: usize, const P: usize>(s: &Scenario, steps: usize, input
     }
     let band = |dim: usize| {
         let k = (runs * dim) as f64;
-        (chi2_quantile(0.025, k) / runs as f64, chi2_quantile(0.975, k) / runs as f64)
+        (
+            chi2_quantile(0.025, k) / runs as f64,
+            chi2_quantile(0.975, k) / runs as f64,
+        )
     };
-    let frac = |v: &[f64], (lo, hi): (f64, f64)| v.iter().filter(|x| **x >= lo && **x <= hi).count() as f64 / v.len() as f64;
+    let frac = |v: &[f64], (lo, hi): (f64, f64)| {
+        v.iter().filter(|x| **x >= lo && **x <= hi).count() as f64 / v.len() as f64
+    };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     Consistency {
         in_band_nees: frac(&nees, band(N)),
@@ -189,16 +215,37 @@ fn check(name: &str, c: Consistency, n: usize, p: usize) {
     );
     // 95% bands: a consistent filter has about 95% of steps inside; allow for the steps being
     // correlated in time.
-    assert!(c.in_band_nees >= 0.85, "{name}: NEES in band {:.2}", c.in_band_nees);
-    assert!(c.in_band_nis >= 0.85, "{name}: NIS in band {:.2}", c.in_band_nis);
-    assert!((c.mean_nees / n as f64 - 1.0).abs() < 0.1, "{name}: mean NEES {}", c.mean_nees);
-    assert!((c.mean_nis / p as f64 - 1.0).abs() < 0.1, "{name}: mean NIS {}", c.mean_nis);
+    assert!(
+        c.in_band_nees >= 0.85,
+        "{name}: NEES in band {:.2}",
+        c.in_band_nees
+    );
+    assert!(
+        c.in_band_nis >= 0.85,
+        "{name}: NIS in band {:.2}",
+        c.in_band_nis
+    );
+    assert!(
+        (c.mean_nees / n as f64 - 1.0).abs() < 0.1,
+        "{name}: mean NEES {}",
+        c.mean_nees
+    );
+    assert!(
+        (c.mean_nis / p as f64 - 1.0).abs() < 0.1,
+        "{name}: mean NIS {}",
+        c.mean_nis
+    );
 }
 
 #[test]
 fn bicycle_ukf_is_consistent() {
     let s = scenario("bicycle");
-    let c = monte_carlo::<6, 4>(&s, 100, |t| [if t < 20 { 0.5 } else { 0.0 }, 0.1 * (t as f64 * 0.05).sin()]);
+    let c = monte_carlo::<6, 4>(&s, 100, |t| {
+        [
+            if t < 20 { 0.5 } else { 0.0 },
+            0.1 * (t as f64 * 0.05).sin(),
+        ]
+    });
     check("bicycle", c, 6, 4);
 }
 
@@ -207,7 +254,10 @@ fn unicycle_ukf_is_consistent_with_gaussian_noise() {
     // The paper's 1e-7 noise makes the check numerically trivial; 1e-3 exercises the nonlinearity.
     let text = scenario_text("unicycle")
         .replace("distribution = \"laplace\"", "distribution = \"gaussian\"")
-        .replace("process = [1e-7, 1e-7, 1e-7, 0.0, 0.0]", "process = [1e-3, 1e-3, 1e-3, 0.0, 0.0]")
+        .replace(
+            "process = [1e-7, 1e-7, 1e-7, 0.0, 0.0]",
+            "process = [1e-3, 1e-3, 1e-3, 0.0, 0.0]",
+        )
         .replace("measurement = 1e-7", "measurement = 1e-3");
     let s = Scenario::from_toml_str(&text, "unicycle-1e-3").unwrap();
     assert_eq!(s.noise.measurement[(0, 0)], 1e-3);
@@ -221,7 +271,9 @@ fn propagation_is_deterministic_and_shrinks_the_start_covariance() {
     let f = Ukf::<5, 5>::from_scenario(&s).unwrap();
     let start = *f.estimate();
     let mut p = Propagator::new(f, &s.model, s.sensor);
-    let inputs: Vec<f64> = (0..30).flat_map(|k| [0.5, 0.2 * (k as f64).sin()]).collect();
+    let inputs: Vec<f64> = (0..30)
+        .flat_map(|k| [0.5, 0.2 * (k as f64).sin()])
+        .collect();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     p.run(&start, &inputs, 2, &mut a).unwrap();
     p.run(&start, &inputs, 2, &mut b).unwrap();
@@ -236,8 +288,11 @@ fn propagation_is_deterministic_and_shrinks_the_start_covariance() {
         let mut next = [0.0; 3];
         s.model.robot.step(0.2, &x, u, &mut next);
         x = next;
-        for i in 0..3 {
-            assert!((a[k].mean[i] - x[i]).abs() < 1e-5, "step {k}: {} vs {}", a[k].mean[i], x[i]);
+        for (ours, nominal) in a[k].mean.iter().zip(&x) {
+            assert!(
+                (ours - nominal).abs() < 1e-5,
+                "step {k}: {ours} vs {nominal}"
+            );
         }
     }
 }
@@ -251,19 +306,29 @@ fn a_broken_covariance_is_an_error_not_a_panic() {
     ukf.set_estimate(bad);
     assert_eq!(
         ukf.predict(&[0.0, 0.0], None),
-        Err(FilterError::NotPositiveDefinite { stage: Stage::Posterior })
+        Err(FilterError::NotPositiveDefinite {
+            stage: Stage::Posterior
+        })
     );
     let mut ukf = Ukf::<6, 4>::from_scenario(&s).unwrap();
     assert_eq!(
         ukf.predict(&[f64::NAN, 0.0], None),
-        Err(FilterError::NonFinite { stage: Stage::Prior })
+        Err(FilterError::NonFinite {
+            stage: Stage::Prior
+        })
     );
     let mut ekf = Ekf::<6, 4>::from_scenario(&s).unwrap();
     let mut at_landmark = *ekf.estimate();
     at_landmark.mean[0] = -75.0;
     at_landmark.mean[1] = -75.0;
     ekf.set_estimate(at_landmark);
-    assert!(matches!(ekf.update(&SVector::zeros()), Err(FilterError::Sensor(_))));
+    assert!(matches!(
+        ekf.update(&SVector::zeros()),
+        Err(FilterError::Sensor(_))
+    ));
     // Wrong sizes for the scenario are refused at construction.
-    assert!(matches!(Ukf::<5, 5>::from_scenario(&s), Err(FilterError::Dimension { .. })));
+    assert!(matches!(
+        Ukf::<5, 5>::from_scenario(&s),
+        Err(FilterError::Dimension { .. })
+    ));
 }

@@ -115,10 +115,7 @@ fn bicycle() -> (JointModel, SensorModel) {
             dt_s: 0.2,
             obstacle_velocities_mps: vec![[0.0, 0.0]],
         },
-        SensorModel::RangeBearing {
-            landmark: [-75.0, -75.0],
-            distortion_rad: 0.01,
-        },
+        SensorModel::range_bearing([-75.0, -75.0], 0.01),
     )
 }
 

@@ -19,6 +19,10 @@ use crate::noise::Distribution;
 use crate::risk::{CheckKind, RiskAllocation};
 use crate::sensor::SensorModel;
 
+/// Most obstacles a scenario may track in the joint state. The estimators are compiled for each
+/// joint size (const generics), so the set is finite; three covers the paper's scenarios with room.
+pub const MAX_TRACKED_OBSTACLES: usize = 3;
+
 /// What class of problem a scenario file has. Each has its own message; tests match on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]

@@ -400,6 +400,13 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         };
         let velocity = o.velocity_mps.unwrap_or([0.0, 0.0]);
         let tracked = if o.tracked {
+            if velocities.len() == MAX_TRACKED_OBSTACLES {
+                return Err(cx.err(
+                    format!("{p}.tracked"),
+                    ErrorKind::InvalidValue,
+                    format!("at most {MAX_TRACKED_OBSTACLES} obstacles can be tracked in the joint state"),
+                ));
+            }
             velocities.push(velocity);
             Some(velocities.len() - 1)
         } else {
@@ -492,10 +499,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         RawSensor::RangeBearing {
             landmark,
             distortion_rad,
-        } => SensorModel::RangeBearing {
-            landmark,
-            distortion_rad,
-        },
+        } => SensorModel::range_bearing(landmark, distortion_rad),
     };
     let p = sensor.output_dim(nz, n);
     let process = covariance(
