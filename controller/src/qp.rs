@@ -1,0 +1,667 @@
+//! `RiccatiQp`: the structured QP inside each SQP iteration — a stage-wise linear-quadratic problem
+//! with box constraints on states and inputs and an optional terminal equality — solved by a
+//! primal-dual interior point (Mehrotra predictor-corrector) whose Newton systems are solved by a
+//! Riccati recursion, so an iteration costs O(N (n + m)³) rather than a sparse factorization.
+//!
+//! The problem, for stages k = 0 … N (x_0 is fixed at 0: it is a deviation from the SQP iterate):
+//!
+//! ```text
+//! min  Σ_{k<N} ½ [x;u]ᵀ [[Q_k, S_kᵀ], [S_k, R_k]] [x;u] + q_kᵀ x + r_kᵀ u  +  ½ x_Nᵀ Q_N x_N + q_Nᵀ x_N
+//! s.t. x_{k+1} = A_k x_k + B_k u_k + c_k,   x_0 = 0,
+//!      xl_k ≤ x_k ≤ xu_k (k ≥ 1),  ul_k ≤ u_k ≤ uu_k,   x_N[i] = e_i for i in the terminal set.
+//! ```
+//!
+//! Infinite bounds are absent bounds. Each interior-point Newton system is itself an
+//! equality-constrained LQ problem in the *step* (Hessian plus the barrier diagonal, the residuals
+//! as gradient and dynamics offsets), which is what a Riccati recursion solves. Working in the
+//! step rather than the next iterate matters: the barrier diagonal grows like 1/μ, and `D z` terms
+//! would cancel catastrophically. The terminal equality is enforced exactly in every Newton system
+//! through its multiplier ν: the map ν → x_N is affine, its slope is computed once per
+//! factorization.
+
+use nalgebra::{SMatrix, SVector};
+
+/// One stage's data. Stage N uses only `q`, `qv`, `xl`, `xu`.
+#[derive(Debug, Clone, Copy)]
+pub struct Stage<const NX: usize, const NU: usize> {
+    pub a: SMatrix<f64, NX, NX>,
+    pub b: SMatrix<f64, NX, NU>,
+    pub c: SVector<f64, NX>,
+    pub q: SMatrix<f64, NX, NX>,
+    pub r: SMatrix<f64, NU, NU>,
+    pub s: SMatrix<f64, NU, NX>,
+    pub qv: SVector<f64, NX>,
+    pub rv: SVector<f64, NU>,
+    pub xl: SVector<f64, NX>,
+    pub xu: SVector<f64, NX>,
+    pub ul: SVector<f64, NU>,
+    pub uu: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Stage<NX, NU> {
+    pub fn zeros() -> Self {
+        Self {
+            a: SMatrix::zeros(),
+            b: SMatrix::zeros(),
+            c: SVector::zeros(),
+            q: SMatrix::zeros(),
+            r: SMatrix::zeros(),
+            s: SMatrix::zeros(),
+            qv: SVector::zeros(),
+            rv: SVector::zeros(),
+            xl: SVector::repeat(f64::NEG_INFINITY),
+            xu: SVector::repeat(f64::INFINITY),
+            ul: SVector::repeat(f64::NEG_INFINITY),
+            uu: SVector::repeat(f64::INFINITY),
+        }
+    }
+}
+
+/// How a QP solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpStatus {
+    Solved,
+    MaxIterations,
+    /// A Riccati pivot `R + Bᵀ P B` was not positive definite, or the terminal constraint is not
+    /// reachable: the problem (as linearized) is ill-posed or infeasible.
+    Singular,
+    NonFinite,
+}
+
+/// One finite bound on one scalar variable.
+#[derive(Debug, Clone, Copy)]
+struct Bound {
+    stage: usize,
+    /// Input (`true`) or state component.
+    input: bool,
+    index: usize,
+    /// `true`: `z ≥ value`; `false`: `z ≤ value`.
+    lower: bool,
+    value: f64,
+}
+
+/// Solution and multipliers of the last solve.
+#[derive(Debug, Clone)]
+pub struct QpSolution<const NX: usize, const NU: usize> {
+    pub x: Vec<SVector<f64, NX>>,
+    pub u: Vec<SVector<f64, NU>>,
+    /// Multiplier of the dynamics into stage k (index 0: of the initial condition).
+    pub pi: Vec<SVector<f64, NX>>,
+    /// Bound multipliers `λ_upper − λ_lower` per stage.
+    pub bound_x: Vec<SVector<f64, NX>>,
+    pub bound_u: Vec<SVector<f64, NU>>,
+    /// Terminal equality multipliers (zero where unconstrained).
+    pub nu: SVector<f64, NX>,
+    pub iterations: usize,
+}
+
+/// The solver and its workspaces, sized for horizon `N` at construction; a solve allocates
+/// nothing.
+#[derive(Debug, Clone)]
+pub struct RiccatiQp<const NX: usize, const NU: usize> {
+    horizon: usize,
+    pub stages: Vec<Stage<NX, NU>>,
+    /// Terminal equality: `terminal_mask[i]` ⇒ `x_N[i] = terminal_value[i]`.
+    pub terminal_mask: [bool; NX],
+    pub terminal_value: SVector<f64, NX>,
+    pub tolerance: f64,
+    pub max_iterations: usize,
+    // Factorization of the current Newton matrix.
+    p: Vec<SMatrix<f64, NX, NX>>,
+    gain: Vec<SMatrix<f64, NU, NX>>,
+    quu_l: Vec<SMatrix<f64, NU, NU>>,
+    qux: Vec<SMatrix<f64, NU, NX>>,
+    sens_inv: SMatrix<f64, NX, NX>,
+    // Barrier diagonal and shifted gradient of the current Newton system.
+    dx: Vec<SVector<f64, NX>>,
+    du: Vec<SVector<f64, NU>>,
+    gx: Vec<SVector<f64, NX>>,
+    gu: Vec<SVector<f64, NU>>,
+    /// Dynamics defect of the current iterate (the offset of the step's dynamics).
+    defect: Vec<SVector<f64, NX>>,
+    pv: Vec<SVector<f64, NX>>,
+    kv: Vec<SVector<f64, NU>>,
+    // Interior-point variables, one entry per finite bound.
+    bounds: Vec<Bound>,
+    slack: Vec<f64>,
+    mult: Vec<f64>,
+    ds: Vec<f64>,
+    dl: Vec<f64>,
+    corr: Vec<f64>,
+    // Newton solution: the primal step, and the dynamics multipliers of the next iterate.
+    tx: Vec<SVector<f64, NX>>,
+    tu: Vec<SVector<f64, NU>>,
+    tpi: Vec<SVector<f64, NX>>,
+    pub sol: QpSolution<NX, NU>,
+}
+
+const TAU: f64 = 0.995;
+
+impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
+    pub fn new(horizon: usize) -> Self {
+        let n1 = horizon + 1;
+        let max_bounds = 2 * n1 * (NX + NU);
+        Self {
+            horizon,
+            stages: vec![Stage::zeros(); n1],
+            terminal_mask: [false; NX],
+            terminal_value: SVector::zeros(),
+            tolerance: 1e-10,
+            max_iterations: 80,
+            p: vec![SMatrix::zeros(); n1],
+            gain: vec![SMatrix::zeros(); horizon],
+            quu_l: vec![SMatrix::zeros(); horizon],
+            qux: vec![SMatrix::zeros(); horizon],
+            sens_inv: SMatrix::identity(),
+            dx: vec![SVector::zeros(); n1],
+            du: vec![SVector::zeros(); horizon],
+            gx: vec![SVector::zeros(); n1],
+            gu: vec![SVector::zeros(); horizon],
+            defect: vec![SVector::zeros(); horizon],
+            pv: vec![SVector::zeros(); n1],
+            kv: vec![SVector::zeros(); horizon],
+            bounds: Vec::with_capacity(max_bounds),
+            slack: Vec::with_capacity(max_bounds),
+            mult: Vec::with_capacity(max_bounds),
+            ds: Vec::with_capacity(max_bounds),
+            dl: Vec::with_capacity(max_bounds),
+            corr: Vec::with_capacity(max_bounds),
+            tx: vec![SVector::zeros(); n1],
+            tu: vec![SVector::zeros(); horizon],
+            tpi: vec![SVector::zeros(); n1],
+            sol: QpSolution {
+                x: vec![SVector::zeros(); n1],
+                u: vec![SVector::zeros(); horizon],
+                pi: vec![SVector::zeros(); n1],
+                bound_x: vec![SVector::zeros(); n1],
+                bound_u: vec![SVector::zeros(); horizon],
+                nu: SVector::zeros(),
+                iterations: 0,
+            },
+        }
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    fn has_terminal(&self) -> bool {
+        self.terminal_mask.iter().any(|m| *m)
+    }
+
+    #[inline]
+    fn current(&self, b: &Bound) -> f64 {
+        if b.input {
+            self.sol.u[b.stage][b.index]
+        } else {
+            self.sol.x[b.stage][b.index]
+        }
+    }
+
+    /// The Newton step of one bounded variable.
+    #[inline]
+    fn step_of(&self, b: &Bound) -> f64 {
+        if b.input {
+            self.tu[b.stage][b.index]
+        } else {
+            self.tx[b.stage][b.index]
+        }
+    }
+
+    /// `r = z − s − l` (lower) or `u − z − s` (upper): zero when the slack matches.
+    #[inline]
+    fn primal_residual(&self, j: usize) -> f64 {
+        let b = &self.bounds[j];
+        let z = self.current(b);
+        if b.lower {
+            z - self.slack[j] - b.value
+        } else {
+            b.value - z - self.slack[j]
+        }
+    }
+
+    fn collect_bounds(&mut self) {
+        self.bounds.clear();
+        let n = self.horizon;
+        for k in 0..=n {
+            let st = self.stages[k];
+            if k > 0 {
+                for i in 0..NX {
+                    if st.xl[i].is_finite() {
+                        self.bounds.push(Bound { stage: k, input: false, index: i, lower: true, value: st.xl[i] });
+                    }
+                    if st.xu[i].is_finite() {
+                        self.bounds.push(Bound { stage: k, input: false, index: i, lower: false, value: st.xu[i] });
+                    }
+                }
+            }
+            if k < n {
+                for i in 0..NU {
+                    if st.ul[i].is_finite() {
+                        self.bounds.push(Bound { stage: k, input: true, index: i, lower: true, value: st.ul[i] });
+                    }
+                    if st.uu[i].is_finite() {
+                        self.bounds.push(Bound { stage: k, input: true, index: i, lower: false, value: st.uu[i] });
+                    }
+                }
+            }
+        }
+        let m = self.bounds.len();
+        for v in [&mut self.slack, &mut self.mult, &mut self.ds, &mut self.dl, &mut self.corr] {
+            v.clear();
+            v.resize(m, 0.0);
+        }
+    }
+
+    /// Backward Riccati factorization of the Newton matrix (Hessian + barrier diagonal).
+    fn factorize(&mut self) -> bool {
+        let n = self.horizon;
+        let mut pn = self.stages[n].q;
+        for i in 0..NX {
+            pn[(i, i)] += self.dx[n][i];
+        }
+        self.p[n] = pn;
+        for k in (0..n).rev() {
+            let st = &self.stages[k];
+            let pa = self.p[k + 1] * st.a;
+            let pb = self.p[k + 1] * st.b;
+            let mut quu = st.r + st.b.transpose() * pb;
+            for i in 0..NU {
+                quu[(i, i)] += self.du[k][i];
+            }
+            let qux = st.s + st.b.transpose() * pa;
+            let mut qxx = st.q + st.a.transpose() * pa;
+            for i in 0..NX {
+                qxx[(i, i)] += self.dx[k][i];
+            }
+            let Some(chol) = quu.cholesky() else {
+                return false;
+            };
+            let gain = -chol.solve(&qux);
+            let mut pk = qxx + qux.transpose() * gain;
+            for i in 0..NX {
+                for j in (i + 1)..NX {
+                    let v = 0.5 * (pk[(i, j)] + pk[(j, i)]);
+                    pk[(i, j)] = v;
+                    pk[(j, i)] = v;
+                }
+            }
+            self.quu_l[k] = chol.l();
+            self.qux[k] = qux;
+            self.gain[k] = gain;
+            self.p[k] = pk;
+        }
+        true
+    }
+
+    /// `Quu_k⁻¹ v` from the stored Cholesky factor.
+    fn quu_solve(&self, k: usize, v: &SVector<f64, NU>) -> SVector<f64, NU> {
+        let l = &self.quu_l[k];
+        let mut y = *v;
+        l.solve_lower_triangular_mut(&mut y);
+        l.tr_solve_lower_triangular_mut(&mut y);
+        y
+    }
+
+    /// Linear backward pass and forward rollout into `tx`, `tu`, `tpi`, for the current shifted
+    /// gradient (`homogeneous`: zero gradient and offsets) with terminal linear term `+ extra`.
+    fn solve_linear(&mut self, extra: &SVector<f64, NX>, homogeneous: bool) {
+        let n = self.horizon;
+        let zero_x = SVector::<f64, NX>::zeros();
+        let zero_u = SVector::<f64, NU>::zeros();
+        self.pv[n] = if homogeneous { zero_x } else { self.gx[n] } + extra;
+        for k in (0..n).rev() {
+            let st = &self.stages[k];
+            let c = if homogeneous { zero_x } else { self.defect[k] };
+            let pc = self.p[k + 1] * c + self.pv[k + 1];
+            let (gx, gu) = if homogeneous { (zero_x, zero_u) } else { (self.gx[k], self.gu[k]) };
+            let kk = -self.quu_solve(k, &(gu + st.b.transpose() * pc));
+            self.pv[k] = gx + st.a.transpose() * pc + self.qux[k].transpose() * kk;
+            self.kv[k] = kk;
+        }
+        self.tx[0] = zero_x;
+        for k in 0..n {
+            let st = &self.stages[k];
+            let u = self.gain[k] * self.tx[k] + self.kv[k];
+            self.tu[k] = u;
+            let c = if homogeneous { zero_x } else { self.defect[k] };
+            self.tx[k + 1] = st.a * self.tx[k] + st.b * u + c;
+        }
+        for k in 0..=n {
+            self.tpi[k] = self.p[k] * self.tx[k] + self.pv[k];
+        }
+    }
+
+    /// Inverse of the terminal sensitivity `∂x_N[mask] / ∂ν[mask]` (identity off the mask).
+    fn terminal_sensitivity(&mut self) -> bool {
+        if !self.has_terminal() {
+            return true;
+        }
+        let mut sens = SMatrix::<f64, NX, NX>::identity();
+        for j in 0..NX {
+            if !self.terminal_mask[j] {
+                continue;
+            }
+            let mut e = SVector::<f64, NX>::zeros();
+            e[j] = 1.0;
+            self.solve_linear(&e, true);
+            for i in 0..NX {
+                if self.terminal_mask[i] {
+                    sens[(i, j)] = self.tx[self.horizon][i];
+                }
+            }
+        }
+        match sens.try_inverse() {
+            Some(inv) => {
+                self.sens_inv = inv;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Newton solve with the terminal equality exact. Returns ν.
+    fn solve_newton(&mut self) -> SVector<f64, NX> {
+        let zero = SVector::<f64, NX>::zeros();
+        self.solve_linear(&zero, false);
+        if !self.has_terminal() {
+            return zero;
+        }
+        let xn = self.tx[self.horizon];
+        let mut rhs = SVector::<f64, NX>::zeros();
+        let current = self.sol.x[self.horizon];
+        for i in 0..NX {
+            if self.terminal_mask[i] {
+                rhs[i] = self.terminal_value[i] - current[i] - xn[i];
+            }
+        }
+        let nu = self.sens_inv * rhs;
+        self.solve_linear(&nu, false);
+        nu
+    }
+
+    /// Barrier diagonal `λ/s` per variable, and the gradient and offsets of the Newton system for
+    /// the step: `g̃ = H z + g ∓ (σμ − corr)/s ± (λ/s) r` per bound (lower: −, +; upper: +, −), the
+    /// current dynamics defects; the multipliers come out whole (`Eᵀπ` moved to the unknowns).
+    fn newton_system(&mut self, sigma_mu: f64, with_correction: bool) {
+        let n = self.horizon;
+        for k in 0..=n {
+            let st = &self.stages[k];
+            let x = self.sol.x[k];
+            self.dx[k] = SVector::zeros();
+            if k < n {
+                let u = self.sol.u[k];
+                self.gx[k] = st.qv + st.q * x + st.s.transpose() * u;
+                self.du[k] = SVector::zeros();
+                self.gu[k] = st.rv + st.r * u + st.s * x;
+                self.defect[k] = st.a * x + st.b * u + st.c - self.sol.x[k + 1];
+            } else {
+                self.gx[k] = st.qv + st.q * x;
+            }
+        }
+        for j in 0..self.bounds.len() {
+            let b = self.bounds[j];
+            let (s, l) = (self.slack[j], self.mult[j]);
+            let r = self.primal_residual(j);
+            let target = sigma_mu - if with_correction { self.corr[j] } else { 0.0 };
+            let d = l / s;
+            let shift = if b.lower {
+                -target / s + d * r
+            } else {
+                target / s - d * r
+            };
+            if b.input {
+                self.du[b.stage][b.index] += d;
+                self.gu[b.stage][b.index] += shift;
+            } else {
+                self.dx[b.stage][b.index] += d;
+                self.gx[b.stage][b.index] += shift;
+            }
+        }
+    }
+
+    /// Slack and multiplier directions for the Newton solution in `tx`/`tu`, and the largest step
+    /// in (0, 1] that keeps them positive (fraction to the boundary).
+    fn directions(&mut self, sigma_mu: f64, with_correction: bool) -> f64 {
+        let mut alpha = 1.0_f64;
+        for j in 0..self.bounds.len() {
+            let b = self.bounds[j];
+            let dz = self.step_of(&b);
+            let r = self.primal_residual(j);
+            let ds = if b.lower { dz + r } else { r - dz };
+            let (s, l) = (self.slack[j], self.mult[j]);
+            let target = sigma_mu - if with_correction { self.corr[j] } else { 0.0 };
+            let dl = (target - s * l - l * ds) / s;
+            self.ds[j] = ds;
+            self.dl[j] = dl;
+            if ds < 0.0 {
+                alpha = alpha.min(-TAU * s / ds);
+            }
+            if dl < 0.0 {
+                alpha = alpha.min(-TAU * l / dl);
+            }
+        }
+        alpha
+    }
+
+    fn complementarity(&self) -> f64 {
+        let m = self.bounds.len();
+        if m == 0 {
+            return 0.0;
+        }
+        self.slack.iter().zip(&self.mult).map(|(s, l)| s * l).sum::<f64>() / m as f64
+    }
+
+    /// Writes `λ_upper − λ_lower` per variable into `sol.bound_x` / `sol.bound_u`.
+    fn record_bound_multipliers(&mut self) {
+        for v in self.sol.bound_x.iter_mut() {
+            *v = SVector::zeros();
+        }
+        for v in self.sol.bound_u.iter_mut() {
+            *v = SVector::zeros();
+        }
+        for (b, l) in self.bounds.iter().zip(&self.mult) {
+            let signed = if b.lower { -l } else { *l };
+            if b.input {
+                self.sol.bound_u[b.stage][b.index] += signed;
+            } else {
+                self.sol.bound_x[b.stage][b.index] += signed;
+            }
+        }
+    }
+
+    /// Largest primal residual (bounds, dynamics, terminal equality) and stationarity residual of
+    /// the QP's Lagrangian at the current iterate.
+    fn residuals(&mut self) -> (f64, f64) {
+        let n = self.horizon;
+        self.record_bound_multipliers();
+        let mut primal = (0..self.bounds.len())
+            .map(|j| self.primal_residual(j).abs())
+            .fold(0.0, f64::max);
+        let mut dual = 0.0_f64;
+        let sol = &self.sol;
+        for k in 0..=n {
+            let st = &self.stages[k];
+            let x = sol.x[k];
+            if k > 0 {
+                let mut g = st.q * x + st.qv - sol.pi[k] + sol.bound_x[k];
+                if k < n {
+                    g += st.s.transpose() * sol.u[k] + st.a.transpose() * sol.pi[k + 1];
+                } else {
+                    for i in 0..NX {
+                        if self.terminal_mask[i] {
+                            g[i] += sol.nu[i];
+                            primal = primal.max((x[i] - self.terminal_value[i]).abs());
+                        }
+                    }
+                }
+                dual = dual.max(g.amax());
+            }
+            if k < n {
+                let u = sol.u[k];
+                let g = st.r * u + st.s * x + st.rv + st.b.transpose() * sol.pi[k + 1] + sol.bound_u[k];
+                dual = dual.max(g.amax());
+                let defect = st.a * x + st.b * u + st.c - sol.x[k + 1];
+                primal = primal.max(defect.amax());
+            }
+        }
+        (primal, dual)
+    }
+
+    fn scale(&self) -> f64 {
+        let mut s = 1.0_f64;
+        for (k, st) in self.stages.iter().enumerate() {
+            s = s.max(st.qv.amax());
+            if k < self.horizon {
+                s = s.max(st.rv.amax());
+            }
+        }
+        s
+    }
+
+    /// Moves the iterate by `alpha` along the Newton direction (primal to the trial point, slacks
+    /// and multipliers along `ds`, `dl`).
+    fn take_step(&mut self, alpha: f64, nu: &SVector<f64, NX>) {
+        let n = self.horizon;
+        for k in 0..=n {
+            self.sol.x[k] += self.tx[k] * alpha;
+            let dpi = (self.tpi[k] - self.sol.pi[k]) * alpha;
+            self.sol.pi[k] += dpi;
+            if k < n {
+                self.sol.u[k] += self.tu[k] * alpha;
+            }
+        }
+        self.sol.nu += (nu - self.sol.nu) * alpha;
+        for j in 0..self.bounds.len() {
+            self.slack[j] += alpha * self.ds[j];
+            self.mult[j] += alpha * self.dl[j];
+        }
+    }
+
+    /// Solves the QP. The solution and multipliers are in `self.sol`.
+    pub fn solve(&mut self) -> QpStatus {
+        let n = self.horizon;
+        self.collect_bounds();
+        for k in 0..=n {
+            self.sol.x[k] = SVector::zeros();
+            self.sol.pi[k] = SVector::zeros();
+            if k < n {
+                self.sol.u[k] = SVector::zeros();
+            }
+        }
+        self.sol.nu = SVector::zeros();
+        // z = 0 is the SQP iterate, inside its bounds: slacks at the distance to each bound, kept
+        // off zero, and unit multipliers.
+        for j in 0..self.bounds.len() {
+            let b = self.bounds[j];
+            let dist = if b.lower { -b.value } else { b.value };
+            self.slack[j] = dist.max(1e-2);
+            self.mult[j] = 1.0;
+        }
+        let scale = self.scale();
+        let tol = self.tolerance * scale;
+        for it in 0..self.max_iterations {
+            self.sol.iterations = it;
+            let mu = self.complementarity();
+            let (primal, dual) = self.residuals();
+            if !(primal.is_finite() && dual.is_finite() && mu.is_finite()) {
+                return QpStatus::NonFinite;
+            }
+            if primal <= self.tolerance.max(1e-14) * 10.0 && dual <= tol && mu <= tol {
+                return QpStatus::Solved;
+            }
+            // Predictor (σ = 0).
+            self.newton_system(0.0, false);
+            if !self.factorize() || !self.terminal_sensitivity() {
+                return QpStatus::Singular;
+            }
+            self.solve_newton();
+            let alpha_aff = self.directions(0.0, false);
+            // Mehrotra: centring σ = (μ_aff / μ)³ and the second-order correction Δs Δλ.
+            let m = self.bounds.len();
+            let sigma_mu = if m > 0 {
+                let mut mu_aff = 0.0;
+                for j in 0..m {
+                    mu_aff += (self.slack[j] + alpha_aff * self.ds[j]) * (self.mult[j] + alpha_aff * self.dl[j]);
+                    self.corr[j] = self.ds[j] * self.dl[j];
+                }
+                mu_aff /= m as f64;
+                (mu_aff / mu).powi(3).min(1.0) * mu
+            } else {
+                0.0
+            };
+            // Same matrix, new gradient: the factorization is reused.
+            self.newton_system(sigma_mu, true);
+            let nu = self.solve_newton();
+            let alpha = self.directions(sigma_mu, true);
+            if !alpha.is_finite() {
+                return QpStatus::NonFinite;
+            }
+            if std::env::var_os("NRB_QP_TRACE").is_some() {
+                eprintln!("qp it {it}: mu {mu:.3e} primal {primal:.3e} dual {dual:.3e} alpha_aff {alpha_aff:.3} alpha {alpha:.3}");
+            }
+            self.take_step(alpha, &nu);
+        }
+        self.record_bound_multipliers();
+        QpStatus::MaxIterations
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A double integrator with a box on the input and on the position: the QP solution must be
+    /// feasible, satisfy the dynamics and meet the KKT conditions with non-negative multipliers.
+    #[test]
+    fn double_integrator_with_bounds() {
+        let n = 20;
+        let mut qp = RiccatiQp::<2, 1>::new(n);
+        for k in 0..=n {
+            let st = &mut qp.stages[k];
+            st.a = SMatrix::<f64, 2, 2>::new(1.0, 0.1, 0.0, 1.0);
+            st.b = SMatrix::<f64, 2, 1>::new(0.005, 0.1);
+            st.c = SVector::<f64, 2>::new(0.0, 0.0);
+            if k == 0 {
+                // Start at position −1 (as an offset through the first dynamics step).
+                st.c = SVector::<f64, 2>::new(-1.0, 0.0);
+            }
+            st.q = SMatrix::<f64, 2, 2>::identity() * 2.0;
+            st.r = SMatrix::<f64, 1, 1>::identity() * 0.02;
+            st.qv = SVector::<f64, 2>::new(-2.0, 0.0); // target position 1
+            st.ul = SVector::<f64, 1>::new(-1.0);
+            st.uu = SVector::<f64, 1>::new(1.0);
+            st.xl = SVector::<f64, 2>::new(f64::NEG_INFINITY, -0.3);
+            st.xu = SVector::<f64, 2>::new(f64::INFINITY, 0.3);
+        }
+        assert_eq!(qp.solve(), QpStatus::Solved);
+        let sol = &qp.sol;
+        for k in 0..n {
+            assert!(sol.u[k][0] >= -1.0 - 1e-9 && sol.u[k][0] <= 1.0 + 1e-9);
+            assert!(sol.x[k + 1][1].abs() <= 0.3 + 1e-9);
+        }
+        // The speed limit is active somewhere and its multiplier has the right sign.
+        let active = (1..=n).any(|k| (sol.x[k][1] - 0.3).abs() < 1e-6 && sol.bound_x[k][1] > 1e-6);
+        assert!(active, "speed bound never active");
+        assert!(sol.iterations < 40, "{} iterations", sol.iterations);
+    }
+
+    #[test]
+    fn terminal_equality_is_exact() {
+        let n = 15;
+        let mut qp = RiccatiQp::<2, 1>::new(n);
+        for st in qp.stages.iter_mut() {
+            st.a = SMatrix::<f64, 2, 2>::new(1.0, 0.1, 0.0, 1.0);
+            st.b = SMatrix::<f64, 2, 1>::new(0.005, 0.1);
+            st.q = SMatrix::<f64, 2, 2>::identity() * 0.1;
+            st.r = SMatrix::<f64, 1, 1>::identity();
+            st.ul = SVector::<f64, 1>::new(-5.0);
+            st.uu = SVector::<f64, 1>::new(5.0);
+        }
+        qp.terminal_mask = [true, true];
+        qp.terminal_value = SVector::<f64, 2>::new(0.5, 0.0);
+        assert_eq!(qp.solve(), QpStatus::Solved);
+        let xn = qp.sol.x[n];
+        assert!((xn[0] - 0.5).abs() < 1e-9 && xn[1].abs() < 1e-9, "{xn:?}");
+    }
+}
