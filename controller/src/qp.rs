@@ -62,8 +62,8 @@ impl<const NX: usize, const NU: usize> Stage<NX, NU> {
 pub enum QpStatus {
     Solved,
     MaxIterations,
-    /// A Riccati pivot `R + Bᵀ P B` was not positive definite, or the terminal constraint is not
-    /// reachable: the problem (as linearized) is ill-posed or infeasible.
+    /// The terminal constraint is not reachable (its sensitivity is singular), or a Riccati pivot
+    /// could not be made positive definite: the problem (as linearized) is infeasible.
     Singular,
     NonFinite,
 }
@@ -106,6 +106,8 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pub terminal_value: SVector<f64, NX>,
     pub tolerance: f64,
     pub max_iterations: usize,
+    /// Pivots that needed a shift in the last solve (0 for a convex QP).
+    pub regularized: usize,
     // Factorization of the current Newton matrix.
     p: Vec<SMatrix<f64, NX, NX>>,
     gain: Vec<SMatrix<f64, NU, NX>>,
@@ -148,6 +150,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             terminal_value: SVector::zeros(),
             tolerance: 1e-10,
             max_iterations: 80,
+            regularized: 0,
             p: vec![SMatrix::zeros(); n1],
             gain: vec![SMatrix::zeros(); horizon],
             quu_l: vec![SMatrix::zeros(); horizon],
@@ -274,8 +277,29 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for i in 0..NX {
                 qxx[(i, i)] += self.dx[k][i];
             }
-            let Some(chol) = quu.cholesky() else {
-                return false;
+            let chol = match quu.cholesky() {
+                Some(c) => c,
+                None => {
+                    // A nonconvex stage (the SQP passes the exact Lagrangian Hessian): shift this
+                    // pivot just enough to be positive definite. Near a solution the barrier terms of
+                    // the active bounds make the shift unnecessary, and Newton's step is exact again.
+                    // Gershgorin's bound on the smallest eigenvalue (generic in NU, and cheap).
+                    let lo = (0..NU)
+                        .map(|i| quu[(i, i)] - (0..NU).filter(|&j| j != i).map(|j| quu[(i, j)].abs()).sum::<f64>())
+                        .fold(f64::INFINITY, f64::min);
+                    if !lo.is_finite() {
+                        return false;
+                    }
+                    let delta = (-lo).max(0.0) + 1e-8 * quu.amax().max(1.0);
+                    for i in 0..NU {
+                        quu[(i, i)] += delta;
+                    }
+                    self.regularized += 1;
+                    match quu.cholesky() {
+                        Some(c) => c,
+                        None => return false,
+                    }
+                }
             };
             let gain = -chol.solve(&qux);
             let mut pk = qxx + qux.transpose() * gain;
@@ -541,6 +565,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Solves the QP. The solution and multipliers are in `self.sol`.
     pub fn solve(&mut self) -> QpStatus {
         let n = self.horizon;
+        self.regularized = 0;
         self.collect_bounds();
         for k in 0..=n {
             self.sol.x[k] = SVector::zeros();

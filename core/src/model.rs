@@ -116,6 +116,47 @@ impl RobotModel {
         }
     }
 
+    /// Second derivatives of `λᵀ x⁺(x, u)`: writes `∂²/∂x²` (`n × n`), `∂²/∂u∂x` (`m × n`) and
+    /// `∂²/∂u²` (`m × m`), column-major. This is the dynamics' curvature in the Hessian of an SQP
+    /// Lagrangian with multiplier `λ` on `f(x, u) − x⁺`.
+    pub fn hessian_contracted(
+        &self,
+        dt: f64,
+        x: &[f64],
+        u: &[f64],
+        lambda: &[f64],
+        hxx: &mut [f64],
+        hux: &mut [f64],
+        huu: &mut [f64],
+    ) {
+        let n = self.state_dim();
+        let m = self.input_dim();
+        hxx[..n * n].fill(0.0);
+        hux[..m * n].fill(0.0);
+        huu[..m * m].fill(0.0);
+        let (s, c) = x[2].sin_cos();
+        match *self {
+            RobotModel::Unicycle => {
+                // x⁺ = x + dt v cos θ, y⁺ = y + dt v sin θ.
+                hxx[2 + 2 * n] = -dt * u[0] * (lambda[0] * c + lambda[1] * s);
+                // (v, θ): row 0 of the m × n block, column 2.
+                hux[2 * m] = dt * (-lambda[0] * s + lambda[1] * c);
+            }
+            RobotModel::Bicycle { wheelbase_m } => {
+                let v = x[3];
+                hxx[2 + 2 * n] = -dt * v * (lambda[0] * c + lambda[1] * s);
+                let psi_v = dt * (-lambda[0] * s + lambda[1] * c);
+                hxx[2 + 3 * n] = psi_v;
+                hxx[3 + 2 * n] = psi_v;
+                let sec = 1.0 / u[1].cos();
+                let sec2 = sec * sec;
+                // ψ⁺ = ψ + dt v tan δ / L: (δ, v) and (δ, δ).
+                hux[1 + 3 * m] = lambda[2] * dt * sec2 / wheelbase_m;
+                huu[1 + m] = lambda[2] * dt * v * 2.0 * sec2 * u[1].tan() / wheelbase_m;
+            }
+        }
+    }
+
     /// `∂x⁺/∂u` (column-major, `n × 2`).
     #[inline]
     pub fn jacobian_u(&self, dt: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
@@ -289,6 +330,63 @@ mod tests {
             let fdu = fd_jacobian(&|uu, out| m.step(z, uu, out), &u, nz);
             for (a, b) in ju.iter().zip(&fdu) {
                 prop_assert!((a - b).abs() < 1e-7, "du: {a} vs {b}");
+            }
+        }
+    }
+
+    proptest! {
+        /// The contracted Hessian equals finite differences of `λᵀ J(x, u)`.
+        #[test]
+        fn contracted_hessian_matches_finite_differences(
+            bicycle in any::<bool>(),
+            xs in prop::collection::vec(-2.0f64..2.0, 4),
+            u0 in -2.0f64..2.0, u1 in -1.0f64..1.0,
+            lambda in prop::collection::vec(-3.0f64..3.0, 4),
+        ) {
+            let robot = if bicycle { RobotModel::Bicycle { wheelbase_m: 2.9 } } else { RobotModel::Unicycle };
+            let n = robot.state_dim();
+            let m = robot.input_dim();
+            let dt = 0.2;
+            let x = &xs[..n];
+            let u = [u0, u1];
+            let lam = &lambda[..n];
+            let (mut hxx, mut hux, mut huu) = (vec![0.0; 16], vec![0.0; 8], vec![0.0; 4]);
+            robot.hessian_contracted(dt, x, &u, lam, &mut hxx, &mut hux, &mut huu);
+            // Gradient of λᵀ f with respect to (x, u), from the exact Jacobians.
+            let grad = |x: &[f64], u: &[f64]| {
+                let (mut jx, mut ju) = (vec![0.0; 16], vec![0.0; 8]);
+                robot.jacobian_x(dt, x, u, &mut jx);
+                robot.jacobian_u(dt, x, u, &mut ju);
+                let gx: Vec<f64> = (0..n).map(|j| (0..n).map(|i| lam[i] * jx[i + j * n]).sum()).collect();
+                let gu: Vec<f64> = (0..m).map(|j| (0..n).map(|i| lam[i] * ju[i + j * n]).sum()).collect();
+                (gx, gu)
+            };
+            let h = 1e-6;
+            for j in 0..n {
+                let (mut xp, mut xm) = (x.to_vec(), x.to_vec());
+                xp[j] += h;
+                xm[j] -= h;
+                let (gp, gup) = grad(&xp, &u);
+                let (gm, gum) = grad(&xm, &u);
+                for i in 0..n {
+                    let fd = (gp[i] - gm[i]) / (2.0 * h);
+                    prop_assert!((hxx[i + j * n] - fd).abs() < 1e-6, "xx ({i},{j}) {} vs {fd}", hxx[i + j * n]);
+                }
+                for i in 0..m {
+                    let fd = (gup[i] - gum[i]) / (2.0 * h);
+                    prop_assert!((hux[i + j * m] - fd).abs() < 1e-6, "ux ({i},{j}) {} vs {fd}", hux[i + j * m]);
+                }
+            }
+            for j in 0..m {
+                let (mut up, mut um) = (u, u);
+                up[j] += h;
+                um[j] -= h;
+                let (_, gp) = grad(x, &up);
+                let (_, gm) = grad(x, &um);
+                for i in 0..m {
+                    let fd = (gp[i] - gm[i]) / (2.0 * h);
+                    prop_assert!((huu[i + j * m] - fd).abs() < 1e-5, "uu ({i},{j}) {} vs {fd}", huu[i + j * m]);
+                }
             }
         }
     }

@@ -1,0 +1,643 @@
+//! `Nmpc`: multiple-shooting nonlinear MPC (paper eq. nmpc_defn) solved by a line-search SQP with
+//! a Gauss–Newton Hessian, whose QPs are solved by [`RiccatiQp`].
+//!
+//! ```text
+//! min  Σ_{k<N} ‖x_k − r_k‖²_Q + ‖u_k − ū_k‖²_R + ‖x_N − r_N‖²_{Q_T}
+//! s.t. x_{k+1} = f(x_k, u_k) (Euler),  x_0 = x̂,  u_min ≤ u_k ≤ u_max,
+//!      p_min ≤ (x_k, y_k) ≤ p_max (k ≥ 1),  optionally x_N = r_N on the position or the pose.
+//! ```
+//!
+//! The QP Hessian is the exact Hessian of the Lagrangian: the cost's (constant) plus the dynamics'
+//! curvature contracted with the multipliers of the previous QP (`RobotModel::hessian_contracted`).
+//! Gauss–Newton alone (dropping the curvature) stalls when the multipliers are large, as with the
+//! bicycle's weights. The exact Hessian is tried first: the Riccati recursion only needs
+//! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks.
+//! If a pivot fails, a multiple of the identity is added to the whole Hessian and increased until
+//! the QP factorizes (IPOPT's inertia correction; the shift decays across iterations so that
+//! Newton's quadratic convergence returns near a solution). If no shift helps, the stage blocks
+//! are convexified outright. Bounds are linear, so every iterate satisfies them exactly; the dynamics
+//! defects are driven to zero through an ℓ1 merit function with Armijo backtracking. Exact
+//! derivatives come from the model; nothing is differentiated numerically.
+//!
+//! The solver reads no clock: a time cap is a caller-supplied `deadline` closure, checked once per
+//! iteration, and running out of time is a status like any other.
+
+use nalgebra::{SMatrix, SVector, SymmetricEigen};
+use nrb_core::RobotModel;
+
+use crate::qp::{QpStatus, RiccatiQp};
+
+/// What the terminal constraint fixes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Terminal {
+    Free,
+    /// `x_N, y_N` equal the final reference.
+    Position,
+    /// The whole robot state equals the final reference.
+    Pose,
+}
+
+/// How a solve ended. Data, never a panic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolveStatus {
+    Converged,
+    MaxIterations,
+    /// The deadline passed.
+    TimeLimit,
+    /// A QP was singular (e.g. an unreachable terminal constraint) or the line search found no
+    /// decrease of the merit function.
+    Infeasible,
+    NonFinite,
+}
+
+impl SolveStatus {
+    pub const fn name(self) -> &'static str {
+        match self {
+            SolveStatus::Converged => "converged",
+            SolveStatus::MaxIterations => "max_iterations",
+            SolveStatus::TimeLimit => "time_limit",
+            SolveStatus::Infeasible => "infeasible",
+            SolveStatus::NonFinite => "non_finite",
+        }
+    }
+}
+
+/// Weights, bounds and options; the horizon is fixed by [`Nmpc::new`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NmpcConfig<const NX: usize, const NU: usize> {
+    pub dt_s: f64,
+    pub q: SMatrix<f64, NX, NX>,
+    pub r: SMatrix<f64, NU, NU>,
+    pub q_terminal: SMatrix<f64, NX, NX>,
+    pub u_min: SVector<f64, NU>,
+    pub u_max: SVector<f64, NU>,
+    /// Bounds on the robot state (infinite where unbounded); the world box on the position.
+    pub x_min: SVector<f64, NX>,
+    pub x_max: SVector<f64, NX>,
+    pub terminal: Terminal,
+    pub max_iterations: usize,
+    /// Converged when the step and the dynamics defects are below this (relative to the state
+    /// scale) and the QP is solved.
+    pub tolerance: f64,
+}
+
+/// The outcome of one solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveReport {
+    pub status: SolveStatus,
+    pub iterations: usize,
+    pub cost: f64,
+    /// Largest violation of the dynamics, the bounds and the terminal constraint.
+    pub constraint_violation: f64,
+    /// Largest stationarity residual of the Lagrangian with the last QP's multipliers.
+    pub kkt_residual: f64,
+    /// Interior-point iterations summed over all QPs.
+    pub qp_iterations: usize,
+}
+
+/// Why an `Nmpc` cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum NmpcError {
+    #[error("the model has {model} states and {model_inputs} inputs, the solver was built for {NX} and {NU}", NX = .expected.0, NU = .expected.1)]
+    Dimension {
+        model: usize,
+        model_inputs: usize,
+        expected: (usize, usize),
+    },
+    #[error("the horizon must be at least 1")]
+    Horizon,
+}
+
+/// The solver with its iterate, reference and workspaces; `solve` allocates nothing.
+#[derive(Debug, Clone)]
+pub struct Nmpc<const NX: usize, const NU: usize> {
+    model: RobotModel,
+    pub config: NmpcConfig<NX, NU>,
+    horizon: usize,
+    qp: RiccatiQp<NX, NU>,
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    reference: Vec<SVector<f64, NX>>,
+    input_reference: Vec<SVector<f64, NU>>,
+    trial_x: Vec<SVector<f64, NX>>,
+    trial_u: Vec<SVector<f64, NU>>,
+    /// Dynamics multipliers of the last QP, for the next Hessian.
+    multipliers: Vec<SVector<f64, NX>>,
+    rho: f64,
+}
+
+/// Largest stage block handled by [`convexify`] (state + input dimension).
+const MAX_STAGE: usize = 8;
+
+/// Makes the stage Hessian `[[Q, Sᵀ], [S, R]]` positive definite: unchanged when it already is
+/// (a Cholesky factorization succeeds), otherwise negative eigenvalues are mirrored (|λ|, which
+/// keeps the curvature's magnitude and so the step short) and tiny ones lifted to a floor.
+fn convexify<const NX: usize, const NU: usize>(
+    q: &mut SMatrix<f64, NX, NX>,
+    s: &mut SMatrix<f64, NU, NX>,
+    r: &mut SMatrix<f64, NU, NU>,
+) {
+    debug_assert!(NX + NU <= MAX_STAGE);
+    let mut h = SMatrix::<f64, MAX_STAGE, MAX_STAGE>::identity();
+    for i in 0..NX {
+        for j in 0..NX {
+            h[(i, j)] = q[(i, j)];
+        }
+        for j in 0..NU {
+            h[(NX + j, i)] = s[(j, i)];
+            h[(i, NX + j)] = s[(j, i)];
+        }
+    }
+    for i in 0..NU {
+        for j in 0..NU {
+            h[(NX + i, NX + j)] = r[(i, j)];
+        }
+    }
+    if h.cholesky().is_some() {
+        return;
+    }
+    let scale = h.amax().max(1.0);
+    let floor = 1e-8 * scale;
+    let mut eig = SymmetricEigen::new(h);
+    for l in eig.eigenvalues.iter_mut() {
+        *l = l.abs().max(floor);
+    }
+    let h = eig.recompose();
+    for i in 0..NX {
+        for j in 0..NX {
+            q[(i, j)] = h[(i, j)];
+        }
+        for j in 0..NU {
+            s[(j, i)] = 0.5 * (h[(NX + j, i)] + h[(i, NX + j)]);
+        }
+    }
+    for i in 0..NU {
+        for j in 0..NU {
+            r[(i, j)] = h[(NX + i, NX + j)];
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> NmpcConfig<NX, NU> {
+    /// The configuration of one NMPC role of a scenario: its weights, the input box, and the
+    /// world shrunk by the robot radius as the position bounds.
+    pub fn from_scenario(
+        s: &nrb_core::Scenario,
+        weights: &nrb_core::scenario::NmpcWeights,
+        terminal: Terminal,
+    ) -> Result<Self, NmpcError> {
+        let robot = s.robot();
+        if robot.state_dim() != NX || robot.input_dim() != NU {
+            return Err(NmpcError::Dimension {
+                model: robot.state_dim(),
+                model_inputs: robot.input_dim(),
+                expected: (NX, NU),
+            });
+        }
+        let free = s.free_world();
+        let mut x_min = SVector::<f64, NX>::repeat(f64::NEG_INFINITY);
+        let mut x_max = SVector::<f64, NX>::repeat(f64::INFINITY);
+        x_min[0] = free.x[0];
+        x_max[0] = free.x[1];
+        x_min[1] = free.y[0];
+        x_max[1] = free.y[1];
+        Ok(Self {
+            dt_s: s.model.dt_s,
+            q: SMatrix::from_column_slice(weights.q.as_slice()),
+            r: SMatrix::from_column_slice(weights.r.as_slice()),
+            q_terminal: SMatrix::from_column_slice(weights.q_terminal.as_slice()),
+            u_min: SVector::from_column_slice(&s.inputs.min),
+            u_max: SVector::from_column_slice(&s.inputs.max),
+            x_min,
+            x_max,
+            terminal,
+            max_iterations: 100,
+            tolerance: 1e-9,
+        })
+    }
+}
+
+impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
+    pub fn new(model: RobotModel, config: NmpcConfig<NX, NU>, horizon: usize) -> Result<Self, NmpcError> {
+        if model.state_dim() != NX || model.input_dim() != NU {
+            return Err(NmpcError::Dimension {
+                model: model.state_dim(),
+                model_inputs: model.input_dim(),
+                expected: (NX, NU),
+            });
+        }
+        if horizon == 0 {
+            return Err(NmpcError::Horizon);
+        }
+        Ok(Self {
+            model,
+            config,
+            horizon,
+            qp: RiccatiQp::new(horizon),
+            x: vec![SVector::zeros(); horizon + 1],
+            u: vec![SVector::zeros(); horizon],
+            reference: vec![SVector::zeros(); horizon + 1],
+            input_reference: vec![SVector::zeros(); horizon],
+            trial_x: vec![SVector::zeros(); horizon + 1],
+            trial_u: vec![SVector::zeros(); horizon],
+            multipliers: vec![SVector::zeros(); horizon + 1],
+            rho: 0.0,
+        })
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    pub fn model(&self) -> RobotModel {
+        self.model
+    }
+
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.x
+    }
+
+    pub fn inputs(&self) -> &[SVector<f64, NU>] {
+        &self.u
+    }
+
+    /// The same target at every stage (steering to a sampled state), no input reference.
+    pub fn set_target(&mut self, target: &SVector<f64, NX>) {
+        self.reference.fill(*target);
+        self.input_reference.fill(SVector::zeros());
+    }
+
+    /// A reference per stage (tracking): `reference(k)` for k = 0 … N and input references
+    /// `input_reference(k)` for k < N.
+    pub fn set_reference(
+        &mut self,
+        reference: impl Fn(usize) -> SVector<f64, NX>,
+        input_reference: impl Fn(usize) -> SVector<f64, NU>,
+    ) {
+        for k in 0..=self.horizon {
+            self.reference[k] = reference(k);
+            if k < self.horizon {
+                self.input_reference[k] = input_reference(k);
+            }
+        }
+    }
+
+    /// Initial guess: states on the straight line from `x0` to the final reference, zero inputs
+    /// (clamped into their bounds).
+    pub fn initialize_straight_line(&mut self, x0: &SVector<f64, NX>) {
+        let target = self.reference[self.horizon];
+        let n = self.horizon as f64;
+        for k in 0..=self.horizon {
+            self.x[k] = x0 + (target - x0) * (k as f64 / n);
+        }
+        let zero = SVector::<f64, NU>::zeros();
+        for u in self.u.iter_mut() {
+            *u = zero.sup(&self.config.u_min).inf(&self.config.u_max);
+        }
+    }
+
+    /// Receding-horizon warm start: drops the first stage and repeats the last.
+    pub fn shift_warm_start(&mut self) {
+        self.x.rotate_left(1);
+        self.x[self.horizon] = self.x[self.horizon - 1];
+        self.u.rotate_left(1);
+        if self.horizon >= 2 {
+            self.u[self.horizon - 1] = self.u[self.horizon - 2];
+        }
+    }
+
+    /// Sets the initial guess directly (e.g. a previous solution).
+    pub fn set_guess(&mut self, states: &[SVector<f64, NX>], inputs: &[SVector<f64, NU>]) {
+        self.x.copy_from_slice(&states[..=self.horizon]);
+        self.u.copy_from_slice(&inputs[..self.horizon]);
+    }
+
+    fn stage_cost(&self, x: &[SVector<f64, NX>], u: &[SVector<f64, NU>]) -> f64 {
+        let c = &self.config;
+        let mut j = 0.0;
+        for k in 0..self.horizon {
+            let e = x[k] - self.reference[k];
+            let du = u[k] - self.input_reference[k];
+            j += (e.transpose() * c.q * e)[(0, 0)] + (du.transpose() * c.r * du)[(0, 0)];
+        }
+        let e = x[self.horizon] - self.reference[self.horizon];
+        j + (e.transpose() * c.q_terminal * e)[(0, 0)]
+    }
+
+    #[inline]
+    fn step_model(&self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
+        let mut out = SVector::<f64, NX>::zeros();
+        self.model
+            .step(self.config.dt_s, x.as_slice(), u.as_slice(), out.as_mut_slice());
+        out
+    }
+
+    /// Σ_k ‖f(x_k, u_k) − x_{k+1}‖₁ and the largest defect.
+    fn defects(&self, x: &[SVector<f64, NX>], u: &[SVector<f64, NU>]) -> (f64, f64) {
+        let (mut l1, mut max) = (0.0, 0.0_f64);
+        for k in 0..self.horizon {
+            let d = self.step_model(&x[k], &u[k]) - x[k + 1];
+            l1 += d.lp_norm(1);
+            max = max.max(d.amax());
+        }
+        (l1, max)
+    }
+
+    fn terminal_mask(&self) -> [bool; NX] {
+        let mut mask = [false; NX];
+        match self.config.terminal {
+            Terminal::Free => {}
+            Terminal::Position => {
+                mask[0] = true;
+                mask[1] = true;
+            }
+            Terminal::Pose => mask = [true; NX],
+        }
+        mask
+    }
+
+    /// Keeps the iterate inside the bounds (the QP is posed around it, with the bounds as
+    /// distances from it).
+    fn clamp_iterate(&mut self) {
+        let c = &self.config;
+        for u in self.u.iter_mut() {
+            *u = u.sup(&c.u_min).inf(&c.u_max);
+        }
+        for x in self.x.iter_mut().skip(1) {
+            *x = x.sup(&c.x_min).inf(&c.x_max);
+        }
+    }
+
+    /// Linearizes at the current iterate and fills the QP: exact Hessian plus `shift · I`
+    /// (`convex`: convexify every stage block instead).
+    fn build_qp(&mut self, shift: f64, convex: bool) {
+        let c = &self.config;
+        let n = self.horizon;
+        let mut ja = [0.0; 16];
+        let mut jb = [0.0; 8];
+        let (mut hxx, mut hux, mut huu) = ([0.0; 16], [0.0; 8], [0.0; 4]);
+        for k in 0..=n {
+            let x = self.x[k];
+            let st = &mut self.qp.stages[k];
+            if k < n {
+                let u = self.u[k];
+                self.model.jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
+                self.model.jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
+                st.a = SMatrix::from_column_slice(&ja[..NX * NX]);
+                st.b = SMatrix::from_column_slice(&jb[..NX * NU]);
+                let mut fx = SVector::<f64, NX>::zeros();
+                self.model
+                    .step(c.dt_s, x.as_slice(), u.as_slice(), fx.as_mut_slice());
+                st.c = fx - self.x[k + 1];
+                let lambda = self.multipliers[k + 1];
+                self.model.hessian_contracted(
+                    c.dt_s,
+                    x.as_slice(),
+                    u.as_slice(),
+                    lambda.as_slice(),
+                    &mut hxx,
+                    &mut hux,
+                    &mut huu,
+                );
+                st.q = c.q * 2.0 + SMatrix::<f64, NX, NX>::from_column_slice(&hxx[..NX * NX]);
+                st.s = SMatrix::from_column_slice(&hux[..NU * NX]);
+                st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&huu[..NU * NU]);
+                if convex {
+                    convexify(&mut st.q, &mut st.s, &mut st.r);
+                } else {
+                    for i in 0..NX {
+                        st.q[(i, i)] += shift;
+                    }
+                    for i in 0..NU {
+                        st.r[(i, i)] += shift;
+                    }
+                }
+                st.qv = c.q * (x - self.reference[k]) * 2.0;
+                st.rv = c.r * (u - self.input_reference[k]) * 2.0;
+                st.ul = c.u_min - u;
+                st.uu = c.u_max - u;
+            } else {
+                st.q = c.q_terminal * 2.0 + SMatrix::<f64, NX, NX>::identity() * shift;
+                st.qv = c.q_terminal * (x - self.reference[k]) * 2.0;
+            }
+            if k > 0 {
+                st.xl = c.x_min - x;
+                st.xu = c.x_max - x;
+            }
+        }
+        self.qp.terminal_mask = self.terminal_mask();
+        self.qp.terminal_value = self.reference[n] - self.x[n];
+    }
+
+    fn terminal_violation(&self, x: &[SVector<f64, NX>]) -> f64 {
+        let mask = self.terminal_mask();
+        let e = x[self.horizon] - self.reference[self.horizon];
+        (0..NX).filter(|&i| mask[i]).map(|i| e[i].abs()).fold(0.0, f64::max)
+    }
+
+    /// Runs the SQP from the current guess with `x_0 = x0`. `deadline()` returning true stops it
+    /// (checked once per iteration).
+    pub fn solve(&mut self, x0: &SVector<f64, NX>, deadline: &mut dyn FnMut() -> bool) -> SolveReport {
+        self.x[0] = *x0;
+        self.clamp_iterate();
+        self.rho = 0.0;
+        // The first QP has no multipliers yet: Gauss–Newton.
+        self.multipliers.fill(SVector::zeros());
+        let scale = 1.0 + self.x.iter().fold(0.0_f64, |m, v| m.max(v.amax()));
+        let tol = self.config.tolerance;
+        let mut qp_iterations = 0;
+        let hessian_scale = 2.0 * self.config.q.amax().max(self.config.r.amax()).max(1.0);
+        let shift_floor = 1e-6 * hessian_scale;
+        let mut shift = 0.0;
+        let mut status = SolveStatus::MaxIterations;
+        let mut iterations = 0;
+        for it in 0..self.config.max_iterations {
+            iterations = it;
+            if it > 0 && deadline() {
+                status = SolveStatus::TimeLimit;
+                break;
+            }
+            let mut qp_status = QpStatus::Singular;
+            shift = if shift > 0.0 { shift / 4.0 } else { 0.0 };
+            if shift < shift_floor {
+                shift = 0.0;
+            }
+            for _ in 0..24 {
+                self.build_qp(shift, false);
+                qp_status = self.qp.solve();
+                qp_iterations += self.qp.sol.iterations;
+                if qp_status != QpStatus::Singular {
+                    break;
+                }
+                shift = if shift == 0.0 { shift_floor } else { shift * 8.0 };
+            }
+            if qp_status == QpStatus::Singular {
+                self.build_qp(0.0, true);
+                qp_status = self.qp.solve();
+                qp_iterations += self.qp.sol.iterations;
+            }
+            match qp_status {
+                QpStatus::Solved | QpStatus::MaxIterations => {}
+                QpStatus::Singular => {
+                    status = SolveStatus::Infeasible;
+                    break;
+                }
+                QpStatus::NonFinite => {
+                    status = SolveStatus::NonFinite;
+                    break;
+                }
+            }
+            self.multipliers.copy_from_slice(&self.qp.sol.pi);
+            let step = self
+                .qp
+                .sol
+                .x
+                .iter()
+                .map(|v| v.amax())
+                .chain(self.qp.sol.u.iter().map(|v| v.amax()))
+                .fold(0.0, f64::max);
+            let (defect_l1, defect_max) = self.defects(&self.x, &self.u);
+            if qp_status == QpStatus::Solved
+                && step <= tol * scale
+                && defect_max <= tol * scale
+                && self.terminal_violation(&self.x) <= tol * scale
+            {
+                status = SolveStatus::Converged;
+                break;
+            }
+            // ℓ1 merit: J + ρ Σ‖c_k‖₁ with ρ above the largest dynamics multiplier.
+            let pi_max = self.qp.sol.pi.iter().skip(1).map(|v| v.amax()).fold(0.0, f64::max);
+            self.rho = self.rho.max(1.5 * pi_max + 1e-6);
+            let j0 = self.stage_cost(&self.x, &self.u);
+            let phi0 = j0 + self.rho * defect_l1;
+            let mut slope = 0.0;
+            for k in 0..=self.horizon {
+                slope += self.qp.stages[k].qv.dot(&self.qp.sol.x[k]);
+                if k < self.horizon {
+                    slope += self.qp.stages[k].rv.dot(&self.qp.sol.u[k]);
+                }
+            }
+            let slope = slope - self.rho * defect_l1;
+            let mut alpha = 1.0;
+            let mut accepted = false;
+            while alpha >= 1e-10 {
+                for k in 0..=self.horizon {
+                    self.trial_x[k] = self.x[k] + self.qp.sol.x[k] * alpha;
+                    if k < self.horizon {
+                        self.trial_u[k] = self.u[k] + self.qp.sol.u[k] * alpha;
+                    }
+                }
+                let (l1, _) = self.defects(&self.trial_x, &self.trial_u);
+                let phi = self.stage_cost(&self.trial_x, &self.trial_u) + self.rho * l1;
+                if std::env::var_os("NRB_SQP_TRACE").is_some() && alpha == 1.0 {
+                    eprintln!("  full step: J {:.9e} -> {:.9e}, l1 {defect_l1:.3e} -> {l1:.3e}, phi {phi0:.9e} -> {phi:.9e} slope {slope:.3e}", j0, self.stage_cost(&self.trial_x, &self.trial_u));
+                }
+                if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
+                    accepted = true;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            if !accepted {
+                // No decrease even for tiny steps: at a stationary point of the merit function
+                // that is not feasible, or the QP direction is not a descent direction.
+                status = if defect_max <= tol * scale && step <= 1e-6 * scale {
+                    SolveStatus::Converged
+                } else {
+                    SolveStatus::Infeasible
+                };
+                break;
+            }
+            if std::env::var_os("NRB_SQP_TRACE").is_some() {
+                let (mut wk, mut wi, mut wu, mut wv) = (0, 0, false, 0.0_f64);
+                for k in 0..=self.horizon {
+                    for i in 0..NX {
+                        if self.qp.sol.x[k][i].abs() > wv { (wk, wi, wu, wv) = (k, i, false, self.qp.sol.x[k][i].abs()); }
+                    }
+                    if k < self.horizon {
+                        for i in 0..NU {
+                            if self.qp.sol.u[k][i].abs() > wv { (wk, wi, wu, wv) = (k, i, true, self.qp.sol.u[k][i].abs()); }
+                        }
+                    }
+                }
+                eprintln!("  largest step: stage {wk} {} {wi} = {wv:.3e}; x {:?} u {:?}", if wu {"u"} else {"x"}, self.x[wk].as_slice(), self.u[wk.min(self.horizon-1)].as_slice());
+                eprintln!(
+                    "sqp it {it}: cost {j0:.6e} defect {defect_max:.2e} step {step:.2e} alpha {alpha:.3e} rho {:.2e} shift {shift:.1e} qp {:?}/{}",
+                    self.rho, qp_status, self.qp.sol.iterations
+                );
+            }
+            std::mem::swap(&mut self.x, &mut self.trial_x);
+            std::mem::swap(&mut self.u, &mut self.trial_u);
+            self.x[0] = *x0;
+            self.clamp_iterate();
+            if self.x.iter().any(|v| !v.iter().all(|c| c.is_finite())) {
+                status = SolveStatus::NonFinite;
+                break;
+            }
+            iterations = it + 1;
+        }
+        let (_, defect_max) = self.defects(&self.x, &self.u);
+        SolveReport {
+            status,
+            iterations,
+            cost: self.stage_cost(&self.x, &self.u),
+            constraint_violation: defect_max
+                .max(self.bound_violation())
+                .max(self.terminal_violation(&self.x)),
+            kkt_residual: self.kkt_residual(),
+            qp_iterations,
+        }
+    }
+
+    fn bound_violation(&self) -> f64 {
+        let c = &self.config;
+        let mut v = 0.0_f64;
+        for u in &self.u {
+            v = v.max((c.u_min - u).max()).max((u - c.u_max).max());
+        }
+        for x in self.x.iter().skip(1) {
+            for i in 0..NX {
+                if c.x_min[i].is_finite() {
+                    v = v.max(c.x_min[i] - x[i]);
+                }
+                if c.x_max[i].is_finite() {
+                    v = v.max(x[i] - c.x_max[i]);
+                }
+            }
+        }
+        v.max(0.0)
+    }
+
+    /// Stationarity of the NLP Lagrangian at the final iterate with the last QP's multipliers
+    /// (dynamics π, bounds, terminal ν), re-linearized here.
+    fn kkt_residual(&self) -> f64 {
+        let c = &self.config;
+        let n = self.horizon;
+        let sol = &self.qp.sol;
+        let mut ja = [0.0; 16];
+        let mut jb = [0.0; 8];
+        let mut worst = 0.0_f64;
+        for k in 0..n {
+            let (x, u) = (self.x[k], self.u[k]);
+            self.model.jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
+            self.model.jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
+            let a = SMatrix::<f64, NX, NX>::from_column_slice(&ja[..NX * NX]);
+            let b = SMatrix::<f64, NX, NU>::from_column_slice(&jb[..NX * NU]);
+            let gu = c.r * (u - self.input_reference[k]) * 2.0 + b.transpose() * sol.pi[k + 1] + sol.bound_u[k];
+            worst = worst.max(gu.amax());
+            if k > 0 {
+                let gx = c.q * (x - self.reference[k]) * 2.0 + a.transpose() * sol.pi[k + 1] - sol.pi[k] + sol.bound_x[k];
+                worst = worst.max(gx.amax());
+            }
+        }
+        let mask = self.terminal_mask();
+        let mut gn = c.q_terminal * (self.x[n] - self.reference[n]) * 2.0 - sol.pi[n] + sol.bound_x[n];
+        for i in 0..NX {
+            if mask[i] {
+                gn[i] += sol.nu[i];
+            }
+        }
+        worst.max(gn.amax())
+    }
+}
