@@ -12,10 +12,11 @@
 //! Gauss–Newton alone (dropping the curvature) stalls when the multipliers are large, as with the
 //! bicycle's weights. The exact Hessian is tried first: the Riccati recursion only needs
 //! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks.
-//! If a pivot fails, a multiple of the identity is added to the whole Hessian and increased until
-//! the QP factorizes (IPOPT's inertia correction; the shift decays across iterations so that
-//! Newton's quadratic convergence returns near a solution). If no shift helps, the stage blocks
-//! are convexified outright. Bounds are linear, so every iterate satisfies them exactly; the dynamics
+//! Once a QP is not convex, the rest of the solve uses stage blocks with their negative
+//! eigenvalues mirrored. Convergence is judged on the KKT conditions (stationarity with the QP's
+//! multipliers relative to the gradient, feasibility absolute), and the line search is
+//! non-monotone over the last four merit values, so that full steps are not refused near the
+//! solution for a transient increase of the defects (the Maratos effect). Bounds are linear, so every iterate satisfies them exactly; the dynamics
 //! defects are driven to zero through an ℓ1 merit function with Armijo backtracking. Exact
 //! derivatives come from the model; nothing is differentiated numerically.
 //!
@@ -76,9 +77,12 @@ pub struct NmpcConfig<const NX: usize, const NU: usize> {
     pub x_max: SVector<f64, NX>,
     pub terminal: Terminal,
     pub max_iterations: usize,
-    /// Converged when the step and the dynamics defects are below this (relative to the state
-    /// scale) and the QP is solved.
+    /// Feasibility tolerance (absolute): the dynamics defects and the terminal constraint must be
+    /// below it to converge; also the step tolerance, relative to the state scale.
     pub tolerance: f64,
+    /// Stationarity tolerance, relative to `max(1, ‖∇J‖∞)`: converged when the Lagrangian's
+    /// gradient (with the QP's multipliers) is below it, or the step is below `tolerance`.
+    pub stationarity_tolerance: f64,
 }
 
 /// The outcome of one solve.
@@ -126,6 +130,9 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     multipliers: Vec<SVector<f64, NX>>,
     rho: f64,
 }
+
+/// Defects below which a stationary iterate is made feasible by a rollout ([`Nmpc::polish`]).
+const POLISH_DEFECT: f64 = 1e-6;
 
 /// Largest stage block handled by [`convexify`] (state + input dimension).
 const MAX_STAGE: usize = 8;
@@ -214,6 +221,7 @@ impl<const NX: usize, const NU: usize> NmpcConfig<NX, NU> {
             terminal,
             max_iterations: 100,
             tolerance: 1e-9,
+            stationarity_tolerance: 1e-6,
         })
     }
 }
@@ -369,9 +377,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         }
     }
 
-    /// Linearizes at the current iterate and fills the QP: exact Hessian plus `shift · I`
-    /// (`convex`: convexify every stage block instead).
-    fn build_qp(&mut self, shift: f64, convex: bool) {
+    /// Linearizes at the current iterate and fills the QP with the exact Hessian of the
+    /// Lagrangian (`convex`: each stage block convexified where it is indefinite).
+    fn build_qp(&mut self, convex: bool) {
         let c = &self.config;
         let n = self.horizon;
         let mut ja = [0.0; 16];
@@ -405,20 +413,13 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&huu[..NU * NU]);
                 if convex {
                     convexify(&mut st.q, &mut st.s, &mut st.r);
-                } else {
-                    for i in 0..NX {
-                        st.q[(i, i)] += shift;
-                    }
-                    for i in 0..NU {
-                        st.r[(i, i)] += shift;
-                    }
                 }
                 st.qv = c.q * (x - self.reference[k]) * 2.0;
                 st.rv = c.r * (u - self.input_reference[k]) * 2.0;
                 st.ul = c.u_min - u;
                 st.uu = c.u_max - u;
             } else {
-                st.q = c.q_terminal * 2.0 + SMatrix::<f64, NX, NX>::identity() * shift;
+                st.q = c.q_terminal * 2.0;
                 st.qv = c.q_terminal * (x - self.reference[k]) * 2.0;
             }
             if k > 0 {
@@ -447,9 +448,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         let scale = 1.0 + self.x.iter().fold(0.0_f64, |m, v| m.max(v.amax()));
         let tol = self.config.tolerance;
         let mut qp_iterations = 0;
-        let hessian_scale = 2.0 * self.config.q.amax().max(self.config.r.amax()).max(1.0);
-        let shift_floor = 1e-6 * hessian_scale;
-        let mut shift = 0.0;
+        let mut convexified = false;
+        let mut merit_history = [f64::NEG_INFINITY; 4];
         let mut status = SolveStatus::MaxIterations;
         let mut iterations = 0;
         for it in 0..self.config.max_iterations {
@@ -458,22 +458,19 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 status = SolveStatus::TimeLimit;
                 break;
             }
+            // Exact Hessian while its QPs are convex; once one is not (a pivot needed a shift, or
+            // the interior point did not converge), convexified stage blocks for the rest.
             let mut qp_status = QpStatus::Singular;
-            shift = if shift > 0.0 { shift / 4.0 } else { 0.0 };
-            if shift < shift_floor {
-                shift = 0.0;
-            }
-            for _ in 0..24 {
-                self.build_qp(shift, false);
+            if !convexified {
+                self.build_qp(false);
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
-                if qp_status != QpStatus::Singular {
-                    break;
+                if qp_status != QpStatus::Solved || self.qp.regularized > 0 {
+                    convexified = true;
                 }
-                shift = if shift == 0.0 { shift_floor } else { shift * 8.0 };
             }
-            if qp_status == QpStatus::Singular {
-                self.build_qp(0.0, true);
+            if convexified {
+                self.build_qp(true);
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
             }
@@ -498,11 +495,15 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 .chain(self.qp.sol.u.iter().map(|v| v.amax()))
                 .fold(0.0, f64::max);
             let (defect_l1, defect_max) = self.defects(&self.x, &self.u);
-            if qp_status == QpStatus::Solved
-                && step <= tol * scale
-                && defect_max <= tol * scale
-                && self.terminal_violation(&self.x) <= tol * scale
-            {
+            let kkt = self.kkt_residual();
+            let gradient = self.gradient_scale();
+            let stationary = qp_status == QpStatus::Solved
+                && (step <= tol * scale || kkt <= self.config.stationarity_tolerance * gradient);
+            if stationary && defect_max <= tol && self.terminal_violation(&self.x) <= tol {
+                status = SolveStatus::Converged;
+                break;
+            }
+            if stationary && defect_max <= POLISH_DEFECT && self.polish(tol) {
                 status = SolveStatus::Converged;
                 break;
             }
@@ -511,6 +512,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             self.rho = self.rho.max(1.5 * pi_max + 1e-6);
             let j0 = self.stage_cost(&self.x, &self.u);
             let phi0 = j0 + self.rho * defect_l1;
+            merit_history.rotate_right(1);
+            merit_history[0] = phi0;
+            let phi_ref = merit_history.iter().copied().fold(phi0, f64::max);
             let mut slope = 0.0;
             for k in 0..=self.horizon {
                 slope += self.qp.stages[k].qv.dot(&self.qp.sol.x[k]);
@@ -530,10 +534,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 }
                 let (l1, _) = self.defects(&self.trial_x, &self.trial_u);
                 let phi = self.stage_cost(&self.trial_x, &self.trial_u) + self.rho * l1;
-                if std::env::var_os("NRB_SQP_TRACE").is_some() && alpha == 1.0 {
-                    eprintln!("  full step: J {:.9e} -> {:.9e}, l1 {defect_l1:.3e} -> {l1:.3e}, phi {phi0:.9e} -> {phi:.9e} slope {slope:.3e}", j0, self.stage_cost(&self.trial_x, &self.trial_u));
-                }
-                if phi.is_finite() && phi <= phi0 + 1e-4 * alpha * slope.min(0.0) {
+                if phi.is_finite() && phi <= phi_ref + 1e-4 * alpha * slope.min(0.0) {
                     accepted = true;
                     break;
                 }
@@ -548,24 +549,6 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     SolveStatus::Infeasible
                 };
                 break;
-            }
-            if std::env::var_os("NRB_SQP_TRACE").is_some() {
-                let (mut wk, mut wi, mut wu, mut wv) = (0, 0, false, 0.0_f64);
-                for k in 0..=self.horizon {
-                    for i in 0..NX {
-                        if self.qp.sol.x[k][i].abs() > wv { (wk, wi, wu, wv) = (k, i, false, self.qp.sol.x[k][i].abs()); }
-                    }
-                    if k < self.horizon {
-                        for i in 0..NU {
-                            if self.qp.sol.u[k][i].abs() > wv { (wk, wi, wu, wv) = (k, i, true, self.qp.sol.u[k][i].abs()); }
-                        }
-                    }
-                }
-                eprintln!("  largest step: stage {wk} {} {wi} = {wv:.3e}; x {:?} u {:?}", if wu {"u"} else {"x"}, self.x[wk].as_slice(), self.u[wk.min(self.horizon-1)].as_slice());
-                eprintln!(
-                    "sqp it {it}: cost {j0:.6e} defect {defect_max:.2e} step {step:.2e} alpha {alpha:.3e} rho {:.2e} shift {shift:.1e} qp {:?}/{}",
-                    self.rho, qp_status, self.qp.sol.iterations
-                );
             }
             std::mem::swap(&mut self.x, &mut self.trial_x);
             std::mem::swap(&mut self.u, &mut self.trial_u);
@@ -588,6 +571,40 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             kkt_residual: self.kkt_residual(),
             qp_iterations,
         }
+    }
+
+    /// Makes a stationary, nearly feasible iterate exactly feasible: the states become the
+    /// rollout of the inputs from `x_0` (zero defects), kept only if the bounds and the terminal
+    /// constraint still hold to `tol`. Near the solution the full SQP step is often refused for a
+    /// transient increase of tiny defects (the Maratos effect); the rollout moves the states by
+    /// no more than those defects.
+    fn polish(&mut self, tol: f64) -> bool {
+        self.trial_x[0] = self.x[0];
+        for k in 0..self.horizon {
+            self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.u[k]);
+        }
+        let c = &self.config;
+        let within = self.trial_x.iter().skip(1).all(|x| {
+            (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol)
+        });
+        if within && self.terminal_violation(&self.trial_x) <= tol {
+            std::mem::swap(&mut self.x, &mut self.trial_x);
+            true
+        } else {
+            false
+        }
+    }
+
+    /// `max(1, ‖∇J‖∞)` at the current iterate: the scale of the stationarity residual.
+    fn gradient_scale(&self) -> f64 {
+        let c = &self.config;
+        let mut g = 1.0_f64;
+        for k in 0..self.horizon {
+            g = g
+                .max((c.q * (self.x[k] - self.reference[k]) * 2.0).amax())
+                .max((c.r * (self.u[k] - self.input_reference[k]) * 2.0).amax());
+        }
+        g.max((c.q_terminal * (self.x[self.horizon] - self.reference[self.horizon]) * 2.0).amax())
     }
 
     fn bound_violation(&self) -> f64 {

@@ -622,9 +622,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             if !alpha.is_finite() {
                 return QpStatus::NonFinite;
             }
-            if std::env::var_os("NRB_QP_TRACE").is_some() {
-                eprintln!("qp it {it}: mu {mu:.3e} primal {primal:.3e} dual {dual:.3e} alpha_aff {alpha_aff:.3} alpha {alpha:.3}");
-            }
             self.take_step(alpha, &nu);
         }
         self.record_bound_multipliers();
