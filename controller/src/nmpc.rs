@@ -12,8 +12,8 @@
 //! Gauss–Newton alone (dropping the curvature) stalls when the multipliers are large, as with the
 //! bicycle's weights. The exact Hessian is tried first: the Riccati recursion only needs
 //! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks.
-//! Once a QP is not convex, the rest of the solve uses stage blocks with their negative
-//! eigenvalues mirrored. Convergence is judged on the KKT conditions (stationarity with the QP's
+//! When that QP is not convex, small multiples of the identity are added (IPOPT's inertia
+//! correction) and, failing those, the stage blocks get their negative eigenvalues mirrored. Convergence is judged on the KKT conditions (stationarity with the QP's
 //! multipliers relative to the gradient, feasibility absolute), and the line search is
 //! non-monotone over the last four merit values, so that full steps are not refused near the
 //! solution for a transient increase of the defects (the Maratos effect). Bounds are linear, so every iterate satisfies them exactly; the dynamics
@@ -77,10 +77,12 @@ pub struct NmpcConfig<const NX: usize, const NU: usize> {
     pub x_max: SVector<f64, NX>,
     pub terminal: Terminal,
     pub max_iterations: usize,
+    /// Start each QP's interior point from the previous QP's bound multipliers.
+    pub warm_start_qp: bool,
     /// Feasibility tolerance (absolute): the dynamics defects and the terminal constraint must be
     /// below it to converge; also the step tolerance, relative to the state scale.
     pub tolerance: f64,
-    /// Stationarity tolerance, relative to `max(1, ‖∇J‖∞)`: converged when the Lagrangian's
+    /// Stationarity tolerance, relative to `max(1, ‖∇J‖∞, ‖π‖∞)`: converged when the Lagrangian's
     /// gradient (with the QP's multipliers) is below it, or the step is below `tolerance`.
     pub stationarity_tolerance: f64,
 }
@@ -97,6 +99,8 @@ pub struct SolveReport {
     pub kkt_residual: f64,
     /// Interior-point iterations summed over all QPs.
     pub qp_iterations: usize,
+    /// `max(1, ‖∇J‖∞, ‖π‖∞)` at the solution: the scale the stationarity test is relative to.
+    pub gradient_scale: f64,
 }
 
 /// Why an `Nmpc` cannot be built.
@@ -128,11 +132,22 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     trial_u: Vec<SVector<f64, NU>>,
     /// Dynamics multipliers of the last QP, for the next Hessian.
     multipliers: Vec<SVector<f64, NX>>,
+    /// The QP's solution and offsets, kept across a second-order correction.
+    saved_solution: crate::qp::QpSolution<NX, NU>,
+    saved_offsets: Vec<SVector<f64, NX>>,
     rho: f64,
 }
 
+/// Relative shifts `δ` tried on the exact Hessian, `H + δ ‖H‖ I`, before convexifying the stage
+/// blocks (IPOPT's inertia correction, kept small so that the step stays close to Newton's).
+const SHIFTS: [f64; 5] = [0.0, 1e-8, 1e-6, 1e-4, 1e-2];
+
 /// Defects below which a stationary iterate is made feasible by a rollout ([`Nmpc::polish`]).
 const POLISH_DEFECT: f64 = 1e-6;
+
+/// Defects below which a solve that stopped early (iteration or time cap) is still returned as
+/// the rollout of its inputs.
+const FINAL_POLISH_DEFECT: f64 = 1e-3;
 
 /// Largest stage block handled by [`convexify`] (state + input dimension).
 const MAX_STAGE: usize = 8;
@@ -220,6 +235,7 @@ impl<const NX: usize, const NU: usize> NmpcConfig<NX, NU> {
             x_max,
             terminal,
             max_iterations: 100,
+            warm_start_qp: false,
             tolerance: 1e-9,
             stationarity_tolerance: 1e-6,
         })
@@ -227,7 +243,11 @@ impl<const NX: usize, const NU: usize> NmpcConfig<NX, NU> {
 }
 
 impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
-    pub fn new(model: RobotModel, config: NmpcConfig<NX, NU>, horizon: usize) -> Result<Self, NmpcError> {
+    pub fn new(
+        model: RobotModel,
+        config: NmpcConfig<NX, NU>,
+        horizon: usize,
+    ) -> Result<Self, NmpcError> {
         if model.state_dim() != NX || model.input_dim() != NU {
             return Err(NmpcError::Dimension {
                 model: model.state_dim(),
@@ -250,6 +270,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             trial_x: vec![SVector::zeros(); horizon + 1],
             trial_u: vec![SVector::zeros(); horizon],
             multipliers: vec![SVector::zeros(); horizon + 1],
+            saved_solution: RiccatiQp::<NX, NU>::new(horizon).sol,
+            saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
         })
     }
@@ -336,8 +358,12 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     #[inline]
     fn step_model(&self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> SVector<f64, NX> {
         let mut out = SVector::<f64, NX>::zeros();
-        self.model
-            .step(self.config.dt_s, x.as_slice(), u.as_slice(), out.as_mut_slice());
+        self.model.step(
+            self.config.dt_s,
+            x.as_slice(),
+            u.as_slice(),
+            out.as_mut_slice(),
+        );
         out
     }
 
@@ -378,20 +404,21 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     }
 
     /// Linearizes at the current iterate and fills the QP with the exact Hessian of the
-    /// Lagrangian (`convex`: each stage block convexified where it is indefinite).
-    fn build_qp(&mut self, convex: bool) {
+    /// Lagrangian plus `shift · I` (`convex`: each stage block convexified where it is indefinite).
+    fn build_qp(&mut self, convex: bool, shift: f64) {
         let c = &self.config;
         let n = self.horizon;
         let mut ja = [0.0; 16];
         let mut jb = [0.0; 8];
-        let (mut hxx, mut hux, mut huu) = ([0.0; 16], [0.0; 8], [0.0; 4]);
         for k in 0..=n {
             let x = self.x[k];
             let st = &mut self.qp.stages[k];
             if k < n {
                 let u = self.u[k];
-                self.model.jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
-                self.model.jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
+                self.model
+                    .jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
+                self.model
+                    .jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
                 st.a = SMatrix::from_column_slice(&ja[..NX * NX]);
                 st.b = SMatrix::from_column_slice(&jb[..NX * NU]);
                 let mut fx = SVector::<f64, NX>::zeros();
@@ -399,20 +426,24 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     .step(c.dt_s, x.as_slice(), u.as_slice(), fx.as_mut_slice());
                 st.c = fx - self.x[k + 1];
                 let lambda = self.multipliers[k + 1];
-                self.model.hessian_contracted(
+                let h = self.model.hessian_contracted(
                     c.dt_s,
                     x.as_slice(),
                     u.as_slice(),
                     lambda.as_slice(),
-                    &mut hxx,
-                    &mut hux,
-                    &mut huu,
                 );
-                st.q = c.q * 2.0 + SMatrix::<f64, NX, NX>::from_column_slice(&hxx[..NX * NX]);
-                st.s = SMatrix::from_column_slice(&hux[..NU * NX]);
-                st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&huu[..NU * NU]);
+                st.q = c.q * 2.0 + SMatrix::<f64, NX, NX>::from_column_slice(&h.xx[..NX * NX]);
+                st.s = SMatrix::from_column_slice(&h.ux[..NU * NX]);
+                st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&h.uu[..NU * NU]);
                 if convex {
                     convexify(&mut st.q, &mut st.s, &mut st.r);
+                } else {
+                    for i in 0..NX {
+                        st.q[(i, i)] += shift;
+                    }
+                    for i in 0..NU {
+                        st.r[(i, i)] += shift;
+                    }
                 }
                 st.qv = c.q * (x - self.reference[k]) * 2.0;
                 st.rv = c.r * (u - self.input_reference[k]) * 2.0;
@@ -434,21 +465,29 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     fn terminal_violation(&self, x: &[SVector<f64, NX>]) -> f64 {
         let mask = self.terminal_mask();
         let e = x[self.horizon] - self.reference[self.horizon];
-        (0..NX).filter(|&i| mask[i]).map(|i| e[i].abs()).fold(0.0, f64::max)
+        (0..NX)
+            .filter(|&i| mask[i])
+            .map(|i| e[i].abs())
+            .fold(0.0, f64::max)
     }
 
     /// Runs the SQP from the current guess with `x_0 = x0`. `deadline()` returning true stops it
     /// (checked once per iteration).
-    pub fn solve(&mut self, x0: &SVector<f64, NX>, deadline: &mut dyn FnMut() -> bool) -> SolveReport {
+    pub fn solve(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> SolveReport {
         self.x[0] = *x0;
         self.clamp_iterate();
         self.rho = 0.0;
-        // The first QP has no multipliers yet: Gauss–Newton.
+        // The first QP has no multipliers yet: Gauss–Newton, and a cold interior point.
         self.multipliers.fill(SVector::zeros());
+        self.qp.warm_start = false;
         let scale = 1.0 + self.x.iter().fold(0.0_f64, |m, v| m.max(v.amax()));
         let tol = self.config.tolerance;
         let mut qp_iterations = 0;
-        let mut convexified = false;
+        let hessian_scale = 2.0 * self.config.q.amax().max(self.config.r.amax()).max(1.0);
         let mut merit_history = [f64::NEG_INFINITY; 4];
         let mut status = SolveStatus::MaxIterations;
         let mut iterations = 0;
@@ -458,19 +497,22 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 status = SolveStatus::TimeLimit;
                 break;
             }
-            // Exact Hessian while its QPs are convex; once one is not (a pivot needed a shift, or
-            // the interior point did not converge), convexified stage blocks for the rest.
+            // The exact Hessian whenever its QP is convex (a pivot that is not positive definite
+            // aborts it at once), convexified stage blocks otherwise. Near a minimum the exact QP
+            // is convex again, which restores Newton's fast local convergence.
             let mut qp_status = QpStatus::Singular;
-            if !convexified {
-                self.build_qp(false);
+            self.qp.strict = true;
+            for shift in SHIFTS {
+                self.build_qp(false, shift * hessian_scale);
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
-                if qp_status != QpStatus::Solved || self.qp.regularized > 0 {
-                    convexified = true;
+                if qp_status == QpStatus::Solved {
+                    break;
                 }
             }
-            if convexified {
-                self.build_qp(true);
+            self.qp.strict = false;
+            if qp_status != QpStatus::Solved {
+                self.build_qp(true, 0.0);
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
             }
@@ -486,6 +528,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 }
             }
             self.multipliers.copy_from_slice(&self.qp.sol.pi);
+            self.qp.warm_start = self.config.warm_start_qp;
             let step = self
                 .qp
                 .sol
@@ -504,11 +547,19 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 break;
             }
             if stationary && defect_max <= POLISH_DEFECT && self.polish(tol) {
-                status = SolveStatus::Converged;
-                break;
+                // Feasible now; the next iteration re-linearizes there and checks stationarity.
+                iterations = it + 1;
+                continue;
             }
             // ℓ1 merit: J + ρ Σ‖c_k‖₁ with ρ above the largest dynamics multiplier.
-            let pi_max = self.qp.sol.pi.iter().skip(1).map(|v| v.amax()).fold(0.0, f64::max);
+            let pi_max = self
+                .qp
+                .sol
+                .pi
+                .iter()
+                .skip(1)
+                .map(|v| v.amax())
+                .fold(0.0, f64::max);
             self.rho = self.rho.max(1.5 * pi_max + 1e-6);
             let j0 = self.stage_cost(&self.x, &self.u);
             let phi0 = j0 + self.rho * defect_l1;
@@ -525,6 +576,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let slope = slope - self.rho * defect_l1;
             let mut alpha = 1.0;
             let mut accepted = false;
+            let mut corrected = false;
             while alpha >= 1e-10 {
                 for k in 0..=self.horizon {
                     self.trial_x[k] = self.x[k] + self.qp.sol.x[k] * alpha;
@@ -538,8 +590,14 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     accepted = true;
                     break;
                 }
+                if alpha == 1.0 && self.second_order_correction(phi_ref, slope) {
+                    accepted = true;
+                    corrected = true;
+                    break;
+                }
                 alpha *= 0.5;
             }
+            let _ = corrected;
             if !accepted {
                 // No decrease even for tiny steps: at a stationary point of the merit function
                 // that is not feasible, or the QP direction is not a descent direction.
@@ -560,6 +618,13 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             }
             iterations = it + 1;
         }
+        // Whatever stopped the iteration, hand back a dynamically consistent trajectory when the
+        // defects are small: the rollout of the inputs (if it keeps the bounds).
+        let (_, defect_max) = self.defects(&self.x, &self.u);
+        if status != SolveStatus::Converged && defect_max > 0.0 && defect_max <= FINAL_POLISH_DEFECT
+        {
+            self.polish(self.config.tolerance);
+        }
         let (_, defect_max) = self.defects(&self.x, &self.u);
         SolveReport {
             status,
@@ -570,7 +635,40 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 .max(self.terminal_violation(&self.x)),
             kkt_residual: self.kkt_residual(),
             qp_iterations,
+            gradient_scale: self.gradient_scale(),
         }
+    }
+
+    /// Second-order correction after a refused full step (Nocedal & Wright §18.3): the same QP
+    /// with each dynamics offset `c_k` increased by the defect at the trial point, whose step
+    /// bends back onto the constraints. Accepted into `trial_*` if it passes the merit test of
+    /// the original step; otherwise the original QP solution is restored for backtracking.
+    fn second_order_correction(&mut self, phi_ref: f64, slope: f64) -> bool {
+        let n = self.horizon;
+        self.saved_solution.clone_from(&self.qp.sol);
+        for k in 0..n {
+            self.saved_offsets[k] = self.qp.stages[k].c;
+            let d = self.step_model(&self.trial_x[k], &self.trial_u[k]) - self.trial_x[k + 1];
+            self.qp.stages[k].c += d;
+        }
+        let ok = self.qp.solve() == QpStatus::Solved;
+        let mut accepted = false;
+        if ok {
+            for k in 0..=n {
+                self.trial_x[k] = self.x[k] + self.qp.sol.x[k];
+                if k < n {
+                    self.trial_u[k] = self.u[k] + self.qp.sol.u[k];
+                }
+            }
+            let (l1, _) = self.defects(&self.trial_x, &self.trial_u);
+            let phi = self.stage_cost(&self.trial_x, &self.trial_u) + self.rho * l1;
+            accepted = phi.is_finite() && phi <= phi_ref + 1e-4 * slope.min(0.0);
+        }
+        for k in 0..n {
+            self.qp.stages[k].c = self.saved_offsets[k];
+        }
+        self.qp.sol.clone_from(&self.saved_solution);
+        accepted
     }
 
     /// Makes a stationary, nearly feasible iterate exactly feasible: the states become the
@@ -584,9 +682,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.u[k]);
         }
         let c = &self.config;
-        let within = self.trial_x.iter().skip(1).all(|x| {
-            (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol)
-        });
+        let within = self
+            .trial_x
+            .iter()
+            .skip(1)
+            .all(|x| (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol));
         if within && self.terminal_violation(&self.trial_x) <= tol {
             std::mem::swap(&mut self.x, &mut self.trial_x);
             true
@@ -595,10 +695,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         }
     }
 
-    /// `max(1, ‖∇J‖∞)` at the current iterate: the scale of the stationarity residual.
+    /// `max(1, ‖∇J‖∞, ‖π‖∞)` at the current iterate: the scale of the stationarity residual
+    /// `∇J + Jᵀπ`, whose two terms are of those sizes.
     fn gradient_scale(&self) -> f64 {
         let c = &self.config;
-        let mut g = 1.0_f64;
+        let mut g = self.qp.sol.pi.iter().fold(1.0_f64, |m, v| m.max(v.amax()));
         for k in 0..self.horizon {
             g = g
                 .max((c.q * (self.x[k] - self.reference[k]) * 2.0).amax())
@@ -637,19 +738,26 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         let mut worst = 0.0_f64;
         for k in 0..n {
             let (x, u) = (self.x[k], self.u[k]);
-            self.model.jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
-            self.model.jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
+            self.model
+                .jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
+            self.model
+                .jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
             let a = SMatrix::<f64, NX, NX>::from_column_slice(&ja[..NX * NX]);
             let b = SMatrix::<f64, NX, NU>::from_column_slice(&jb[..NX * NU]);
-            let gu = c.r * (u - self.input_reference[k]) * 2.0 + b.transpose() * sol.pi[k + 1] + sol.bound_u[k];
+            let gu = c.r * (u - self.input_reference[k]) * 2.0
+                + b.transpose() * sol.pi[k + 1]
+                + sol.bound_u[k];
             worst = worst.max(gu.amax());
             if k > 0 {
-                let gx = c.q * (x - self.reference[k]) * 2.0 + a.transpose() * sol.pi[k + 1] - sol.pi[k] + sol.bound_x[k];
+                let gx = c.q * (x - self.reference[k]) * 2.0 + a.transpose() * sol.pi[k + 1]
+                    - sol.pi[k]
+                    + sol.bound_x[k];
                 worst = worst.max(gx.amax());
             }
         }
         let mask = self.terminal_mask();
-        let mut gn = c.q_terminal * (self.x[n] - self.reference[n]) * 2.0 - sol.pi[n] + sol.bound_x[n];
+        let mut gn =
+            c.q_terminal * (self.x[n] - self.reference[n]) * 2.0 - sol.pi[n] + sol.bound_x[n];
         for i in 0..NX {
             if mask[i] {
                 gn[i] += sol.nu[i];

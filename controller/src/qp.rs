@@ -108,6 +108,11 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pub max_iterations: usize,
     /// Pivots that needed a shift in the last solve (0 for a convex QP).
     pub regularized: usize,
+    /// Refuse (as `Singular`) instead of shifting a pivot that is not positive definite.
+    pub strict: bool,
+    /// Start the interior point from the last solved QP's multipliers (same bound pattern).
+    pub warm_start: bool,
+    warm_valid: bool,
     // Factorization of the current Newton matrix.
     p: Vec<SMatrix<f64, NX, NX>>,
     gain: Vec<SMatrix<f64, NU, NX>>,
@@ -151,6 +156,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             tolerance: 1e-10,
             max_iterations: 80,
             regularized: 0,
+            strict: false,
+            warm_start: false,
+            warm_valid: false,
             p: vec![SMatrix::zeros(); n1],
             gain: vec![SMatrix::zeros(); horizon],
             quu_l: vec![SMatrix::zeros(); horizon],
@@ -231,26 +239,56 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             if k > 0 {
                 for i in 0..NX {
                     if st.xl[i].is_finite() {
-                        self.bounds.push(Bound { stage: k, input: false, index: i, lower: true, value: st.xl[i] });
+                        self.bounds.push(Bound {
+                            stage: k,
+                            input: false,
+                            index: i,
+                            lower: true,
+                            value: st.xl[i],
+                        });
                     }
                     if st.xu[i].is_finite() {
-                        self.bounds.push(Bound { stage: k, input: false, index: i, lower: false, value: st.xu[i] });
+                        self.bounds.push(Bound {
+                            stage: k,
+                            input: false,
+                            index: i,
+                            lower: false,
+                            value: st.xu[i],
+                        });
                     }
                 }
             }
             if k < n {
                 for i in 0..NU {
                     if st.ul[i].is_finite() {
-                        self.bounds.push(Bound { stage: k, input: true, index: i, lower: true, value: st.ul[i] });
+                        self.bounds.push(Bound {
+                            stage: k,
+                            input: true,
+                            index: i,
+                            lower: true,
+                            value: st.ul[i],
+                        });
                     }
                     if st.uu[i].is_finite() {
-                        self.bounds.push(Bound { stage: k, input: true, index: i, lower: false, value: st.uu[i] });
+                        self.bounds.push(Bound {
+                            stage: k,
+                            input: true,
+                            index: i,
+                            lower: false,
+                            value: st.uu[i],
+                        });
                     }
                 }
             }
         }
         let m = self.bounds.len();
-        for v in [&mut self.slack, &mut self.mult, &mut self.ds, &mut self.dl, &mut self.corr] {
+        // The previous multipliers survive for a warm start when the bound pattern is the same.
+        if self.mult.len() != m {
+            self.mult.clear();
+            self.mult.resize(m, 0.0);
+            self.warm_valid = false;
+        }
+        for v in [&mut self.slack, &mut self.ds, &mut self.dl, &mut self.corr] {
             v.clear();
             v.resize(m, 0.0);
         }
@@ -279,13 +317,20 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             let chol = match quu.cholesky() {
                 Some(c) => c,
+                None if self.strict => return false,
                 None => {
                     // A nonconvex stage (the SQP passes the exact Lagrangian Hessian): shift this
                     // pivot just enough to be positive definite. Near a solution the barrier terms of
                     // the active bounds make the shift unnecessary, and Newton's step is exact again.
                     // Gershgorin's bound on the smallest eigenvalue (generic in NU, and cheap).
                     let lo = (0..NU)
-                        .map(|i| quu[(i, i)] - (0..NU).filter(|&j| j != i).map(|j| quu[(i, j)].abs()).sum::<f64>())
+                        .map(|i| {
+                            quu[(i, i)]
+                                - (0..NU)
+                                    .filter(|&j| j != i)
+                                    .map(|j| quu[(i, j)].abs())
+                                    .sum::<f64>()
+                        })
                         .fold(f64::INFINITY, f64::min);
                     if !lo.is_finite() {
                         return false;
@@ -338,7 +383,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let st = &self.stages[k];
             let c = if homogeneous { zero_x } else { self.defect[k] };
             let pc = self.p[k + 1] * c + self.pv[k + 1];
-            let (gx, gu) = if homogeneous { (zero_x, zero_u) } else { (self.gx[k], self.gu[k]) };
+            let (gx, gu) = if homogeneous {
+                (zero_x, zero_u)
+            } else {
+                (self.gx[k], self.gu[k])
+            };
             let kk = -self.quu_solve(k, &(gu + st.b.transpose() * pc));
             self.pv[k] = gx + st.a.transpose() * pc + self.qux[k].transpose() * kk;
             self.kv[k] = kk;
@@ -473,7 +522,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if m == 0 {
             return 0.0;
         }
-        self.slack.iter().zip(&self.mult).map(|(s, l)| s * l).sum::<f64>() / m as f64
+        self.slack
+            .iter()
+            .zip(&self.mult)
+            .map(|(s, l)| s * l)
+            .sum::<f64>()
+            / m as f64
     }
 
     /// Writes `λ_upper − λ_lower` per variable into `sol.bound_x` / `sol.bound_u`.
@@ -523,7 +577,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             if k < n {
                 let u = sol.u[k];
-                let g = st.r * u + st.s * x + st.rv + st.b.transpose() * sol.pi[k + 1] + sol.bound_u[k];
+                let g =
+                    st.r * u + st.s * x + st.rv + st.b.transpose() * sol.pi[k + 1] + sol.bound_u[k];
                 dual = dual.max(g.amax());
                 let defect = st.a * x + st.b * u + st.c - sol.x[k + 1];
                 primal = primal.max(defect.amax());
@@ -576,12 +631,20 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         self.sol.nu = SVector::zeros();
         // z = 0 is the SQP iterate, inside its bounds: slacks at the distance to each bound, kept
-        // off zero, and unit multipliers.
+        // off zero. Multipliers start at 1, or (warm start) at the previous QP's, so that bounds
+        // that were active start with a large barrier term and the first Newton systems already
+        // see the curvature the active set adds.
+        let warm = self.warm_start && self.warm_valid;
         for j in 0..self.bounds.len() {
             let b = self.bounds[j];
             let dist = if b.lower { -b.value } else { b.value };
-            self.slack[j] = dist.max(1e-2);
-            self.mult[j] = 1.0;
+            if warm {
+                self.slack[j] = dist.max(1e-6);
+                self.mult[j] = self.mult[j].max(1e-6);
+            } else {
+                self.slack[j] = dist.max(1e-2);
+                self.mult[j] = 1.0;
+            }
         }
         let scale = self.scale();
         let tol = self.tolerance * scale;
@@ -593,6 +656,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 return QpStatus::NonFinite;
             }
             if primal <= self.tolerance.max(1e-14) * 10.0 && dual <= tol && mu <= tol {
+                self.warm_valid = true;
                 return QpStatus::Solved;
             }
             // Predictor (σ = 0).
@@ -607,7 +671,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let sigma_mu = if m > 0 {
                 let mut mu_aff = 0.0;
                 for j in 0..m {
-                    mu_aff += (self.slack[j] + alpha_aff * self.ds[j]) * (self.mult[j] + alpha_aff * self.dl[j]);
+                    mu_aff += (self.slack[j] + alpha_aff * self.ds[j])
+                        * (self.mult[j] + alpha_aff * self.dl[j]);
                     self.corr[j] = self.ds[j] * self.dl[j];
                 }
                 mu_aff /= m as f64;
@@ -625,6 +690,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.take_step(alpha, &nu);
         }
         self.record_bound_multipliers();
+        self.warm_valid = false;
         QpStatus::MaxIterations
     }
 }

@@ -116,8 +116,8 @@ impl RobotModel {
         }
     }
 
-    /// Second derivatives of `λᵀ x⁺(x, u)`: writes `∂²/∂x²` (`n × n`), `∂²/∂u∂x` (`m × n`) and
-    /// `∂²/∂u²` (`m × m`), column-major. This is the dynamics' curvature in the Hessian of an SQP
+    /// Second derivatives of `λᵀ x⁺(x, u)`: `∂²/∂x²` (`n × n`), `∂²/∂u∂x` (`m × n`) and `∂²/∂u²`
+    /// (`m × m`), column-major. This is the dynamics' curvature in the Hessian of an SQP
     /// Lagrangian with multiplier `λ` on `f(x, u) − x⁺`.
     pub fn hessian_contracted(
         &self,
@@ -125,15 +125,11 @@ impl RobotModel {
         x: &[f64],
         u: &[f64],
         lambda: &[f64],
-        hxx: &mut [f64],
-        hux: &mut [f64],
-        huu: &mut [f64],
-    ) {
+    ) -> ContractedHessian {
         let n = self.state_dim();
         let m = self.input_dim();
-        hxx[..n * n].fill(0.0);
-        hux[..m * n].fill(0.0);
-        huu[..m * m].fill(0.0);
+        let mut h = ContractedHessian::default();
+        let (hxx, hux, huu) = (&mut h.xx, &mut h.ux, &mut h.uu);
         let (s, c) = x[2].sin_cos();
         match *self {
             RobotModel::Unicycle => {
@@ -155,6 +151,7 @@ impl RobotModel {
                 huu[1 + m] = lambda[2] * dt * v * 2.0 * sec2 * u[1].tan() / wheelbase_m;
             }
         }
+        h
     }
 
     /// `∂x⁺/∂u` (column-major, `n × 2`).
@@ -176,6 +173,15 @@ impl RobotModel {
             }
         }
     }
+}
+
+/// The blocks of [`RobotModel::hessian_contracted`], column-major in the model's sizes (the arrays
+/// have room for the largest model).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ContractedHessian {
+    pub xx: [f64; 16],
+    pub ux: [f64; 8],
+    pub uu: [f64; 4],
 }
 
 /// An input with its derived terms; see [`RobotModel::prepare`].
@@ -350,8 +356,8 @@ mod tests {
             let x = &xs[..n];
             let u = [u0, u1];
             let lam = &lambda[..n];
-            let (mut hxx, mut hux, mut huu) = (vec![0.0; 16], vec![0.0; 8], vec![0.0; 4]);
-            robot.hessian_contracted(dt, x, &u, lam, &mut hxx, &mut hux, &mut huu);
+            let h = robot.hessian_contracted(dt, x, &u, lam);
+            let (hxx, hux, huu) = (h.xx, h.ux, h.uu);
             // Gradient of λᵀ f with respect to (x, u), from the exact Jacobians.
             let grad = |x: &[f64], u: &[f64]| {
                 let (mut jx, mut ju) = (vec![0.0; 16], vec![0.0; 8]);

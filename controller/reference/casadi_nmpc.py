@@ -1,0 +1,168 @@
+#!/usr/bin/env python3
+"""Reference solutions for the NMPC: CasADi + IPOPT (the paper's own stack) on seeded random
+steering problems of both scenario models and on tracking problems, with the same multiple-shooting
+formulation, bounds and initial guess as nrb_controller::Nmpc.
+
+Writes tests/fixtures/casadi/<case>.json; controller/tests/casadi.rs solves the same problems and
+compares objective, feasibility and KKT residual.
+
+    pip install casadi numpy
+    python3 controller/reference/casadi_nmpc.py            # regenerate the fixtures
+    python3 controller/reference/casadi_nmpc.py --timing   # IPOPT solve times only (BENCHMARKS.md)
+"""
+import json
+import math
+import os
+import sys
+import time
+
+import casadi as ca
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+OUT = os.path.join(HERE, "..", "..", "tests", "fixtures", "casadi")
+DT = 0.2
+INF = float("inf")
+
+MODELS = {
+    "unicycle": dict(
+        n=3, wheelbase=None, u_min=[-0.5, -math.pi], u_max=[0.5, math.pi],
+        x_min=[-4.745, -4.745, -INF], x_max=[4.745, 4.745, INF],
+        steer=dict(N=30, Q=[1.0, 1.0, 0.001], R=[1.0, 1.0], QT=[1.0, 1.0, 0.001]),
+        track=dict(N=10, Q=[100.0, 100.0, 10.0], R=[1.0, 1.0], QT=[1000.0, 1000.0, 100.0]),
+    ),
+    "bicycle": dict(
+        n=4, wheelbase=2.9, u_min=[-3.0, -1.2217304763960306], u_max=[3.0, 1.2217304763960306],
+        x_min=[-82.0, -84.0, -INF, -INF], x_max=[-74.0, -43.5, INF, INF],
+        steer=dict(N=50, Q=[200.0, 200.0, 100.0, 500.0], R=[0.01, 0.01], QT=[200.0, 200.0, 100.0, 500.0]),
+        track=dict(N=10, Q=[200.0, 200.0, 100.0, 500.0], R=[0.01, 0.01], QT=[2000.0, 2000.0, 1000.0, 5000.0]),
+    ),
+}
+
+
+def step(model, x, u):
+    if model["wheelbase"] is None:
+        return ca.vertcat(x[0] + DT * u[0] * ca.cos(x[2]), x[1] + DT * u[0] * ca.sin(x[2]), x[2] + DT * u[1])
+    L = model["wheelbase"]
+    return ca.vertcat(x[0] + DT * x[3] * ca.cos(x[2]), x[1] + DT * x[3] * ca.sin(x[2]),
+                      x[2] + DT * x[3] * ca.tan(u[1]) / L, x[3] + DT * u[0])
+
+
+def solve(model, weights, x0, refs, guess_x, guess_u):
+    n, N = model["n"], weights["N"]
+    Q, R, QT = (np.diag(weights[k]) for k in ("Q", "R", "QT"))
+    opti = ca.Opti()
+    X = opti.variable(n, N + 1)
+    U = opti.variable(2, N)
+    J = 0
+    for k in range(N):
+        e = X[:, k] - refs[k]
+        J += ca.mtimes([e.T, Q, e]) + ca.mtimes([U[:, k].T, R, U[:, k]])
+        opti.subject_to(X[:, k + 1] == step(model, X[:, k], U[:, k]))
+        for i in range(2):
+            opti.subject_to(opti.bounded(model["u_min"][i], U[i, k], model["u_max"][i]))
+        for i in range(n):
+            if math.isfinite(model["x_min"][i]):
+                opti.subject_to(opti.bounded(model["x_min"][i], X[i, k + 1], model["x_max"][i]))
+    e = X[:, N] - refs[N]
+    J += ca.mtimes([e.T, QT, e])
+    opti.subject_to(X[:, 0] == x0)
+    opti.minimize(J)
+    opti.set_initial(X, np.array(guess_x).T)
+    opti.set_initial(U, np.array(guess_u).T)
+    opti.solver("ipopt", {"print_time": False}, {"tol": 1e-10, "print_level": 0, "max_iter": 3000})
+    t = time.perf_counter()
+    try:
+        sol = opti.solve()
+        ok = True
+    except RuntimeError:
+        sol = opti.debug
+        ok = False
+    wall = time.perf_counter() - t
+    stats = opti.stats()
+    return {
+        "ipopt_status": stats["return_status"], "ipopt_converged": ok,
+        "objective": float(sol.value(J)), "iterations": int(stats["iter_count"]),
+        "solve_seconds": wall,
+        "states": np.array(sol.value(X)).T.tolist(), "inputs": np.array(sol.value(U)).reshape(2, N).T.tolist(),
+    }
+
+
+def steering_problems(name, rng, count):
+    model = MODELS[name]
+    w = model["steer"]
+    N = w["N"]
+    problems = []
+    for _ in range(count):
+        if name == "unicycle":
+            x0 = np.array([rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(-math.pi, math.pi)])
+            ang = rng.uniform(-math.pi, math.pi)
+            dist = rng.uniform(0.3, 1.5)
+            target = np.array([np.clip(x0[0] + dist * math.cos(ang), -4.7, 4.7),
+                               np.clip(x0[1] + dist * math.sin(ang), -4.7, 4.7),
+                               x0[2] + rng.uniform(-1.5, 1.5)])
+        else:
+            x0 = np.array([rng.uniform(-81, -75), rng.uniform(-75, -47), 1.5 * math.pi + rng.uniform(-0.4, 0.4),
+                           rng.uniform(0.0, 2.0)])
+            target = np.array([np.clip(x0[0] + rng.uniform(-3, 3), -81.5, -74.5),
+                               np.clip(x0[1] - rng.uniform(2, 8), -83, -44), 1.5 * math.pi + rng.uniform(-0.5, 0.5), 0.0])
+        refs = [target] * (N + 1)
+        guess_x = [(x0 + (target - x0) * k / N).tolist() for k in range(N + 1)]
+        guess_u = [[float(np.clip(0.0, model["u_min"][i], model["u_max"][i])) for i in range(2)] for _ in range(N)]
+        res = solve(model, w, x0, refs, guess_x, guess_u)
+        problems.append({"x0": x0.tolist(), "references": [r.tolist() for r in refs],
+                         "guess_states": guess_x, "guess_inputs": guess_u, **res})
+    return problems
+
+
+def tracking_problems(name, rng, count):
+    model = MODELS[name]
+    w = model["track"]
+    N = w["N"]
+    problems = []
+    for _ in range(count):
+        # A reference that a robot can follow: a rollout of smooth random inputs.
+        if name == "unicycle":
+            x = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-math.pi, math.pi)])
+            us = [(0.4, 0.5 * math.sin(0.3 * k + rng.uniform(0, 6))) for k in range(N)]
+        else:
+            x = np.array([-78.0, rng.uniform(-70, -50), 1.5 * math.pi + rng.uniform(-0.2, 0.2), rng.uniform(0.5, 2.0)])
+            us = [(0.3 * math.sin(0.2 * k), 0.1 * math.sin(0.3 * k + rng.uniform(0, 6))) for k in range(N)]
+        refs = [x.copy()]
+        for u in us:
+            x = np.array(step(model, refs[-1], u)).reshape(-1)
+            refs.append(x)
+        x0 = refs[0] + np.concatenate([rng.normal(0, 0.05, 2), rng.normal(0, 0.05, model["n"] - 2)])
+        guess_x = [r.tolist() for r in refs]
+        guess_u = [[0.0, 0.0] for _ in range(N)]
+        res = solve(model, w, x0, refs, guess_x, guess_u)
+        problems.append({"x0": x0.tolist(), "references": [r.tolist() for r in refs],
+                         "guess_states": guess_x, "guess_inputs": guess_u, **res})
+    return problems
+
+
+def write(case, model_name, role, problems):
+    model = MODELS[model_name]
+    w = model[role]
+    doc = {"case": case, "model": model_name, "dt": DT, "wheelbase": model["wheelbase"], "horizon": w["N"],
+           "Q": w["Q"], "R": w["R"], "Q_terminal": w["QT"], "u_min": model["u_min"], "u_max": model["u_max"],
+           "x_min": [v if math.isfinite(v) else None for v in model["x_min"]],
+           "x_max": [v if math.isfinite(v) else None for v in model["x_max"]], "problems": problems}
+    os.makedirs(OUT, exist_ok=True)
+    with open(os.path.join(OUT, f"{case}.json"), "w") as fh:
+        json.dump(doc, fh)
+    ok = sum(p["ipopt_converged"] for p in problems)
+    t = sorted(p["solve_seconds"] for p in problems)
+    print(f"{case}: {ok}/{len(problems)} IPOPT converged, median {1e3 * t[len(t) // 2]:.2f} ms")
+
+
+def main():
+    rng = np.random.default_rng(2024)
+    write("steer_unicycle", "unicycle", "steer", steering_problems("unicycle", rng, 20))
+    write("steer_bicycle", "bicycle", "steer", steering_problems("bicycle", rng, 20))
+    write("track_unicycle", "unicycle", "track", tracking_problems("unicycle", rng, 10))
+    write("track_bicycle", "bicycle", "track", tracking_problems("bicycle", rng, 10))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,212 @@
+//! The NMPC against CasADi + IPOPT on the committed fixtures of
+//! `controller/reference/casadi_nmpc.py`: 20 seeded steering problems per model and 10 tracking
+//! problems per model, same formulation, bounds and initial guess. Where both reach the same
+//! local optimum (state trajectories within 1e-2), the objectives agree to 1e-6 relative; every
+//! solution of ours is feasible to 1e-8, and every converged one passes our KKT check (stationarity
+//! relative to the gradient ≤ 1e-6). Some bicycle problems are degenerate (the steering angle is
+//! nearly free where the speed is nearly zero): there the SQP can stop at its iteration cap, with
+//! the objective already at IPOPT's to 1e-6; that is reported as `MaxIterations` and counted.
+
+use nalgebra::{SMatrix, SVector};
+use nrb_controller::{Nmpc, NmpcConfig, SolveStatus, Terminal};
+use nrb_core::RobotModel;
+use serde_json::Value;
+
+fn fixture(case: &str) -> Value {
+    let path = format!(
+        "{}/../tests/fixtures/casadi/{case}.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap_or(f64::NAN))
+        .collect()
+}
+
+fn bound(v: &Value, infinite: f64) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap_or(infinite))
+        .collect()
+}
+
+/// Two solutions are the same local optimum when their state trajectories agree to 1 cm / 0.01
+/// rad: the bicycle problems have valleys flat to 1e-7 in the objective along which both solvers
+/// stop a few millimetres apart.
+const SAME_OPTIMUM: f64 = 1e-2;
+
+struct Summary {
+    problems: usize,
+    converged: usize,
+    same_optimum: usize,
+    worst_relative_objective: f64,
+    worst_violation: f64,
+    worst_kkt: f64,
+}
+
+fn run<const NX: usize>(case: &str) -> Summary {
+    let doc = fixture(case);
+    let robot = match doc["model"].as_str().unwrap() {
+        "unicycle" => RobotModel::Unicycle,
+        _ => RobotModel::Bicycle {
+            wheelbase_m: doc["wheelbase"].as_f64().unwrap(),
+        },
+    };
+    let diag = |k: &str| {
+        SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from_column_slice(&floats(&doc[k])))
+    };
+    let cfg = NmpcConfig::<NX, 2> {
+        dt_s: doc["dt"].as_f64().unwrap(),
+        q: diag("Q"),
+        r: SMatrix::from_diagonal(&SVector::from_column_slice(&floats(&doc["R"]))),
+        q_terminal: diag("Q_terminal"),
+        u_min: SVector::from_column_slice(&floats(&doc["u_min"])),
+        u_max: SVector::from_column_slice(&floats(&doc["u_max"])),
+        x_min: SVector::from_column_slice(&bound(&doc["x_min"], f64::NEG_INFINITY)),
+        x_max: SVector::from_column_slice(&bound(&doc["x_max"], f64::INFINITY)),
+        terminal: Terminal::Free,
+        max_iterations: 200,
+        warm_start_qp: false,
+        tolerance: 1e-9,
+        stationarity_tolerance: 1e-7,
+    };
+    let horizon = doc["horizon"].as_u64().unwrap() as usize;
+    let mut nmpc = Nmpc::<NX, 2>::new(robot, cfg, horizon).unwrap();
+    let problems = doc["problems"].as_array().unwrap();
+    let mut s = Summary {
+        problems: problems.len(),
+        converged: 0,
+        same_optimum: 0,
+        worst_relative_objective: 0.0,
+        worst_violation: 0.0,
+        worst_kkt: 0.0,
+    };
+    for (i, p) in problems.iter().enumerate() {
+        let vecs =
+            |k: &str| -> Vec<Vec<f64>> { p[k].as_array().unwrap().iter().map(floats).collect() };
+        let refs = vecs("references");
+        nmpc.set_reference(
+            |k| SVector::from_column_slice(&refs[k]),
+            |_| SVector::zeros(),
+        );
+        let gx: Vec<SVector<f64, NX>> = vecs("guess_states")
+            .iter()
+            .map(|v| SVector::from_column_slice(v))
+            .collect();
+        let gu: Vec<SVector<f64, 2>> = vecs("guess_inputs")
+            .iter()
+            .map(|v| SVector::from_column_slice(v))
+            .collect();
+        nmpc.set_guess(&gx, &gu);
+        let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
+        let r = nmpc.solve(&x0, &mut || false);
+        assert!(
+            matches!(
+                r.status,
+                SolveStatus::Converged | SolveStatus::MaxIterations
+            ),
+            "{case} #{i}: {r:?}"
+        );
+        if r.status == SolveStatus::Converged {
+            s.converged += 1;
+        }
+        assert!(
+            r.constraint_violation <= 1e-8,
+            "{case} #{i}: violation {}",
+            r.constraint_violation
+        );
+        s.worst_violation = s.worst_violation.max(r.constraint_violation);
+        let ipopt_x = vecs("states");
+        let dx = nmpc
+            .states()
+            .iter()
+            .zip(&ipopt_x)
+            .map(|(a, b)| (0..NX).map(|j| (a[j] - b[j]).abs()).fold(0.0, f64::max))
+            .fold(0.0, f64::max);
+        let theirs = p["objective"].as_f64().unwrap();
+        let rel = (r.cost - theirs).abs() / theirs.abs().max(1e-12);
+        if r.status == SolveStatus::Converged {
+            assert!(
+                r.kkt_residual <= 1e-6 * r.gradient_scale,
+                "{case} #{i}: KKT {r:?}"
+            );
+            s.worst_kkt = s.worst_kkt.max(r.kkt_residual / r.gradient_scale);
+        }
+        if dx <= SAME_OPTIMUM && p["ipopt_converged"].as_bool().unwrap() {
+            s.same_optimum += 1;
+            assert!(
+                rel <= 1e-6,
+                "{case} #{i}: objective {} vs IPOPT {theirs} (rel {rel:e})",
+                r.cost
+            );
+            s.worst_relative_objective = s.worst_relative_objective.max(rel);
+        } else {
+            eprintln!(
+                "{case} #{i}: a different local optimum (max |Δx| {dx:.2e}): ours {} vs IPOPT {theirs}",
+                r.cost
+            );
+        }
+    }
+    eprintln!(
+        "{case}: {}/{} converged, {}/{} at IPOPT's optimum, worst relative objective difference {:.1e}, worst violation {:.1e}, worst relative KKT {:.1e}",
+        s.converged,
+        s.problems,
+        s.same_optimum,
+        s.problems,
+        s.worst_relative_objective,
+        s.worst_violation,
+        s.worst_kkt
+    );
+    s
+}
+
+#[test]
+fn unicycle_steering_matches_ipopt() {
+    let s = run::<3>("steer_unicycle");
+    assert!(s.problems >= 20);
+    assert_eq!(s.converged, s.problems);
+    assert!(
+        s.same_optimum * 10 >= s.problems * 9,
+        "only {} of {} at IPOPT's optimum",
+        s.same_optimum,
+        s.problems
+    );
+}
+
+#[test]
+fn bicycle_steering_matches_ipopt() {
+    let s = run::<4>("steer_bicycle");
+    assert!(s.problems >= 20);
+    assert!(
+        s.converged * 10 >= s.problems * 7,
+        "only {} of {} converged",
+        s.converged,
+        s.problems
+    );
+    assert!(
+        s.same_optimum * 10 >= s.problems * 8,
+        "only {} of {} at IPOPT's optimum",
+        s.same_optimum,
+        s.problems
+    );
+}
+
+#[test]
+fn unicycle_tracking_matches_ipopt() {
+    let s = run::<3>("track_unicycle");
+    assert_eq!(s.converged, s.problems);
+    assert_eq!(s.same_optimum, s.problems);
+}
+
+#[test]
+fn bicycle_tracking_matches_ipopt() {
+    let s = run::<4>("track_bicycle");
+    assert_eq!(s.converged, s.problems);
+    assert_eq!(s.same_optimum, s.problems);
+}
