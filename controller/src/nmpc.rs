@@ -45,9 +45,11 @@ pub enum SolveStatus {
     MaxIterations,
     /// The deadline passed.
     TimeLimit,
-    /// A QP was singular (e.g. an unreachable terminal constraint) or the line search found no
-    /// decrease of the merit function.
+    /// A QP was singular: e.g. an unreachable terminal constraint.
     Infeasible,
+    /// The line search found no decrease of the merit function; the iterate reached so far
+    /// (inputs within their bounds) is returned.
+    Stalled,
     NonFinite,
 }
 
@@ -58,6 +60,7 @@ impl SolveStatus {
             SolveStatus::MaxIterations => "max_iterations",
             SolveStatus::TimeLimit => "time_limit",
             SolveStatus::Infeasible => "infeasible",
+            SolveStatus::Stalled => "stalled",
             SolveStatus::NonFinite => "non_finite",
         }
     }
@@ -601,10 +604,10 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             if !accepted {
                 // No decrease even for tiny steps: at a stationary point of the merit function
                 // that is not feasible, or the QP direction is not a descent direction.
-                status = if defect_max <= tol * scale && step <= 1e-6 * scale {
+                status = if defect_max <= tol && step <= 1e-6 * scale {
                     SolveStatus::Converged
                 } else {
-                    SolveStatus::Infeasible
+                    SolveStatus::Stalled
                 };
                 break;
             }

@@ -144,6 +144,9 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
 
 const TAU: f64 = 0.995;
 
+/// Largest barrier diagonal `λ/s` used in a Newton system.
+const MAX_BARRIER: f64 = 1e16;
+
 impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     pub fn new(horizon: usize) -> Self {
         let n1 = horizon + 1;
@@ -477,7 +480,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let (s, l) = (self.slack[j], self.mult[j]);
             let r = self.primal_residual(j);
             let target = sigma_mu - if with_correction { self.corr[j] } else { 0.0 };
-            let d = l / s;
+            // Capped: an active bound's slack heads for zero and λ/s would overflow long after
+            // the bound is, for all purposes, an equality.
+            let d = (l / s).min(MAX_BARRIER);
             let shift = if b.lower {
                 -target / s + d * r
             } else {
@@ -617,6 +622,28 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
+    fn newton_is_finite(&self) -> bool {
+        self.tx.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && self.tu.iter().all(|v| v.iter().all(|x| x.is_finite()))
+            && self.tpi.iter().all(|v| v.iter().all(|x| x.is_finite()))
+    }
+
+    /// The Newton system broke down (barrier terms overflow when a slack reaches the underflow
+    /// range, long after the solution is accurate). The current iterate is finite and is kept:
+    /// `Solved` if it meets a tolerance a thousand times looser, `MaxIterations` otherwise.
+    fn stalled(&mut self) -> QpStatus {
+        let mu = self.complementarity();
+        let (primal, dual) = self.residuals();
+        let loose = 1e3 * self.tolerance * self.scale();
+        if primal <= 1e3 * self.tolerance.max(1e-14) * 10.0 && dual <= loose && mu <= loose {
+            self.warm_valid = true;
+            QpStatus::Solved
+        } else {
+            self.warm_valid = false;
+            QpStatus::MaxIterations
+        }
+    }
+
     /// Solves the QP. The solution and multipliers are in `self.sol`.
     pub fn solve(&mut self) -> QpStatus {
         let n = self.horizon;
@@ -652,7 +679,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.sol.iterations = it;
             let mu = self.complementarity();
             let (primal, dual) = self.residuals();
-            if !(primal.is_finite() && dual.is_finite() && mu.is_finite()) {
+            if !(primal.is_finite() && dual.is_finite() && mu.is_finite())
+                || self.slack.iter().chain(&self.mult).any(|v| !v.is_finite())
+            {
                 return QpStatus::NonFinite;
             }
             if primal <= self.tolerance.max(1e-14) * 10.0 && dual <= tol && mu <= tol {
@@ -665,6 +694,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 return QpStatus::Singular;
             }
             self.solve_newton();
+            if !self.newton_is_finite() {
+                return self.stalled();
+            }
             let alpha_aff = self.directions(0.0, false);
             // Mehrotra: centring σ = (μ_aff / μ)³ and the second-order correction Δs Δλ.
             let m = self.bounds.len();
@@ -683,9 +715,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             // Same matrix, new gradient: the factorization is reused.
             self.newton_system(sigma_mu, true);
             let nu = self.solve_newton();
+            if !self.newton_is_finite() {
+                return self.stalled();
+            }
             let alpha = self.directions(sigma_mu, true);
             if !alpha.is_finite() {
-                return QpStatus::NonFinite;
+                return self.stalled();
             }
             self.take_step(alpha, &nu);
         }
