@@ -36,7 +36,7 @@ fn follows_a_reference_in_closed_loop() {
     tracker.set_reference(0, &refs, 0);
     let mut plant = Plant::new(&s, 3);
     let mut worst_late = 0.0_f64;
-    for t in 0..100 {
+    for (t, r) in refs.iter().enumerate().take(100) {
         // Full-state sensing at 1e-7: the truth stands in for the estimate here.
         let z = plant.state();
         let x_hat = SVector::<f64, 3>::new(z[0], z[1], z[2]);
@@ -44,13 +44,14 @@ fn follows_a_reference_in_closed_loop() {
         let cmd = tracker.control(t, &x_hat, &mut || false);
         assert_eq!(cmd.stop, None, "t = {t}");
         if t > 60 {
-            let e = ((x_hat[0] - refs[t][0]).powi(2) + (x_hat[1] - refs[t][1]).powi(2)).sqrt();
+            let e = ((x_hat[0] - r[0]).powi(2) + (x_hat[1] - r[1]).powi(2)).sqrt();
             worst_late = worst_late.max(e);
         }
         plant.apply(cmd.u.as_slice()).unwrap();
     }
     // The start is off the reference by the start distribution (σ ≈ 0.3 m); the loop pulls in.
     assert!(worst_late < 0.05, "tracking error after 12 s: {worst_late}");
+    eprintln!("worst tracking error after 12 s: {worst_late:.2e} m");
 }
 
 #[test]
