@@ -12,12 +12,19 @@ use nrb_sim::Plant;
 use serde_json::Value;
 
 fn fixture(case: &str) -> Value {
-    let path = format!("{}/../tests/fixtures/casadi/{case}.json", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/../tests/fixtures/casadi/{case}.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap_or(f64::NAN))
+        .collect()
 }
 
 struct Problem<const NX: usize> {
@@ -29,12 +36,22 @@ fn steering<const NX: usize>(c: &mut Criterion, case: &str, name: &str) {
     let doc = fixture(case);
     let robot = match doc["model"].as_str().unwrap() {
         "unicycle" => RobotModel::Unicycle,
-        _ => RobotModel::Bicycle { wheelbase_m: doc["wheelbase"].as_f64().unwrap() },
+        _ => RobotModel::Bicycle {
+            wheelbase_m: doc["wheelbase"].as_f64().unwrap(),
+        },
     };
     let bound = |k: &str, inf: f64| {
-        SVector::<f64, NX>::from_iterator(doc[k].as_array().unwrap().iter().map(|x| x.as_f64().unwrap_or(inf)))
+        SVector::<f64, NX>::from_iterator(
+            doc[k]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap_or(inf)),
+        )
     };
-    let diag = |k: &str| SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from_column_slice(&floats(&doc[k])));
+    let diag = |k: &str| {
+        SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from_column_slice(&floats(&doc[k])))
+    };
     let cfg = NmpcConfig::<NX, 2> {
         dt_s: 0.2,
         q: diag("Q"),
@@ -50,7 +67,8 @@ fn steering<const NX: usize>(c: &mut Criterion, case: &str, name: &str) {
         tolerance: 1e-9,
         stationarity_tolerance: 1e-6,
     };
-    let mut nmpc = Nmpc::<NX, 2>::new(robot, cfg, doc["horizon"].as_u64().unwrap() as usize).unwrap();
+    let mut nmpc =
+        Nmpc::<NX, 2>::new(robot, cfg, doc["horizon"].as_u64().unwrap() as usize).unwrap();
     let problems: Vec<Problem<NX>> = doc["problems"]
         .as_array()
         .unwrap()
@@ -78,7 +96,11 @@ fn tracking(c: &mut Criterion) {
     let mut x = SVector::<f64, 3>::new(4.0, 4.0, 0.0);
     let mut refs = vec![x];
     for k in 0..2000 {
-        let u = if k % 400 < 8 { [0.4, -1.0] } else { [0.4, 0.1 * ((k as f64) * 0.02).sin()] };
+        let u = if k % 400 < 8 {
+            [0.4, -1.0]
+        } else {
+            [0.4, 0.1 * ((k as f64) * 0.02).sin()]
+        };
         let mut next = [0.0; 3];
         s.robot().step(0.2, x.as_slice(), &u, &mut next);
         x = SVector::from(next);

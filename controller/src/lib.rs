@@ -7,6 +7,7 @@
 //! iteration cap, time cap, infeasible, non-finite) is a status in the returned report.
 #![forbid(unsafe_code)]
 
+mod boxes;
 mod nmpc;
 pub mod qp;
 mod tracking;

@@ -21,6 +21,8 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use crate::boxes::Side;
+
 /// One stage's data. Stage N uses only `q`, `qv`, `xl`, `xu`.
 #[derive(Debug, Clone, Copy)]
 pub struct Stage<const NX: usize, const NU: usize> {
@@ -66,18 +68,6 @@ pub enum QpStatus {
     /// could not be made positive definite: the problem (as linearized) is infeasible.
     Singular,
     NonFinite,
-}
-
-/// One finite bound on one scalar variable.
-#[derive(Debug, Clone, Copy)]
-struct Bound {
-    stage: usize,
-    /// Input (`true`) or state component.
-    input: bool,
-    index: usize,
-    /// `true`: `z ≥ value`; `false`: `z ≤ value`.
-    lower: bool,
-    value: f64,
 }
 
 /// Solution and multipliers of the last solve.
@@ -128,13 +118,14 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     defect: Vec<SVector<f64, NX>>,
     pv: Vec<SVector<f64, NX>>,
     kv: Vec<SVector<f64, NU>>,
-    // Interior-point variables, one entry per finite bound.
-    bounds: Vec<Bound>,
-    slack: Vec<f64>,
-    mult: Vec<f64>,
-    ds: Vec<f64>,
-    dl: Vec<f64>,
-    corr: Vec<f64>,
+    // Interior-point variables of the boxes, per stage (state boxes of stage 0 are unused:
+    // x_0 is fixed).
+    xl: Vec<Side<NX>>,
+    xu: Vec<Side<NX>>,
+    ul: Vec<Side<NU>>,
+    uu: Vec<Side<NU>>,
+    /// Number of finite bounds.
+    bound_count: usize,
     // Newton solution: the primal step, and the dynamics multipliers of the next iterate.
     tx: Vec<SVector<f64, NX>>,
     tu: Vec<SVector<f64, NU>>,
@@ -142,15 +133,9 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pub sol: QpSolution<NX, NU>,
 }
 
-const TAU: f64 = 0.995;
-
-/// Largest barrier diagonal `λ/s` used in a Newton system.
-const MAX_BARRIER: f64 = 1e16;
-
 impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     pub fn new(horizon: usize) -> Self {
         let n1 = horizon + 1;
-        let max_bounds = 2 * n1 * (NX + NU);
         Self {
             horizon,
             stages: vec![Stage::zeros(); n1],
@@ -174,12 +159,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             defect: vec![SVector::zeros(); horizon],
             pv: vec![SVector::zeros(); n1],
             kv: vec![SVector::zeros(); horizon],
-            bounds: Vec::with_capacity(max_bounds),
-            slack: Vec::with_capacity(max_bounds),
-            mult: Vec::with_capacity(max_bounds),
-            ds: Vec::with_capacity(max_bounds),
-            dl: Vec::with_capacity(max_bounds),
-            corr: Vec::with_capacity(max_bounds),
+            xl: vec![Side::new(true); n1],
+            xu: vec![Side::new(false); n1],
+            ul: vec![Side::new(true); horizon],
+            uu: vec![Side::new(false); horizon],
+            bound_count: 0,
             tx: vec![SVector::zeros(); n1],
             tu: vec![SVector::zeros(); horizon],
             tpi: vec![SVector::zeros(); n1],
@@ -203,98 +187,31 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.terminal_mask.iter().any(|m| *m)
     }
 
-    #[inline]
-    fn current(&self, b: &Bound) -> f64 {
-        if b.input {
-            self.sol.u[b.stage][b.index]
-        } else {
-            self.sol.x[b.stage][b.index]
-        }
-    }
-
-    /// The Newton step of one bounded variable.
-    #[inline]
-    fn step_of(&self, b: &Bound) -> f64 {
-        if b.input {
-            self.tu[b.stage][b.index]
-        } else {
-            self.tx[b.stage][b.index]
-        }
-    }
-
-    /// `r = z − s − l` (lower) or `u − z − s` (upper): zero when the slack matches.
-    #[inline]
-    fn primal_residual(&self, j: usize) -> f64 {
-        let b = &self.bounds[j];
-        let z = self.current(b);
-        if b.lower {
-            z - self.slack[j] - b.value
-        } else {
-            b.value - z - self.slack[j]
-        }
-    }
-
-    fn collect_bounds(&mut self) {
-        self.bounds.clear();
+    /// Loads each stage's bounds into the interior-point sides. The bound pattern of an SQP's
+    /// QPs does not change, so the multipliers kept in the sides can warm-start the next solve.
+    fn collect_bounds(&mut self) -> bool {
         let n = self.horizon;
+        let mut count = 0;
+        let mut same = true;
         for k in 0..=n {
             let st = self.stages[k];
             if k > 0 {
-                for i in 0..NX {
-                    if st.xl[i].is_finite() {
-                        self.bounds.push(Bound {
-                            stage: k,
-                            input: false,
-                            index: i,
-                            lower: true,
-                            value: st.xl[i],
-                        });
-                    }
-                    if st.xu[i].is_finite() {
-                        self.bounds.push(Bound {
-                            stage: k,
-                            input: false,
-                            index: i,
-                            lower: false,
-                            value: st.xu[i],
-                        });
-                    }
-                }
+                let (before_l, before_u) = (self.xl[k].mask_count(), self.xu[k].mask_count());
+                let cl = self.xl[k].set_bounds(&st.xl);
+                let cu = self.xu[k].set_bounds(&st.xu);
+                same &= cl == before_l && cu == before_u;
+                count += cl + cu;
             }
             if k < n {
-                for i in 0..NU {
-                    if st.ul[i].is_finite() {
-                        self.bounds.push(Bound {
-                            stage: k,
-                            input: true,
-                            index: i,
-                            lower: true,
-                            value: st.ul[i],
-                        });
-                    }
-                    if st.uu[i].is_finite() {
-                        self.bounds.push(Bound {
-                            stage: k,
-                            input: true,
-                            index: i,
-                            lower: false,
-                            value: st.uu[i],
-                        });
-                    }
-                }
+                let (before_l, before_u) = (self.ul[k].mask_count(), self.uu[k].mask_count());
+                let cl = self.ul[k].set_bounds(&st.ul);
+                let cu = self.uu[k].set_bounds(&st.uu);
+                same &= cl == before_l && cu == before_u;
+                count += cl + cu;
             }
         }
-        let m = self.bounds.len();
-        // The previous multipliers survive for a warm start when the bound pattern is the same.
-        if self.mult.len() != m {
-            self.mult.clear();
-            self.mult.resize(m, 0.0);
-            self.warm_valid = false;
-        }
-        for v in [&mut self.slack, &mut self.ds, &mut self.dl, &mut self.corr] {
-            v.clear();
-            v.resize(m, 0.0);
-        }
+        self.bound_count = count;
+        same
     }
 
     /// Backward Riccati factorization of the Newton matrix (Hessian + barrier diagonal).
@@ -475,25 +392,40 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 self.gx[k] = st.qv + st.q * x;
             }
         }
-        for j in 0..self.bounds.len() {
-            let b = self.bounds[j];
-            let (s, l) = (self.slack[j], self.mult[j]);
-            let r = self.primal_residual(j);
-            let target = sigma_mu - if with_correction { self.corr[j] } else { 0.0 };
-            // Capped: an active bound's slack heads for zero and λ/s would overflow long after
-            // the bound is, for all purposes, an equality.
-            let d = (l / s).min(MAX_BARRIER);
-            let shift = if b.lower {
-                -target / s + d * r
-            } else {
-                target / s - d * r
-            };
-            if b.input {
-                self.du[b.stage][b.index] += d;
-                self.gu[b.stage][b.index] += shift;
-            } else {
-                self.dx[b.stage][b.index] += d;
-                self.gx[b.stage][b.index] += shift;
+        for k in 0..=n {
+            let x = self.sol.x[k];
+            if k > 0 {
+                self.xl[k].add_to_newton(
+                    &x,
+                    sigma_mu,
+                    with_correction,
+                    &mut self.dx[k],
+                    &mut self.gx[k],
+                );
+                self.xu[k].add_to_newton(
+                    &x,
+                    sigma_mu,
+                    with_correction,
+                    &mut self.dx[k],
+                    &mut self.gx[k],
+                );
+            }
+            if k < n {
+                let u = self.sol.u[k];
+                self.ul[k].add_to_newton(
+                    &u,
+                    sigma_mu,
+                    with_correction,
+                    &mut self.du[k],
+                    &mut self.gu[k],
+                );
+                self.uu[k].add_to_newton(
+                    &u,
+                    sigma_mu,
+                    with_correction,
+                    &mut self.du[k],
+                    &mut self.gu[k],
+                );
             }
         }
     }
@@ -501,54 +433,73 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Slack and multiplier directions for the Newton solution in `tx`/`tu`, and the largest step
     /// in (0, 1] that keeps them positive (fraction to the boundary).
     fn directions(&mut self, sigma_mu: f64, with_correction: bool) -> f64 {
+        let n = self.horizon;
         let mut alpha = 1.0_f64;
-        for j in 0..self.bounds.len() {
-            let b = self.bounds[j];
-            let dz = self.step_of(&b);
-            let r = self.primal_residual(j);
-            let ds = if b.lower { dz + r } else { r - dz };
-            let (s, l) = (self.slack[j], self.mult[j]);
-            let target = sigma_mu - if with_correction { self.corr[j] } else { 0.0 };
-            let dl = (target - s * l - l * ds) / s;
-            self.ds[j] = ds;
-            self.dl[j] = dl;
-            if ds < 0.0 {
-                alpha = alpha.min(-TAU * s / ds);
+        for k in 0..=n {
+            if k > 0 {
+                let (x, dx) = (self.sol.x[k], self.tx[k]);
+                alpha = self.xl[k].directions(&x, &dx, sigma_mu, with_correction, alpha);
+                alpha = self.xu[k].directions(&x, &dx, sigma_mu, with_correction, alpha);
             }
-            if dl < 0.0 {
-                alpha = alpha.min(-TAU * l / dl);
+            if k < n {
+                let (u, du) = (self.sol.u[k], self.tu[k]);
+                alpha = self.ul[k].directions(&u, &du, sigma_mu, with_correction, alpha);
+                alpha = self.uu[k].directions(&u, &du, sigma_mu, with_correction, alpha);
             }
         }
         alpha
     }
 
+    /// Mean complementarity `Σ s λ / m`.
     fn complementarity(&self) -> f64 {
-        let m = self.bounds.len();
-        if m == 0 {
+        if self.bound_count == 0 {
             return 0.0;
         }
-        self.slack
-            .iter()
-            .zip(&self.mult)
-            .map(|(s, l)| s * l)
-            .sum::<f64>()
-            / m as f64
+        let mut sum = 0.0;
+        for k in 0..=self.horizon {
+            if k > 0 {
+                sum += self.xl[k].complementarity() + self.xu[k].complementarity();
+            }
+            if k < self.horizon {
+                sum += self.ul[k].complementarity() + self.uu[k].complementarity();
+            }
+        }
+        sum / self.bound_count as f64
+    }
+
+    /// Mean complementarity after a step `alpha` along the predictor, storing Mehrotra's
+    /// corrections.
+    fn affine_complementarity(&mut self, alpha: f64) -> f64 {
+        let mut sum = 0.0;
+        for k in 0..=self.horizon {
+            if k > 0 {
+                sum += self.xl[k].affine_complementarity(alpha)
+                    + self.xu[k].affine_complementarity(alpha);
+            }
+            if k < self.horizon {
+                sum += self.ul[k].affine_complementarity(alpha)
+                    + self.uu[k].affine_complementarity(alpha);
+            }
+        }
+        sum / self.bound_count.max(1) as f64
+    }
+
+    fn sides_finite(&self) -> bool {
+        self.xl.iter().chain(&self.xu).all(Side::is_finite)
+            && self.ul.iter().chain(&self.uu).all(Side::is_finite)
     }
 
     /// Writes `λ_upper − λ_lower` per variable into `sol.bound_x` / `sol.bound_u`.
     fn record_bound_multipliers(&mut self) {
-        for v in self.sol.bound_x.iter_mut() {
-            *v = SVector::zeros();
-        }
-        for v in self.sol.bound_u.iter_mut() {
-            *v = SVector::zeros();
-        }
-        for (b, l) in self.bounds.iter().zip(&self.mult) {
-            let signed = if b.lower { -l } else { *l };
-            if b.input {
-                self.sol.bound_u[b.stage][b.index] += signed;
+        for k in 0..=self.horizon {
+            self.sol.bound_x[k] = if k > 0 {
+                self.xl[k].signed_multiplier() + self.xu[k].signed_multiplier()
             } else {
-                self.sol.bound_x[b.stage][b.index] += signed;
+                SVector::zeros()
+            };
+            if k < self.horizon {
+                self.sol.bound_u[k] =
+                    self.ul[k].signed_multiplier() + self.uu[k].signed_multiplier();
             }
         }
     }
@@ -558,9 +509,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn residuals(&mut self) -> (f64, f64) {
         let n = self.horizon;
         self.record_bound_multipliers();
-        let mut primal = (0..self.bounds.len())
-            .map(|j| self.primal_residual(j).abs())
-            .fold(0.0, f64::max);
+        let mut primal = 0.0_f64;
+        for k in 0..=n {
+            if k > 0 {
+                let x = self.sol.x[k];
+                primal = primal
+                    .max(self.xl[k].residual(&x).amax())
+                    .max(self.xu[k].residual(&x).amax());
+            }
+            if k < n {
+                let u = self.sol.u[k];
+                primal = primal
+                    .max(self.ul[k].residual(&u).amax())
+                    .max(self.uu[k].residual(&u).amax());
+            }
+        }
         let mut dual = 0.0_f64;
         let sol = &self.sol;
         for k in 0..=n {
@@ -616,9 +579,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.sol.nu += (nu - self.sol.nu) * alpha;
-        for j in 0..self.bounds.len() {
-            self.slack[j] += alpha * self.ds[j];
-            self.mult[j] += alpha * self.dl[j];
+        for k in 0..=n {
+            if k > 0 {
+                self.xl[k].step(alpha);
+                self.xu[k].step(alpha);
+            }
+            if k < n {
+                self.ul[k].step(alpha);
+                self.uu[k].step(alpha);
+            }
         }
     }
 
@@ -648,7 +617,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     pub fn solve(&mut self) -> QpStatus {
         let n = self.horizon;
         self.regularized = 0;
-        self.collect_bounds();
+        let same_pattern = self.collect_bounds();
         for k in 0..=n {
             self.sol.x[k] = SVector::zeros();
             self.sol.pi[k] = SVector::zeros();
@@ -661,16 +630,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         // off zero. Multipliers start at 1, or (warm start) at the previous QP's, so that bounds
         // that were active start with a large barrier term and the first Newton systems already
         // see the curvature the active set adds.
-        let warm = self.warm_start && self.warm_valid;
-        for j in 0..self.bounds.len() {
-            let b = self.bounds[j];
-            let dist = if b.lower { -b.value } else { b.value };
-            if warm {
-                self.slack[j] = dist.max(1e-6);
-                self.mult[j] = self.mult[j].max(1e-6);
-            } else {
-                self.slack[j] = dist.max(1e-2);
-                self.mult[j] = 1.0;
+        let warm = self.warm_start && self.warm_valid && same_pattern;
+        for k in 0..=n {
+            if k > 0 {
+                self.xl[k].start(warm, 1e-6);
+                self.xu[k].start(warm, 1e-6);
+            }
+            if k < n {
+                self.ul[k].start(warm, 1e-6);
+                self.uu[k].start(warm, 1e-6);
             }
         }
         let scale = self.scale();
@@ -679,9 +647,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.sol.iterations = it;
             let mu = self.complementarity();
             let (primal, dual) = self.residuals();
-            if !(primal.is_finite() && dual.is_finite() && mu.is_finite())
-                || self.slack.iter().chain(&self.mult).any(|v| !v.is_finite())
-            {
+            if !(primal.is_finite() && dual.is_finite() && mu.is_finite()) || !self.sides_finite() {
                 return QpStatus::NonFinite;
             }
             if primal <= self.tolerance.max(1e-14) * 10.0 && dual <= tol && mu <= tol {
@@ -699,15 +665,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             let alpha_aff = self.directions(0.0, false);
             // Mehrotra: centring σ = (μ_aff / μ)³ and the second-order correction Δs Δλ.
-            let m = self.bounds.len();
-            let sigma_mu = if m > 0 {
-                let mut mu_aff = 0.0;
-                for j in 0..m {
-                    mu_aff += (self.slack[j] + alpha_aff * self.ds[j])
-                        * (self.mult[j] + alpha_aff * self.dl[j]);
-                    self.corr[j] = self.ds[j] * self.dl[j];
-                }
-                mu_aff /= m as f64;
+            let sigma_mu = if self.bound_count > 0 {
+                let mu_aff = self.affine_complementarity(alpha_aff);
                 (mu_aff / mu).powi(3).min(1.0) * mu
             } else {
                 0.0

@@ -42,6 +42,8 @@ fn bound(v: &Value, infinite: f64) -> Vec<f64> {
 const SAME_OPTIMUM: f64 = 1e-2;
 
 struct Summary {
+    sqp_iterations: usize,
+    qp_iterations: usize,
     problems: usize,
     converged: usize,
     same_optimum: usize,
@@ -80,6 +82,8 @@ fn run<const NX: usize>(case: &str) -> Summary {
     let mut nmpc = Nmpc::<NX, 2>::new(robot, cfg, horizon).unwrap();
     let problems = doc["problems"].as_array().unwrap();
     let mut s = Summary {
+        sqp_iterations: 0,
+        qp_iterations: 0,
         problems: problems.len(),
         converged: 0,
         same_optimum: 0,
@@ -106,6 +110,8 @@ fn run<const NX: usize>(case: &str) -> Summary {
         nmpc.set_guess(&gx, &gu);
         let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
         let r = nmpc.solve(&x0, &mut || false);
+        s.sqp_iterations += r.iterations;
+        s.qp_iterations += r.qp_iterations;
         assert!(
             matches!(
                 r.status,
@@ -153,6 +159,11 @@ fn run<const NX: usize>(case: &str) -> Summary {
             );
         }
     }
+    eprintln!(
+        "{case}: mean {:.1} SQP iterations, {:.1} QP iterations per solve",
+        s.sqp_iterations as f64 / s.problems as f64,
+        s.qp_iterations as f64 / s.problems as f64
+    );
     eprintln!(
         "{case}: {}/{} converged, {}/{} at IPOPT's optimum, worst relative objective difference {:.1e}, worst violation {:.1e}, worst relative KKT {:.1e}",
         s.converged,
