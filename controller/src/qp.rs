@@ -647,7 +647,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.sol.iterations = it;
             let mu = self.complementarity();
             let (primal, dual) = self.residuals();
-            if !(primal.is_finite() && dual.is_finite() && mu.is_finite()) || !self.sides_finite() {
+            if !(primal.is_finite() && dual.is_finite() && mu.is_finite() && self.sides_finite()) {
                 return QpStatus::NonFinite;
             }
             if primal <= self.tolerance.max(1e-14) * 10.0 && dual <= tol && mu <= tol {
