@@ -370,7 +370,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         out
     }
 
-    /// Σ_k ‖f(x_k, u_k) − x_{k+1}‖₁ and the largest defect.
+    /// The ℓ1 norm of the equality constraints' violation — Σ_k ‖f(x_k, u_k) − x_{k+1}‖₁ plus the
+    /// terminal constraint's — and the largest dynamics defect.
     fn defects(&self, x: &[SVector<f64, NX>], u: &[SVector<f64, NU>]) -> (f64, f64) {
         let (mut l1, mut max) = (0.0, 0.0_f64);
         for k in 0..self.horizon {
@@ -378,6 +379,12 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             l1 += d.lp_norm(1);
             max = max.max(d.amax());
         }
+        let mask = self.terminal_mask();
+        let e = x[self.horizon] - self.reference[self.horizon];
+        l1 += (0..NX)
+            .filter(|&i| mask[i])
+            .map(|i| e[i].abs())
+            .sum::<f64>();
         (l1, max)
     }
 
@@ -465,6 +472,20 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         self.qp.terminal_value = self.reference[n] - self.x[n];
     }
 
+    /// Replaces the QP's terminal equality by the penalty `½ w ‖x_N − r_N‖²` on its components.
+    fn soften_terminal(&mut self, weight: f64) {
+        let n = self.horizon;
+        let e = self.x[n] - self.reference[n];
+        let st = &mut self.qp.stages[n];
+        for i in 0..NX {
+            if self.qp.terminal_mask[i] {
+                st.q[(i, i)] += weight;
+                st.qv[i] += weight * e[i];
+                self.qp.terminal_mask[i] = false;
+            }
+        }
+    }
+
     fn terminal_violation(&self, x: &[SVector<f64, NX>]) -> f64 {
         let mask = self.terminal_mask();
         let e = x[self.horizon] - self.reference[self.horizon];
@@ -519,6 +540,15 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
             }
+            if qp_status == QpStatus::Singular && self.config.terminal != Terminal::Free {
+                // The terminal constraint is not reachable in this linearization (e.g. a
+                // straight-line guess at rest, where the heading cannot move the position
+                // sideways): this once, a stiff penalty stands in for it.
+                self.build_qp(true, 0.0);
+                self.soften_terminal(1e4 * hessian_scale);
+                qp_status = self.qp.solve();
+                qp_iterations += self.qp.sol.iterations;
+            }
             match qp_status {
                 QpStatus::Solved | QpStatus::MaxIterations => {}
                 QpStatus::Singular => {
@@ -563,6 +593,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 .skip(1)
                 .map(|v| v.amax())
                 .fold(0.0, f64::max);
+            let pi_max = pi_max.max(self.qp.sol.nu.amax());
             self.rho = self.rho.max(1.5 * pi_max + 1e-6);
             let j0 = self.stage_cost(&self.x, &self.u);
             let phi0 = j0 + self.rho * defect_l1;

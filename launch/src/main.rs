@@ -5,8 +5,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
+use nrb_controller::Terminal;
 use nrb_core::Scenario;
+
+mod steer;
 
 /// Exit code for bad input or usage (clap uses the same for its own usage errors).
 const EXIT_BAD_INPUT: u8 = 2;
@@ -29,12 +32,75 @@ enum Command {
         /// The scenario file (TOML).
         scenario: PathBuf,
     },
+    /// Solve one steering problem with the scenario's steering NMPC and print it as JSON.
+    Steer {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Initial robot state, comma-separated (unicycle: x,y,θ; bicycle: x,y,ψ,v).
+        #[arg(
+            long,
+            allow_hyphen_values = true,
+            value_delimiter = ',',
+            required = true
+        )]
+        from: Vec<f64>,
+        /// Target robot state, comma-separated.
+        #[arg(
+            long,
+            allow_hyphen_values = true,
+            value_delimiter = ',',
+            required = true
+        )]
+        to: Vec<f64>,
+        /// Terminal constraint on the final state.
+        #[arg(long, value_enum, default_value_t = TerminalArg::Free)]
+        terminal: TerminalArg,
+    },
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum TerminalArg {
+    Free,
+    Position,
+    Pose,
+}
+
+impl From<TerminalArg> for Terminal {
+    fn from(t: TerminalArg) -> Self {
+        match t {
+            TerminalArg::Free => Terminal::Free,
+            TerminalArg::Position => Terminal::Position,
+            TerminalArg::Pose => Terminal::Pose,
+        }
+    }
 }
 
 /// A failure that maps to an exit code.
 #[derive(Debug)]
 enum Failure {
     BadInput(anyhow::Error),
+    /// The program itself failed (exit 3 is reserved for processes; this is an internal error).
+    Internal(anyhow::Error),
+}
+
+fn check_state(s: &Scenario, flag: &str, v: &[f64]) -> Result<(), Failure> {
+    let robot = s.robot();
+    if v.len() != robot.state_dim() {
+        return Err(Failure::BadInput(anyhow::anyhow!(
+            "--{flag}: expected {} comma-separated values ({}) for model \"{}\", got {}",
+            robot.state_dim(),
+            robot.state_names().join(","),
+            robot.name(),
+            v.len()
+        )));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(Failure::BadInput(anyhow::anyhow!(
+            "--{flag}: component {i} ({}) is not a finite number",
+            robot.state_names()[i]
+        )));
+    }
+    Ok(())
 }
 
 fn load_scenario(path: &Path) -> Result<Scenario, Failure> {
@@ -55,6 +121,22 @@ fn run(cli: Cli) -> Result<(), Failure> {
             println!("{json}");
             Ok(())
         }
+        Command::Steer {
+            scenario,
+            from,
+            to,
+            terminal,
+        } => {
+            let s = load_scenario(&scenario)?;
+            check_state(&s, "from", &from)?;
+            check_state(&s, "to", &to)?;
+            let out = steer::steer(&s, &from, &to, terminal.into()).map_err(Failure::Internal)?;
+            let json = serde_json::to_string_pretty(&out)
+                .context("cannot serialize the solution")
+                .map_err(Failure::Internal)?;
+            println!("{json}");
+            Ok(())
+        }
     }
 }
 
@@ -65,6 +147,10 @@ fn main() -> ExitCode {
         Err(Failure::BadInput(e)) => {
             eprintln!("error: {e:#}");
             ExitCode::from(EXIT_BAD_INPUT)
+        }
+        Err(Failure::Internal(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
         }
     }
 }

@@ -1,0 +1,131 @@
+//! `nrb steer`: one steering solve of the scenario's steering NMPC, printed as the JSON of
+//! design.md §4 (the problem it solved, status, iterations, cost, solve time, states, inputs).
+
+use std::time::Instant;
+
+use nalgebra::SVector;
+use nrb_controller::{Nmpc, NmpcConfig, SolveReport, Terminal};
+use nrb_core::Scenario;
+use nrb_core::linalg::to_rows;
+use serde::Serialize;
+
+/// The problem as solved, so that another tool can check the answer independently.
+#[derive(Debug, Serialize)]
+struct Problem {
+    model: &'static str,
+    dt: f64,
+    horizon: usize,
+    #[serde(rename = "Q")]
+    q: Vec<Vec<f64>>,
+    #[serde(rename = "R")]
+    r: Vec<Vec<f64>>,
+    #[serde(rename = "Q_terminal")]
+    q_terminal: Vec<Vec<f64>>,
+    u_min: Vec<f64>,
+    u_max: Vec<f64>,
+    /// State bounds, `null` where a component is unbounded.
+    x_min: Vec<Option<f64>>,
+    x_max: Vec<Option<f64>>,
+    wheelbase: Option<f64>,
+    terminal: &'static str,
+    from: Vec<f64>,
+    to: Vec<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SteerOutput {
+    problem: Problem,
+    status: &'static str,
+    iterations: usize,
+    cost: f64,
+    solve_seconds: f64,
+    constraint_violation: f64,
+    kkt_residual: f64,
+    qp_iterations: usize,
+    states: Vec<Vec<f64>>,
+    inputs: Vec<Vec<f64>>,
+}
+
+pub fn terminal_name(t: Terminal) -> &'static str {
+    match t {
+        Terminal::Free => "free",
+        Terminal::Position => "position",
+        Terminal::Pose => "pose",
+    }
+}
+
+fn finite_or_null(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+fn solve<const NX: usize>(
+    s: &Scenario,
+    from: &[f64],
+    to: &[f64],
+    terminal: Terminal,
+) -> anyhow::Result<SteerOutput> {
+    let cfg = NmpcConfig::<NX, 2>::from_scenario(s, &s.steering, terminal)?;
+    let x_min = cfg.x_min.iter().map(|v| finite_or_null(*v)).collect();
+    let x_max = cfg.x_max.iter().map(|v| finite_or_null(*v)).collect();
+    let mut nmpc = Nmpc::<NX, 2>::new(s.robot(), cfg, s.steering.horizon)?;
+    let x0 = SVector::<f64, NX>::from_column_slice(from);
+    let target = SVector::<f64, NX>::from_column_slice(to);
+    nmpc.set_target(&target);
+    nmpc.initialize_straight_line(&x0);
+    let started = Instant::now();
+    let report: SolveReport = nmpc.solve(&x0, &mut || false);
+    let solve_seconds = started.elapsed().as_secs_f64();
+    Ok(SteerOutput {
+        problem: Problem {
+            model: s.robot().name(),
+            dt: s.model.dt_s,
+            horizon: s.steering.horizon,
+            q: to_rows(&s.steering.q),
+            r: to_rows(&s.steering.r),
+            q_terminal: to_rows(&s.steering.q_terminal),
+            u_min: s.inputs.min.clone(),
+            u_max: s.inputs.max.clone(),
+            x_min,
+            x_max,
+            wheelbase: match s.robot() {
+                nrb_core::RobotModel::Bicycle { wheelbase_m } => Some(wheelbase_m),
+                nrb_core::RobotModel::Unicycle => None,
+            },
+            terminal: terminal_name(terminal),
+            from: from.to_vec(),
+            to: to.to_vec(),
+        },
+        status: report.status.name(),
+        iterations: report.iterations,
+        cost: report.cost,
+        solve_seconds,
+        constraint_violation: report.constraint_violation,
+        kkt_residual: report.kkt_residual,
+        qp_iterations: report.qp_iterations,
+        states: nmpc
+            .states()
+            .iter()
+            .map(|v| v.iter().copied().collect())
+            .collect(),
+        inputs: nmpc
+            .inputs()
+            .iter()
+            .map(|v| v.iter().copied().collect())
+            .collect(),
+    })
+}
+
+/// Solves one steering problem of the scenario. `from` and `to` must have the robot's state size
+/// (checked by the caller).
+pub fn steer(
+    s: &Scenario,
+    from: &[f64],
+    to: &[f64],
+    terminal: Terminal,
+) -> anyhow::Result<SteerOutput> {
+    match s.robot().state_dim() {
+        3 => solve::<3>(s, from, to, terminal),
+        4 => solve::<4>(s, from, to, terminal),
+        n => anyhow::bail!("no steering solver for a {n}-dimensional robot state"),
+    }
+}
