@@ -195,10 +195,8 @@ impl<const D: usize> Side<D> {
         self.mask.iter().filter(|m| **m != 0.0).count()
     }
 
-    pub fn is_finite(&self) -> bool {
-        self.slack
-            .iter()
-            .chain(self.mult.iter())
-            .all(|v| v.is_finite())
+    /// `Σ s + Σ λ`: finite exactly when every slack and multiplier is.
+    pub fn finite_sum(&self) -> f64 {
+        self.slack.sum() + self.mult.sum()
     }
 }

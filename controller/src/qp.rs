@@ -485,8 +485,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     fn sides_finite(&self) -> bool {
-        self.xl.iter().chain(&self.xu).all(Side::is_finite)
-            && self.ul.iter().chain(&self.uu).all(Side::is_finite)
+        let mut sum = 0.0;
+        for k in 0..=self.horizon {
+            sum += self.xl[k].finite_sum() + self.xu[k].finite_sum();
+            if k < self.horizon {
+                sum += self.ul[k].finite_sum() + self.uu[k].finite_sum();
+            }
+        }
+        sum.is_finite()
     }
 
     /// Writes `λ_upper − λ_lower` per variable into `sol.bound_x` / `sol.bound_u`.
@@ -591,10 +597,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
+    /// A NaN or infinity anywhere makes the sum non-finite: one pass of additions instead of a
+    /// test per element.
     fn newton_is_finite(&self) -> bool {
-        self.tx.iter().all(|v| v.iter().all(|x| x.is_finite()))
-            && self.tu.iter().all(|v| v.iter().all(|x| x.is_finite()))
-            && self.tpi.iter().all(|v| v.iter().all(|x| x.is_finite()))
+        let mut sum = 0.0;
+        for k in 0..=self.horizon {
+            sum += self.tx[k].sum() + self.tpi[k].sum();
+            if k < self.horizon {
+                sum += self.tu[k].sum();
+            }
+        }
+        sum.is_finite()
     }
 
     /// The Newton system broke down (barrier terms overflow when a slack reaches the underflow
