@@ -12,8 +12,9 @@
 //! Gauss–Newton alone (dropping the curvature) stalls when the multipliers are large, as with the
 //! bicycle's weights. The exact Hessian is tried first: the Riccati recursion only needs
 //! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks.
-//! When that QP is not convex, small multiples of the identity are added (IPOPT's inertia
-//! correction) and, failing those, the stage blocks get their negative eigenvalues mirrored. Convergence is judged on the KKT conditions (stationarity with the QP's
+//! When that QP is not convex, the stage blocks get their negative eigenvalues mirrored (small
+//! multiples of the identity, IPOPT's inertia correction, were tried too: they rarely rescued a QP
+//! and cost a third of the time). Convergence is judged on the KKT conditions (stationarity with the QP's
 //! multipliers relative to the gradient, feasibility absolute), and the line search is
 //! non-monotone over the last four merit values, so that full steps are not refused near the
 //! solution for a transient increase of the defects (the Maratos effect). Bounds are linear, so every iterate satisfies them exactly; the dynamics
@@ -140,10 +141,6 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     saved_offsets: Vec<SVector<f64, NX>>,
     rho: f64,
 }
-
-/// Relative shifts `δ` tried on the exact Hessian, `H + δ ‖H‖ I`, before convexifying the stage
-/// blocks (IPOPT's inertia correction, kept small so that the step stays close to Newton's).
-const SHIFTS: [f64; 5] = [0.0, 1e-8, 1e-6, 1e-4, 1e-2];
 
 /// Defects below which a stationary iterate is made feasible by a rollout ([`Nmpc::polish`]).
 const POLISH_DEFECT: f64 = 1e-6;
@@ -414,8 +411,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     }
 
     /// Linearizes at the current iterate and fills the QP with the exact Hessian of the
-    /// Lagrangian plus `shift · I` (`convex`: each stage block convexified where it is indefinite).
-    fn build_qp(&mut self, convex: bool, shift: f64) {
+    /// Lagrangian (`convex`: each stage block convexified where it is indefinite).
+    fn build_qp(&mut self, convex: bool) {
         let c = &self.config;
         let n = self.horizon;
         let mut ja = [0.0; 16];
@@ -447,13 +444,6 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&h.uu[..NU * NU]);
                 if convex {
                     convexify(&mut st.q, &mut st.s, &mut st.r);
-                } else {
-                    for i in 0..NX {
-                        st.q[(i, i)] += shift;
-                    }
-                    for i in 0..NU {
-                        st.r[(i, i)] += shift;
-                    }
                 }
                 st.qv = c.q * (x - self.reference[k]) * 2.0;
                 st.rv = c.r * (u - self.input_reference[k]) * 2.0;
@@ -524,19 +514,13 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             // The exact Hessian whenever its QP is convex (a pivot that is not positive definite
             // aborts it at once), convexified stage blocks otherwise. Near a minimum the exact QP
             // is convex again, which restores Newton's fast local convergence.
-            let mut qp_status = QpStatus::Singular;
             self.qp.strict = true;
-            for shift in SHIFTS {
-                self.build_qp(false, shift * hessian_scale);
-                qp_status = self.qp.solve();
-                qp_iterations += self.qp.sol.iterations;
-                if qp_status == QpStatus::Solved {
-                    break;
-                }
-            }
+            self.build_qp(false);
+            let mut qp_status = self.qp.solve();
+            qp_iterations += self.qp.sol.iterations;
             self.qp.strict = false;
             if qp_status != QpStatus::Solved {
-                self.build_qp(true, 0.0);
+                self.build_qp(true);
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
             }
@@ -544,7 +528,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 // The terminal constraint is not reachable in this linearization (e.g. a
                 // straight-line guess at rest, where the heading cannot move the position
                 // sideways): this once, a stiff penalty stands in for it.
-                self.build_qp(true, 0.0);
+                self.build_qp(true);
                 self.soften_terminal(1e4 * hessian_scale);
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
