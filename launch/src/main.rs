@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
+mod plan;
 mod steer;
 
 /// Exit code for bad input or usage (clap uses the same for its own usage errors).
@@ -31,6 +32,26 @@ enum Command {
     Check {
         /// The scenario file (TOML).
         scenario: PathBuf,
+    },
+    /// Plan with NRB-RRT* and write the plan (reference trajectory and tree) as JSON.
+    Plan {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Iterations (default: the scenario's `planner.iterations`).
+        #[arg(long)]
+        iterations: Option<usize>,
+        /// Sampling seed (default: the scenario's `planner.seed`).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Collision check (default: the scenario's `planner.check`).
+        #[arg(long, value_enum)]
+        check: Option<CheckArg>,
+        /// Steering threads (the plan does not depend on it).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Write the JSON here instead of standard output.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Solve one steering problem with the scenario's steering NMPC and print it as JSON.
     Steer {
@@ -59,6 +80,12 @@ enum Command {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
+enum CheckArg {
+    Dr,
+    Gaussian,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
 enum TerminalArg {
     Free,
     Position,
@@ -81,6 +108,8 @@ enum Failure {
     BadInput(anyhow::Error),
     /// The program itself failed (exit 3 is reserved for processes; this is an internal error).
     Internal(anyhow::Error),
+    /// The mission failed (no path): exit 1, the result was still written.
+    Mission,
 }
 
 fn check_state(s: &Scenario, flag: &str, v: &[f64]) -> Result<(), Failure> {
@@ -121,6 +150,67 @@ fn run(cli: Cli) -> Result<(), Failure> {
             println!("{json}");
             Ok(())
         }
+        Command::Plan {
+            scenario,
+            iterations,
+            seed,
+            check,
+            threads,
+            out,
+        } => {
+            let s = load_scenario(&scenario)?;
+            if threads == 0 {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "--threads must be at least 1"
+                )));
+            }
+            let options = plan::PlanOptions {
+                iterations: iterations.unwrap_or(s.planner.iterations),
+                seed: seed.unwrap_or(s.planner.seed),
+                check: match check {
+                    Some(CheckArg::Dr) => nrb_core::CheckKind::Dr,
+                    Some(CheckArg::Gaussian) => nrb_core::CheckKind::Gaussian,
+                    None => s.planner.check,
+                },
+                threads,
+                goal_nodes: s.planner.goal_nodes,
+                time_budget_s: s.planner.time_budget_s,
+            };
+            let mut last = std::time::Instant::now();
+            let report = plan::plan(&s, options, &mut |it, nodes, goals| {
+                if last.elapsed().as_millis() >= 500 {
+                    eprint!(
+                        "\rplanning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
+                        options.iterations
+                    );
+                    last = std::time::Instant::now();
+                }
+            })
+            .map_err(Failure::Internal)?;
+            eprintln!(
+                "\rplan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",
+                report.status,
+                report.iterations,
+                report.plan_seconds,
+                report.nodes,
+                report.goal_nodes,
+                report.cost.map_or("-".to_string(), |c| format!("{c:.3}"))
+            );
+            let json = serde_json::to_string(&report)
+                .context("cannot serialize the plan")
+                .map_err(Failure::Internal)?;
+            match out {
+                Some(path) => std::fs::write(&path, json)
+                    .with_context(|| format!("cannot write {}", path.display()))
+                    .map_err(Failure::Internal)?,
+                None => println!("{json}"),
+            }
+            if report.status == "found" {
+                Ok(())
+            } else {
+                Err(Failure::Mission)
+            }
+        }
         Command::Steer {
             scenario,
             from,
@@ -152,5 +242,6 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+        Err(Failure::Mission) => ExitCode::from(1),
     }
 }

@@ -1,4 +1,21 @@
-//! `nrb-planner`: NRB-RRT*, the kinodynamic RRT* over state distributions with the
-//! distributionally robust collision check. Not implemented yet (issue 5); the crate exists so that
-//! the workspace layout of ARCHITECTURE.md is in place.
+//! `nrb-planner`: NRB-RRT* (paper §6, Algorithms 1 and 2) — a kinodynamic RRT* that grows a tree
+//! of state distributions ([`Planner`], [`Node`]), steers with the NMPC and propagates the
+//! covariance with the UKF ([`Steerer`]), and keeps an edge only if every step passes the
+//! distributionally robust (or Gaussian) collision check ([`RiskChecker`]). [`PlanReport`] is the
+//! JSON of `nrb plan`.
+//!
+//! No clock, file or environment: the seed, the scenario and a `should_stop` closure (for time
+//! budgets) are arguments; the same seed gives the same tree for any thread count.
 #![forbid(unsafe_code)]
+
+mod check;
+mod grid;
+mod report;
+mod rrt;
+mod steer;
+
+pub use check::{RiskChecker, Violation};
+pub use grid::Grid;
+pub use report::{PlanReport, TrajectoryPoint, TreeNode};
+pub use rrt::{Node, PlanError, PlanStats, Planner, StopReason, nonholonomic_distance};
+pub use steer::{Edge, SteerError, Steerer};

@@ -1,0 +1,179 @@
+//! `PlanReport`: the JSON document of `nrb plan --out` (design.md §4): the status and tree
+//! statistics, the risk allocation and the obstacles *as checked*, the reference trajectory to the
+//! cheapest goal node (means, covariances, inputs), and the tree. Matrices are arrays of rows.
+
+use nalgebra::SMatrix;
+use nrb_core::Scenario;
+use serde::Serialize;
+
+use crate::rrt::Planner;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RiskReport {
+    pub beta: Option<f64>,
+    pub alpha_step: f64,
+    pub alpha_per_obstacle: Vec<f64>,
+    pub alpha_world_side: Option<f64>,
+    /// The tightening factor `k(α_i)` used per obstacle.
+    pub factor_per_obstacle: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ObstacleReport {
+    pub name: String,
+    /// Inflated by the robot radius, at t = 0.
+    pub vertices: Vec<[f64; 2]>,
+    pub covariance: [[f64; 2]; 2],
+    pub velocity_mps: [f64; 2],
+    pub tracked: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrajectoryPoint {
+    pub step: usize,
+    pub mean: Vec<f64>,
+    pub covariance: Vec<Vec<f64>>,
+    /// The input applied from this step (none at the last).
+    pub input: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TreeNode {
+    pub id: usize,
+    pub parent: Option<usize>,
+    pub mean: Vec<f64>,
+    pub covariance: Vec<Vec<f64>>,
+    pub cost: f64,
+    pub step: usize,
+    pub in_goal: bool,
+    /// Robot positions along the edge from the parent (for drawing the tree).
+    pub edge: Vec<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanReport {
+    pub status: &'static str,
+    pub iterations: usize,
+    pub nodes: usize,
+    pub goal_nodes: usize,
+    pub cost: Option<f64>,
+    pub plan_seconds: f64,
+    pub check: &'static str,
+    pub seed: u64,
+    pub dt_s: f64,
+    pub steer_calls: usize,
+    pub rewires: usize,
+    pub risk: RiskReport,
+    pub obstacles: Vec<ObstacleReport>,
+    pub world: nrb_core::Rect,
+    pub goal: nrb_core::Rect,
+    pub robot_radius_m: f64,
+    pub trajectory: Vec<TrajectoryPoint>,
+    pub tree: Vec<TreeNode>,
+}
+
+fn rows<const N: usize>(m: &SMatrix<f64, N, N>) -> Vec<Vec<f64>> {
+    (0..N)
+        .map(|i| (0..N).map(|j| m[(i, j)]).collect())
+        .collect()
+}
+
+impl PlanReport {
+    pub fn new<const NX: usize, const NZ: usize, const P: usize>(
+        planner: &Planner<NX, NZ, P>,
+        s: &Scenario,
+        seed: u64,
+        plan_seconds: f64,
+    ) -> Self {
+        let best = planner.best_goal();
+        let mut trajectory = Vec::new();
+        if let Some(goal) = best {
+            let path = planner.path_to(goal);
+            let root = &planner.nodes[path[0]].terminal;
+            trajectory.push(TrajectoryPoint {
+                step: 0,
+                mean: root.mean.iter().copied().collect(),
+                covariance: rows(&root.covariance),
+                input: None,
+            });
+            for &id in &path[1..] {
+                let node = &planner.nodes[id];
+                let edge = node.edge.as_ref().expect("non-root nodes have edges");
+                let first = node.step + 1 - edge.distributions.len();
+                for (k, (g, u)) in edge.distributions.iter().zip(&edge.inputs).enumerate() {
+                    // The input of step `first + k − 1` belongs to the point before.
+                    trajectory.last_mut().expect("root pushed").input = Some(*u);
+                    trajectory.push(TrajectoryPoint {
+                        step: first + k,
+                        mean: g.mean.iter().copied().collect(),
+                        covariance: rows(&g.covariance),
+                        input: None,
+                    });
+                }
+            }
+        }
+        let tree = (0..planner.nodes.len())
+            .map(|id| {
+                let n = &planner.nodes[id];
+                TreeNode {
+                    id,
+                    parent: n.parent,
+                    mean: n.terminal.mean.iter().copied().collect(),
+                    covariance: rows(&n.terminal.covariance),
+                    cost: n.cost,
+                    step: n.step,
+                    in_goal: n.in_goal,
+                    edge: n
+                        .edge
+                        .as_ref()
+                        .map(|e| {
+                            e.distributions
+                                .iter()
+                                .map(|g| [g.mean[0], g.mean[1]])
+                                .collect()
+                        })
+                        .unwrap_or_default(),
+                }
+            })
+            .collect();
+        Self {
+            status: if best.is_some() { "found" } else { "not_found" },
+            iterations: planner.stats.iterations,
+            nodes: planner.node_count(),
+            goal_nodes: planner.goal_nodes().len(),
+            cost: best.map(|g| planner.nodes[g].cost),
+            plan_seconds,
+            check: planner.checker().kind.name(),
+            seed,
+            dt_s: s.model.dt_s,
+            steer_calls: planner.stats.steer_calls,
+            rewires: planner.stats.rewires,
+            risk: RiskReport {
+                beta: s.risk.beta,
+                alpha_step: s.risk.alpha_step,
+                alpha_per_obstacle: s.risk.alpha_per_obstacle.clone(),
+                alpha_world_side: s.risk.alpha_world_side,
+                factor_per_obstacle: planner.checker().factors().to_vec(),
+            },
+            obstacles: s
+                .obstacles
+                .iter()
+                .map(|o| ObstacleReport {
+                    name: o.name.clone(),
+                    vertices: o.inflated.vertices().to_vec(),
+                    covariance: [
+                        [o.covariance[0], o.covariance[1]],
+                        [o.covariance[1], o.covariance[2]],
+                    ],
+                    velocity_mps: o.velocity_mps,
+                    tracked: o.tracked.is_some(),
+                })
+                .collect(),
+            world: s.world,
+            goal: s.goal,
+            robot_radius_m: s.robot_radius_m,
+            trajectory,
+            tree,
+        }
+    }
+}

@@ -1,0 +1,544 @@
+//! `Planner`: NRB-RRT* (paper Algorithm 1). A tree of state *distributions*: each node holds the
+//! edge from its parent — the distributions after each step, the inputs, the steering target —
+//! its cost `J[N] = J[parent] + ΔJ`, and its absolute time in steps from the root.
+//!
+//! Invariant: every live node holds exactly what [`Steerer::steer`] produces from its parent's
+//! stored terminal distribution to its stored target, and that edge passes [`RiskChecker`]. A
+//! rewire re-steers and re-checks the whole subtree; if any descendant becomes infeasible the
+//! rewire is dropped (so no goal node is ever lost and the best cost never increases).
+//!
+//! Steering candidates (choose-parent and rewire) run in parallel on crossbeam scoped threads;
+//! results are gathered by candidate index, so the tree is the same for any thread count.
+
+use nalgebra::SVector;
+use nrb_core::scenario::{DistanceMetric, Scenario};
+use nrb_core::{CheckKind, Rect, Rng};
+use nrb_perception::Gaussian;
+
+use crate::check::RiskChecker;
+use crate::grid::Grid;
+use crate::steer::{Edge, SteerError, Steerer};
+
+/// A tree node (see the module docs for the invariant).
+#[derive(Debug, Clone)]
+pub struct Node<const NX: usize, const NZ: usize> {
+    pub parent: Option<usize>,
+    pub children: Vec<usize>,
+    pub cost: f64,
+    /// Absolute time of the terminal distribution, in steps from the root.
+    pub step: usize,
+    /// The edge from the parent (`None` for the root).
+    pub edge: Option<Edge<NX, NZ>>,
+    /// The terminal distribution (the root's is the start distribution).
+    pub terminal: Gaussian<NZ>,
+    pub in_goal: bool,
+}
+
+/// How planning stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    Iterations,
+    GoalNodes,
+    /// The caller's `should_stop` said so (a time budget).
+    Budget,
+}
+
+#[derive(Debug, Clone, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanError {
+    #[error(transparent)]
+    Steer(#[from] SteerError),
+    #[error(
+        "the scenario has {got:?} (robot, joint, outputs) dimensions; this planner is built for {expected:?}"
+    )]
+    Dimension {
+        expected: (usize, usize, usize),
+        got: (usize, usize, usize),
+    },
+}
+
+/// Counters for reports and benchmarks.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PlanStats {
+    pub iterations: usize,
+    pub steer_calls: usize,
+    pub infeasible_edges: usize,
+    pub rewires: usize,
+    pub rejected_rewires: usize,
+}
+
+#[derive(Debug)]
+pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
+    pub nodes: Vec<Node<NX, NZ>>,
+    workers: Vec<Steerer<NX, NZ, P>>,
+    checker: RiskChecker,
+    grid: Grid,
+    rng: Rng,
+    metric: DistanceMetric,
+    sample: Rect,
+    heading: [f64; 2],
+    goal: Rect,
+    goal_bias: f64,
+    saturation: f64,
+    gamma: f64,
+    mu_max: f64,
+    pub stats: PlanStats,
+}
+
+/// Paper eq. (nonhol_dist): from pose `from` to pose `to`, with the angles measured from the
+/// line of sight from `from`: `sqrt(r² + (kφ φ)²) + kδ |δ|`.
+pub fn nonholonomic_distance(from: [f64; 3], to: [f64; 3], k_phi: f64, k_delta: f64) -> f64 {
+    use nrb_core::linalg::wrap_angle;
+    let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
+    let r = (dx * dx + dy * dy).sqrt();
+    let los = dy.atan2(dx);
+    let delta = wrap_angle(from[2] - los);
+    let phi = wrap_angle(to[2] - los);
+    (r * r + k_phi * k_phi * phi * phi).sqrt() + k_delta * delta.abs()
+}
+
+impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
+    /// A tree with only the root (the start distribution). `threads` steering workers.
+    pub fn new(
+        s: &Scenario,
+        check: CheckKind,
+        seed: u64,
+        threads: usize,
+    ) -> Result<Self, PlanError> {
+        let got = (s.model.robot_dim(), s.state_dim(), s.output_dim);
+        if got != (NX, NZ, P) {
+            return Err(PlanError::Dimension {
+                expected: (NX, NZ, P),
+                got,
+            });
+        }
+        let workers = (0..threads.max(1))
+            .map(|_| Steerer::new(s))
+            .collect::<Result<Vec<_>, _>>()?;
+        let start = Gaussian::<NZ>::from_dynamic(&s.start.mean, &s.start.covariance)
+            .map_err(SteerError::from)?;
+        let p = &s.planner;
+        let mut grid = Grid::new(&s.world, p.mu_max.max(p.saturation_m).max(0.5));
+        grid.insert(0, [start.mean[0], start.mean[1]]);
+        let root = Node {
+            parent: None,
+            children: Vec::new(),
+            cost: 0.0,
+            step: 0,
+            edge: None,
+            terminal: start,
+            in_goal: s.goal.contains([start.mean[0], start.mean[1]]),
+        };
+        Ok(Self {
+            nodes: vec![root],
+            workers,
+            checker: RiskChecker::new(s, check),
+            grid,
+            rng: Rng::seed_from_u64(seed),
+            metric: p.distance,
+            sample: p.sample.region,
+            heading: p.sample.heading_rad,
+            goal: s.goal,
+            goal_bias: p.goal_bias,
+            saturation: p.saturation_m,
+            gamma: p.gamma,
+            mu_max: p.mu_max,
+            stats: PlanStats::default(),
+        })
+    }
+
+    pub fn checker(&self) -> &RiskChecker {
+        &self.checker
+    }
+
+    fn alive(&self, id: usize) -> bool {
+        id == 0 || self.nodes[id].parent.is_some()
+    }
+
+    /// Live node count.
+    pub fn node_count(&self) -> usize {
+        (0..self.nodes.len()).filter(|&i| self.alive(i)).count()
+    }
+
+    pub fn goal_nodes(&self) -> Vec<usize> {
+        (0..self.nodes.len())
+            .filter(|&i| self.alive(i) && self.nodes[i].in_goal)
+            .collect()
+    }
+
+    /// The cheapest goal node.
+    pub fn best_goal(&self) -> Option<usize> {
+        self.goal_nodes().into_iter().min_by(|&a, &b| {
+            self.nodes[a]
+                .cost
+                .total_cmp(&self.nodes[b].cost)
+                .then(a.cmp(&b))
+        })
+    }
+
+    fn position(&self, id: usize) -> [f64; 2] {
+        let m = &self.nodes[id].terminal.mean;
+        [m[0], m[1]]
+    }
+
+    fn pose(v: &[f64]) -> [f64; 3] {
+        [v[0], v[1], v[2]]
+    }
+
+    /// The metric from node `id`'s terminal pose to `target`.
+    fn distance(&self, id: usize, target: &SVector<f64, NX>) -> f64 {
+        let m = &self.nodes[id].terminal.mean;
+        match self.metric {
+            DistanceMetric::Euclidean => {
+                ((m[0] - target[0]).powi(2) + (m[1] - target[1]).powi(2)).sqrt()
+            }
+            DistanceMetric::Nonholonomic { k_phi, k_delta } => nonholonomic_distance(
+                Self::pose(m.as_slice()),
+                Self::pose(target.as_slice()),
+                k_phi,
+                k_delta,
+            ),
+        }
+    }
+
+    /// Sample(X_free): the goal region with probability `goal_bias`, else the sample region;
+    /// positions inside an inflated obstacle or outside the world are redrawn.
+    fn sample(&mut self) -> SVector<f64, NX> {
+        let region = if self.rng.uniform() < self.goal_bias {
+            self.goal
+        } else {
+            self.sample
+        };
+        let mut p = [0.0; 2];
+        for _ in 0..1000 {
+            p = [
+                self.rng.uniform_in(region.x[0], region.x[1]),
+                self.rng.uniform_in(region.y[0], region.y[1]),
+            ];
+            if self.checker.position_free(p) {
+                break;
+            }
+        }
+        let mut x = SVector::<f64, NX>::zeros();
+        x[0] = p[0];
+        x[1] = p[1];
+        x[2] = self.rng.uniform_in(self.heading[0], self.heading[1]);
+        x
+    }
+
+    /// The shrinking radius `min(γ (log n / n)^{1/(d+1)}, μ_max)` with d = 2.
+    pub fn radius(&self) -> f64 {
+        let n = self.node_count().max(2) as f64;
+        (self.gamma * (n.ln() / n).powf(1.0 / 3.0)).min(self.mu_max)
+    }
+
+    fn near_nodes(&self, target: &SVector<f64, NX>, radius: f64) -> Vec<usize> {
+        let mut out = Vec::new();
+        self.grid
+            .visit_within([target[0], target[1]], radius, |id| {
+                if self.alive(id) && self.distance(id, target) <= radius {
+                    out.push(id);
+                }
+            });
+        out.sort_unstable();
+        out
+    }
+
+    fn ancestors(&self, mut id: usize) -> Vec<usize> {
+        let mut out = Vec::new();
+        while let Some(p) = self.nodes[id].parent {
+            out.push(p);
+            id = p;
+        }
+        out
+    }
+
+    /// Checks an edge from node `from`.
+    fn feasible(&self, from: usize, edge: &Edge<NX, NZ>) -> bool {
+        let parent = &self.nodes[from];
+        let means: Vec<&[f64]> = edge
+            .distributions
+            .iter()
+            .map(|g| g.mean.as_slice())
+            .collect();
+        let covs: Vec<&[f64]> = edge
+            .distributions
+            .iter()
+            .map(|g| g.covariance.as_slice())
+            .collect();
+        self.checker
+            .check_edge(
+                parent.step + 1,
+                parent.terminal.mean.as_slice(),
+                &means,
+                &covs,
+                NZ,
+            )
+            .is_ok()
+    }
+
+    /// Steers each `(from node, target)` pair on the workers in parallel; results in input order.
+    fn steer_many(&mut self, jobs: &[(usize, SVector<f64, NX>)]) -> Vec<Option<Edge<NX, NZ>>> {
+        self.stats.steer_calls += jobs.len();
+        let starts: Vec<Gaussian<NZ>> = jobs
+            .iter()
+            .map(|(id, _)| self.nodes[*id].terminal)
+            .collect();
+        let mut results: Vec<Option<Edge<NX, NZ>>> = vec![None; jobs.len()];
+        let workers = self.workers.len();
+        if workers == 1 || jobs.len() <= 1 {
+            let w = &mut self.workers[0];
+            for (i, (_, target)) in jobs.iter().enumerate() {
+                results[i] = w.steer(&starts[i], target);
+            }
+            return results;
+        }
+        // Job i goes to worker i mod W: a fixed assignment, so the results do not depend on timing.
+        let mut chunks: Vec<Vec<(usize, Option<Edge<NX, NZ>>)>> = Vec::new();
+        crossbeam::scope(|scope| {
+            let handles: Vec<_> = self
+                .workers
+                .iter_mut()
+                .enumerate()
+                .map(|(w, worker)| {
+                    let starts = &starts;
+                    scope.spawn(move |_| {
+                        let mut out = Vec::new();
+                        for (i, (_, target)) in jobs.iter().enumerate().skip(w).step_by(workers) {
+                            out.push((i, worker.steer(&starts[i], target)));
+                        }
+                        out
+                    })
+                })
+                .collect();
+            for h in handles {
+                chunks.push(h.join().expect("a steering worker panicked"));
+            }
+        })
+        .expect("steering threads");
+        for (i, r) in chunks.into_iter().flatten() {
+            results[i] = r;
+        }
+        results
+    }
+
+    /// One tree expansion (paper Algorithm 1).
+    pub fn iterate(&mut self) {
+        self.stats.iterations += 1;
+        let mut target = self.sample();
+        let Some(nearest) = self.grid.nearest([target[0], target[1]], |id| {
+            if self.alive(id) {
+                self.distance(id, &target)
+            } else {
+                f64::INFINITY
+            }
+        }) else {
+            return;
+        };
+        // Saturation: no target farther than `saturation` from the nearest node.
+        let p = self.position(nearest);
+        let d = ((target[0] - p[0]).powi(2) + (target[1] - p[1]).powi(2)).sqrt();
+        if d > self.saturation {
+            let s = self.saturation / d;
+            target[0] = p[0] + s * (target[0] - p[0]);
+            target[1] = p[1] + s * (target[1] - p[1]);
+        }
+        let radius = self.radius();
+        let near: Vec<usize> = self
+            .near_nodes(&target, radius)
+            .into_iter()
+            .filter(|&id| id != nearest)
+            .collect();
+        let mut jobs = vec![(nearest, target)];
+        jobs.extend(near.iter().map(|&id| (id, target)));
+        let edges = self.steer_many(&jobs);
+        // Line 4–6: the nearest node's edge must be feasible for the iteration to go on.
+        let mut best: Option<(usize, Edge<NX, NZ>, f64)> = None;
+        for (k, edge) in edges.into_iter().enumerate() {
+            let from = jobs[k].0;
+            let Some(edge) = edge else {
+                if k == 0 {
+                    return;
+                }
+                continue;
+            };
+            if !self.feasible(from, &edge) {
+                self.stats.infeasible_edges += 1;
+                if k == 0 {
+                    return;
+                }
+                continue;
+            }
+            let c = self.nodes[from].cost + edge.cost;
+            if best.as_ref().is_none_or(|(_, _, bc)| c < *bc) {
+                best = Some((from, edge, c));
+            }
+        }
+        let Some((parent, edge, cost)) = best else {
+            return;
+        };
+        let id = self.add_node(parent, edge, cost);
+        self.rewire(id, &near);
+    }
+
+    fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, cost: f64) -> usize {
+        let id = self.nodes.len();
+        let terminal = *edge.terminal();
+        let step = self.nodes[parent].step + edge.distributions.len();
+        let in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
+        self.nodes.push(Node {
+            parent: Some(parent),
+            children: Vec::new(),
+            cost,
+            step,
+            edge: Some(edge),
+            terminal,
+            in_goal,
+        });
+        self.nodes[parent].children.push(id);
+        self.grid.insert(id, [terminal.mean[0], terminal.mean[1]]);
+        id
+    }
+
+    /// Lines 17–22: try `new` as the parent of each near node (ancestors of `new` excluded).
+    fn rewire(&mut self, new: usize, near: &[usize]) {
+        let ancestors = self.ancestors(new);
+        let candidates: Vec<usize> = near
+            .iter()
+            .copied()
+            .filter(|&id| id != 0 && id != new && self.alive(id) && !ancestors.contains(&id))
+            .collect();
+        if candidates.is_empty() {
+            return;
+        }
+        let jobs: Vec<(usize, SVector<f64, NX>)> = candidates
+            .iter()
+            .map(|&id| {
+                let m = &self.nodes[id].terminal.mean;
+                (new, SVector::<f64, NX>::from_fn(|i, _| m[i]))
+            })
+            .collect();
+        let edges = self.steer_many(&jobs);
+        for (k, edge) in edges.into_iter().enumerate() {
+            let target_node = candidates[k];
+            let Some(edge) = edge else { continue };
+            // The tree may have changed since the jobs were made (an earlier rewire in this loop).
+            if !self.alive(target_node) || self.ancestors(new).contains(&target_node) {
+                continue;
+            }
+            let c = self.nodes[new].cost + edge.cost;
+            if c >= self.nodes[target_node].cost || !self.feasible(new, &edge) {
+                continue;
+            }
+            self.try_reparent(target_node, new, edge, c);
+        }
+    }
+
+    /// Gives `node` the parent `parent` with `edge`, re-steering and re-checking its subtree.
+    /// Rolls everything back if any descendant becomes infeasible or the best goal cost rises.
+    fn try_reparent(&mut self, node: usize, parent: usize, edge: Edge<NX, NZ>, cost: f64) {
+        let best_before = self.best_goal().map(|g| self.nodes[g].cost);
+        // Snapshot of the subtree (node and descendants), to restore on failure.
+        let mut subtree = vec![node];
+        let mut i = 0;
+        while i < subtree.len() {
+            subtree.extend(self.nodes[subtree[i]].children.iter().copied());
+            i += 1;
+        }
+        let saved: Vec<Node<NX, NZ>> = subtree.iter().map(|&id| self.nodes[id].clone()).collect();
+        let old_parent = self.nodes[node].parent.expect("never rewire the root");
+        let positions: Vec<[f64; 2]> = subtree.iter().map(|&id| self.position(id)).collect();
+
+        self.detach(node, old_parent);
+        self.nodes[parent].children.push(node);
+        self.set_edge(node, parent, edge, cost);
+        // Breadth-first: each child is re-steered from its parent's new terminal to its target.
+        let mut ok = true;
+        for &id in &subtree[1..] {
+            let p = self.nodes[id].parent.expect("descendants have parents");
+            let target = self.nodes[id].edge.as_ref().expect("non-root").target;
+            let start = self.nodes[p].terminal;
+            let edge = self.workers[0].steer(&start, &target);
+            self.stats.steer_calls += 1;
+            match edge {
+                Some(e) if self.feasible(p, &e) => {
+                    let c = self.nodes[p].cost + e.cost;
+                    self.set_edge(id, p, e, c);
+                }
+                _ => {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        let best_after = self.best_goal().map(|g| self.nodes[g].cost);
+        if ok && best_after.unwrap_or(f64::INFINITY) <= best_before.unwrap_or(f64::INFINITY) {
+            for (k, &id) in subtree.iter().enumerate() {
+                self.grid.remove(id, positions[k]);
+                self.grid.insert(id, self.position(id));
+            }
+            self.stats.rewires += 1;
+            return;
+        }
+        // Roll back.
+        let new_parent = self.nodes[node].parent.expect("attached");
+        self.detach(node, new_parent);
+        for (k, &id) in subtree.iter().enumerate() {
+            self.nodes[id] = saved[k].clone();
+        }
+        self.nodes[old_parent].children.push(node);
+        self.nodes[old_parent].children.sort_unstable();
+        self.stats.rejected_rewires += 1;
+    }
+
+    fn detach(&mut self, node: usize, parent: usize) {
+        self.nodes[parent].children.retain(|&c| c != node);
+    }
+
+    fn set_edge(&mut self, id: usize, parent: usize, edge: Edge<NX, NZ>, cost: f64) {
+        let terminal = *edge.terminal();
+        let n = &mut self.nodes[id];
+        n.parent = Some(parent);
+        n.cost = cost;
+        n.terminal = terminal;
+        n.in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
+        n.edge = Some(edge);
+        let step = self.nodes[parent].step
+            + self.nodes[id]
+                .edge
+                .as_ref()
+                .expect("set")
+                .distributions
+                .len();
+        self.nodes[id].step = step;
+    }
+
+    /// Runs `iterate` until `iterations`, `goal_nodes` goal nodes, or `should_stop()`.
+    pub fn run(
+        &mut self,
+        iterations: usize,
+        goal_nodes: Option<usize>,
+        should_stop: &mut dyn FnMut(&Self) -> bool,
+    ) -> StopReason {
+        while self.stats.iterations < iterations {
+            if should_stop(self) {
+                return StopReason::Budget;
+            }
+            self.iterate();
+            if let Some(g) = goal_nodes
+                && self.goal_nodes().len() >= g
+            {
+                return StopReason::GoalNodes;
+            }
+        }
+        StopReason::Iterations
+    }
+
+    /// The node ids from the root to `id`.
+    pub fn path_to(&self, id: usize) -> Vec<usize> {
+        let mut path = vec![id];
+        path.extend(self.ancestors(id));
+        path.reverse();
+        path
+    }
+}

@@ -1,0 +1,91 @@
+//! `Steerer`: the planner's Steer(·) — the steering NMPC from a node's terminal robot state to a
+//! target, then the UKF covariance propagation along the resulting inputs (design.md §2) — with
+//! its own solver and filter workspaces, so that parallel workers each own one.
+
+use nalgebra::SVector;
+use nrb_controller::{Nmpc, NmpcConfig, NmpcError, SolveStatus, Terminal};
+use nrb_core::Scenario;
+use nrb_perception::{FilterError, Gaussian, Propagator, Ukf};
+
+/// One steered edge: the distributions after each of its `N` steps, the inputs, and its cost.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Edge<const NX: usize, const NZ: usize> {
+    pub target: SVector<f64, NX>,
+    pub distributions: Vec<Gaussian<NZ>>,
+    pub inputs: Vec<[f64; 2]>,
+    /// ΔJ: the steering objective of the edge.
+    pub cost: f64,
+    pub status: SolveStatus,
+}
+
+impl<const NX: usize, const NZ: usize> Edge<NX, NZ> {
+    pub fn terminal(&self) -> &Gaussian<NZ> {
+        self.distributions
+            .last()
+            .expect("an edge has at least one step")
+    }
+}
+
+#[derive(Debug, Clone, thiserror::Error)]
+#[non_exhaustive]
+pub enum SteerError {
+    #[error(transparent)]
+    Nmpc(#[from] NmpcError),
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+}
+
+#[derive(Debug, Clone)]
+pub struct Steerer<const NX: usize, const NZ: usize, const P: usize> {
+    nmpc: Nmpc<NX, 2>,
+    propagator: Propagator<NZ, P>,
+    inputs: Vec<f64>,
+}
+
+impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
+    pub fn new(s: &Scenario) -> Result<Self, SteerError> {
+        let cfg = NmpcConfig::<NX, 2>::from_scenario(s, &s.steering, Terminal::Free)?;
+        let ukf = Ukf::<NZ, P>::from_scenario(s)?;
+        Ok(Self {
+            nmpc: Nmpc::new(s.robot(), cfg, s.steering.horizon)?,
+            propagator: Propagator::new(ukf, &s.model, s.sensor),
+            inputs: Vec::with_capacity(2 * s.steering.horizon),
+        })
+    }
+
+    /// Steers from the distribution `from` to the robot state `target`. `None` when the solver
+    /// gives no dynamically consistent trajectory or the propagation fails.
+    pub fn steer(
+        &mut self,
+        from: &Gaussian<NZ>,
+        target: &SVector<f64, NX>,
+    ) -> Option<Edge<NX, NZ>> {
+        let x0 = SVector::<f64, NX>::from_fn(|i, _| from.mean[i]);
+        self.nmpc.set_target(target);
+        self.nmpc.initialize_straight_line(&x0);
+        let report = self.nmpc.solve(&x0, &mut || false);
+        let usable = matches!(
+            report.status,
+            SolveStatus::Converged | SolveStatus::MaxIterations | SolveStatus::Stalled
+        ) && report.constraint_violation <= 1e-6
+            && report.cost.is_finite();
+        if !usable {
+            return None;
+        }
+        self.inputs.clear();
+        for u in self.nmpc.inputs() {
+            self.inputs.extend_from_slice(u.as_slice());
+        }
+        let mut distributions = Vec::with_capacity(self.nmpc.horizon());
+        self.propagator
+            .run(from, &self.inputs, 2, &mut distributions)
+            .ok()?;
+        Some(Edge {
+            target: *target,
+            distributions,
+            inputs: self.nmpc.inputs().iter().map(|u| [u[0], u[1]]).collect(),
+            cost: report.cost,
+            status: report.status,
+        })
+    }
+}
