@@ -26,6 +26,9 @@ pub struct ObstacleReport {
     pub covariance: [[f64; 2]; 2],
     pub velocity_mps: [f64; 2],
     pub tracked: bool,
+    /// For a tracked obstacle: the index of its x in the joint state (its position estimate and
+    /// covariance come from there).
+    pub state_index: Option<usize>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -167,6 +170,7 @@ impl PlanReport {
                     ],
                     velocity_mps: o.velocity_mps,
                     tracked: o.tracked.is_some(),
+                    state_index: o.tracked.map(|k| s.model.obstacle_index(k)),
                 })
                 .collect(),
             world: s.world,
