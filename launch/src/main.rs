@@ -49,6 +49,10 @@ enum Command {
         /// Steering threads (the plan does not depend on it).
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Stop once this many goal nodes exist; 0: never (default: the scenario's
+        /// `planner.goal_nodes`).
+        #[arg(long)]
+        goal_nodes: Option<usize>,
         /// Write the JSON here instead of standard output.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -156,6 +160,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             seed,
             check,
             threads,
+            goal_nodes,
             out,
         } => {
             let s = load_scenario(&scenario)?;
@@ -173,7 +178,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     None => s.planner.check,
                 },
                 threads,
-                goal_nodes: s.planner.goal_nodes,
+                goal_nodes: match goal_nodes {
+                    Some(0) => None,
+                    Some(n) => Some(n),
+                    None => s.planner.goal_nodes,
+                },
                 time_budget_s: s.planner.time_budget_s,
             };
             let mut last = std::time::Instant::now();

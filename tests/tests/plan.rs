@@ -7,16 +7,27 @@ use nrb_tests::nrb;
 use serde_json::Value;
 
 fn plan(check: &str) -> Value {
-    let out_path =
-        std::env::temp_dir().join(format!("nrb-plan-test-{check}-{}.json", std::process::id()));
-    let out = nrb(&[
+    plan_file("tests/fixtures/plan_small.toml", check, None)
+}
+
+fn plan_file(scenario: &str, check: &str, iterations: Option<&str>) -> Value {
+    let name = scenario.replace('/', "_");
+    let out_path = std::env::temp_dir().join(format!(
+        "nrb-plan-test-{name}-{check}-{}.json",
+        std::process::id()
+    ));
+    let mut args = vec![
         "plan",
-        "tests/fixtures/plan_small.toml",
+        scenario,
         "--check",
         check,
         "--out",
         out_path.to_str().unwrap(),
-    ]);
+    ];
+    if let Some(n) = iterations {
+        args.extend(["--iterations", n]);
+    }
+    let out = nrb(&args);
     assert_eq!(
         out.status.code(),
         Some(0),
@@ -153,6 +164,13 @@ fn verify(doc: &Value) -> f64 {
                 [f(&o["covariance"][0][0]), f(&o["covariance"][0][1])],
                 [f(&o["covariance"][1][0]), f(&o["covariance"][1][1])],
             ];
+            // A moving obstacle is where its constant velocity has taken it at this step.
+            let t = f(&traj[k]["step"]) * f(&doc["dt_s"]);
+            let (vx, vy) = (f(&o["velocity_mps"][0]), f(&o["velocity_mps"][1]));
+            for v in verts.iter_mut() {
+                v[0] += vx * t;
+                v[1] += vy * t;
+            }
             if let Some(j) = o["state_index"].as_u64() {
                 let j = j as usize;
                 let cx = verts.iter().map(|v| v[0]).sum::<f64>() / verts.len() as f64;
@@ -215,6 +233,16 @@ fn dr_plan_passes_an_independent_check_and_keeps_more_clearance_than_gaussian() 
         dr["tree"].as_array().unwrap().len(),
         dr["nodes"].as_u64().unwrap() as usize
     );
+}
+
+/// The crossing box moves at 0.15 m/s: the plan is checked at every step against the box's
+/// position at that step's absolute time.
+#[test]
+fn moving_obstacle_plan_passes_the_time_indexed_check() {
+    let doc = plan_file("scenarios/moving_obstacle.toml", "dr", Some("120"));
+    let clearance = verify(&doc);
+    assert!(clearance > 0.0);
+    assert!(doc["obstacles"][0]["velocity_mps"][1].as_f64().unwrap() > 0.0);
 }
 
 #[test]
