@@ -65,7 +65,13 @@ pub struct PlanReport {
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
+    /// Of `steer_calls`, those re-steering descendants after rewires.
+    pub resteer_calls: usize,
     pub rewires: usize,
+    /// Rewires undone because a descendant became infeasible or the best goal cost would rise.
+    pub rejected_rewires: usize,
+    /// Steered edges that failed the risk check.
+    pub infeasible_edges: usize,
     pub risk: RiskReport,
     pub obstacles: Vec<ObstacleReport>,
     pub world: nrb_core::Rect,
@@ -150,7 +156,10 @@ impl PlanReport {
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,
+            resteer_calls: planner.stats.resteer_calls,
             rewires: planner.stats.rewires,
+            rejected_rewires: planner.stats.rejected_rewires,
+            infeasible_edges: planner.stats.infeasible_edges,
             risk: RiskReport {
                 beta: s.risk.beta,
                 alpha_step: s.risk.alpha_step,

@@ -62,6 +62,8 @@ pub enum PlanError {
 pub struct PlanStats {
     pub iterations: usize,
     pub steer_calls: usize,
+    /// Of `steer_calls`, those re-steering descendants after a rewire.
+    pub resteer_calls: usize,
     pub infeasible_edges: usize,
     pub rewires: usize,
     pub rejected_rewires: usize,
@@ -349,34 +351,39 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .into_iter()
             .filter(|&id| id != nearest)
             .collect();
-        let mut jobs = vec![(nearest, target)];
-        jobs.extend(near.iter().map(|&id| (id, target)));
-        let edges = self.steer_many(&jobs);
-        // Line 4–6: the nearest node's edge must be feasible for the iteration to go on.
-        let mut best: Option<(usize, Edge<NX, NZ>, f64)> = None;
-        for (k, edge) in edges.into_iter().enumerate() {
-            let from = jobs[k].0;
-            let Some(edge) = edge else {
-                if k == 0 {
-                    return;
-                }
-                continue;
-            };
-            if !self.feasible(from, &edge) {
-                self.stats.infeasible_edges += 1;
-                if k == 0 {
-                    return;
-                }
-                continue;
-            }
-            let c = self.nodes[from].cost + edge.cost;
-            if best.as_ref().is_none_or(|(_, _, bc)| c < *bc) {
-                best = Some((from, edge, c));
-            }
-        }
-        let Some((parent, edge, cost)) = best else {
+        // Lines 4–6: the nearest node's edge must be feasible for the iteration to go on.
+        let Some(edge) = self.steer_many(&[(nearest, target)]).pop().flatten() else {
             return;
         };
+        if !self.feasible(nearest, &edge) {
+            self.stats.infeasible_edges += 1;
+            return;
+        }
+        let c = self.nodes[nearest].cost + edge.cost;
+        let mut best = (nearest, edge, c);
+        // Lines 10–14. Edge costs are sums of squares (ΔJ ≥ 0), so a near node whose own cost is
+        // already no better than the best connection cannot win: it is not steered at all. The
+        // result is the same as steering every near node.
+        let jobs: Vec<(usize, SVector<f64, NX>)> = near
+            .iter()
+            .filter(|&&id| self.nodes[id].cost < best.2)
+            .map(|&id| (id, target))
+            .collect();
+        let edges = self.steer_many(&jobs);
+        for (k, edge) in edges.into_iter().enumerate() {
+            let from = jobs[k].0;
+            let Some(edge) = edge else { continue };
+            let c = self.nodes[from].cost + edge.cost;
+            if c >= best.2 {
+                continue;
+            }
+            if !self.feasible(from, &edge) {
+                self.stats.infeasible_edges += 1;
+                continue;
+            }
+            best = (from, edge, c);
+        }
+        let (parent, edge, cost) = best;
         let id = self.add_node(parent, edge, cost);
         self.rewire(id, &near);
     }
@@ -403,10 +410,18 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     /// Lines 17–22: try `new` as the parent of each near node (ancestors of `new` excluded).
     fn rewire(&mut self, new: usize, near: &[usize]) {
         let ancestors = self.ancestors(new);
+        // ΔJ ≥ 0: only nodes costlier than `new` can be improved through it.
+        let new_cost = self.nodes[new].cost;
         let candidates: Vec<usize> = near
             .iter()
             .copied()
-            .filter(|&id| id != 0 && id != new && self.alive(id) && !ancestors.contains(&id))
+            .filter(|&id| {
+                id != 0
+                    && id != new
+                    && self.alive(id)
+                    && self.nodes[id].cost > new_cost
+                    && !ancestors.contains(&id)
+            })
             .collect();
         if candidates.is_empty() {
             return;
@@ -452,24 +467,37 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.detach(node, old_parent);
         self.nodes[parent].children.push(node);
         self.set_edge(node, parent, edge, cost);
-        // Breadth-first: each child is re-steered from its parent's new terminal to its target.
+        // Level by level: each child is re-steered from its parent's new terminal to its target;
+        // the children of one level depend only on the level above, so a level is steered in
+        // parallel.
         let mut ok = true;
-        for &id in &subtree[1..] {
-            let p = self.nodes[id].parent.expect("descendants have parents");
-            let target = self.nodes[id].edge.as_ref().expect("non-root").target;
-            let start = self.nodes[p].terminal;
-            let edge = self.workers[0].steer(&start, &target);
-            self.stats.steer_calls += 1;
-            match edge {
-                Some(e) if self.feasible(p, &e) => {
-                    let c = self.nodes[p].cost + e.cost;
-                    self.set_edge(id, p, e, c);
-                }
-                _ => {
-                    ok = false;
-                    break;
+        let mut level: Vec<usize> = self.nodes[node].children.clone();
+        while ok && !level.is_empty() {
+            let jobs: Vec<(usize, SVector<f64, NX>)> = level
+                .iter()
+                .map(|&id| {
+                    let p = self.nodes[id].parent.expect("descendants have parents");
+                    (p, self.nodes[id].edge.as_ref().expect("non-root").target)
+                })
+                .collect();
+            self.stats.resteer_calls += jobs.len();
+            let edges = self.steer_many(&jobs);
+            let mut next = Vec::new();
+            for (k, edge) in edges.into_iter().enumerate() {
+                let (id, p) = (level[k], jobs[k].0);
+                match edge {
+                    Some(e) if self.feasible(p, &e) => {
+                        let c = self.nodes[p].cost + e.cost;
+                        self.set_edge(id, p, e, c);
+                        next.extend(self.nodes[id].children.iter().copied());
+                    }
+                    _ => {
+                        ok = false;
+                        break;
+                    }
                 }
             }
+            level = next;
         }
         let best_after = self.best_goal().map(|g| self.nodes[g].cost);
         if ok && best_after.unwrap_or(f64::INFINITY) <= best_before.unwrap_or(f64::INFINITY) {
