@@ -10,6 +10,7 @@ use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
 mod plan;
+mod plot;
 mod steer;
 
 /// Exit code for bad input or usage (clap uses the same for its own usage errors).
@@ -56,6 +57,14 @@ enum Command {
         /// Write the JSON here instead of standard output.
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Draw a plan (world, obstacles, goal, tree, path, 2σ ellipses) as PNG or SVG.
+    Plot {
+        /// A plan written by `nrb plan --out`.
+        plan: PathBuf,
+        /// The image to write (.png or .svg).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Solve one steering problem with the scenario's steering NMPC and print it as JSON.
     Steer {
@@ -219,6 +228,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
             } else {
                 Err(Failure::Mission)
             }
+        }
+        Command::Plot { plan, out } => {
+            plot::plot(&plan, &out).map_err(Failure::BadInput)?;
+            eprintln!("wrote {}", out.display());
+            Ok(())
         }
         Command::Steer {
             scenario,

@@ -1,0 +1,159 @@
+//! `nrb plot FILE.json`: draws a plan — world, inflated obstacles (at t = 0), goal region, tree,
+//! reference path and the 2σ position ellipses along it — as PNG or SVG (by the output's
+//! extension). Reads only the plan JSON, so it also draws plans made elsewhere.
+
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde_json::Value;
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn point(v: &Value) -> (f64, f64) {
+    (f(&v[0]), f(&v[1]))
+}
+
+/// The 2σ ellipse of a 2×2 covariance around `c`, as a closed polygon.
+fn ellipse(c: (f64, f64), cov: [[f64; 2]; 2]) -> Vec<(f64, f64)> {
+    let (a, b, d) = (cov[0][0], cov[0][1], cov[1][1]);
+    let tr = 0.5 * (a + d);
+    let disc = (0.25 * (a - d).powi(2) + b * b).sqrt();
+    let (l1, l2) = ((tr + disc).max(0.0), (tr - disc).max(0.0));
+    let angle = 0.5 * (2.0 * b).atan2(a - d);
+    let (s, co) = angle.sin_cos();
+    (0..=48)
+        .map(|k| {
+            let t = k as f64 / 48.0 * std::f64::consts::TAU;
+            let (x, y) = (2.0 * l1.sqrt() * t.cos(), 2.0 * l2.sqrt() * t.sin());
+            (c.0 + co * x - s * y, c.1 + s * x + co * y)
+        })
+        .collect()
+}
+
+fn draw<DB: DrawingBackend>(area: DrawingArea<DB, Shift>, plan: &Value) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let world = &plan["world"];
+    let (x0, x1, y0, y1) = (
+        f(&world["x"][0]),
+        f(&world["x"][1]),
+        f(&world["y"][0]),
+        f(&world["y"][1]),
+    );
+    area.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut chart = ChartBuilder::on(&area)
+        .margin(10)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let err = |e| anyhow::anyhow!("{e:?}");
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)],
+            BLACK.stroke_width(2),
+        )))
+        .map_err(err)?;
+    for o in plan["obstacles"].as_array().into_iter().flatten() {
+        let pts: Vec<(f64, f64)> = o["vertices"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(point)
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                pts,
+                RGBColor(90, 90, 90).mix(0.8).filled(),
+            )))
+            .map_err(err)?;
+    }
+    let goal = &plan["goal"];
+    let (gx0, gx1, gy0, gy1) = (
+        f(&goal["x"][0]),
+        f(&goal["x"][1]),
+        f(&goal["y"][0]),
+        f(&goal["y"][1]),
+    );
+    chart
+        .draw_series(std::iter::once(Polygon::new(
+            vec![(gx0, gy0), (gx1, gy0), (gx1, gy1), (gx0, gy1)],
+            GREEN.mix(0.25).filled(),
+        )))
+        .map_err(err)?;
+    // The tree: each edge from its parent's terminal position.
+    let tree = plan["tree"].as_array().cloned().unwrap_or_default();
+    let orange = RGBColor(240, 150, 40).mix(0.7);
+    for node in &tree {
+        let Some(parent) = node["parent"].as_u64() else {
+            continue;
+        };
+        let p = &tree[parent as usize]["mean"];
+        let mut line = vec![(f(&p[0]), f(&p[1]))];
+        line.extend(node["edge"].as_array().into_iter().flatten().map(point));
+        chart
+            .draw_series(std::iter::once(PathElement::new(line, orange)))
+            .map_err(err)?;
+    }
+    let traj = plan["trajectory"].as_array().cloned().unwrap_or_default();
+    let path: Vec<(f64, f64)> = traj.iter().map(|t| point(&t["mean"])).collect();
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            path.clone(),
+            BLUE.stroke_width(3),
+        )))
+        .map_err(err)?;
+    for (k, t) in traj.iter().enumerate() {
+        if k % 5 != 0 && k + 1 != traj.len() {
+            continue;
+        }
+        let c = &t["covariance"];
+        let cov = [[f(&c[0][0]), f(&c[0][1])], [f(&c[1][0]), f(&c[1][1])]];
+        let e = ellipse(point(&t["mean"]), cov);
+        chart
+            .draw_series(std::iter::once(PathElement::new(e, RED)))
+            .map_err(err)?;
+    }
+    if let Some(root) = tree.first() {
+        let p = point(&root["mean"]);
+        chart
+            .draw_series(std::iter::once(Circle::new(p, 6, BLACK.filled())))
+            .map_err(err)?;
+    }
+    area.present().map_err(err)?;
+    Ok(())
+}
+
+pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(input)
+        .with_context(|| format!("cannot read {}", input.display()))?;
+    let plan: Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", input.display()))?;
+    if plan.get("tree").is_none() || plan.get("world").is_none() {
+        bail!(
+            "{} is not a plan from `nrb plan` (no `tree` or `world`)",
+            input.display()
+        );
+    }
+    let world = &plan["world"];
+    let (w, h) = (
+        f(&world["x"][1]) - f(&world["x"][0]),
+        f(&world["y"][1]) - f(&world["y"][0]),
+    );
+    let height = 900u32;
+    let width = ((height as f64) * (w / h)).clamp(200.0, 2400.0) as u32;
+    match output.extension().and_then(|e| e.to_str()) {
+        Some("png") => draw(
+            BitMapBackend::new(output, (width, height)).into_drawing_area(),
+            &plan,
+        ),
+        Some("svg") => draw(
+            SVGBackend::new(output, (width, height)).into_drawing_area(),
+            &plan,
+        ),
+        _ => bail!("--out must end in .png or .svg: {}", output.display()),
+    }
+}
