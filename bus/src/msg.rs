@@ -1,0 +1,115 @@
+//! The wire types: `#[repr(C)]`, fixed capacity plus a `len`, no pointers, so that they cross
+//! processes zero-copy. Each has a pinned `type_name`, which iceoryx2 compares across processes;
+//! the layout test below pins sizes and offsets so that a silent change fails.
+
+use iceoryx2::prelude::*;
+
+/// Largest joint state carried (robot 4 + 3 tracked obstacles × 2).
+pub const MAX_STATE: usize = 10;
+/// Largest measurement carried.
+pub const MAX_OUTPUTS: usize = 10;
+/// Inputs of both robot models.
+pub const INPUTS: usize = 2;
+
+/// `y_t` from the sim.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::Measurement")]
+pub struct Measurement {
+    pub t: u64,
+    pub len: u32,
+    pub _reserved: u32,
+    pub y: [f64; MAX_OUTPUTS],
+}
+
+/// The true joint state `Z_t` (for recording and evaluation only; no controller reads it).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::Truth")]
+pub struct Truth {
+    pub t: u64,
+    pub len: u32,
+    pub _reserved: u32,
+    pub z: [f64; MAX_STATE],
+}
+
+/// The perception's estimate at step `t`: mean and covariance (row-major, `len × len`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::StateEstimate")]
+pub struct StateEstimate {
+    pub t: u64,
+    pub len: u32,
+    /// Filter status: 0 ok, otherwise a failure code (the estimate is then the last good one).
+    pub status: u32,
+    pub mean: [f64; MAX_STATE],
+    pub covariance: [f64; MAX_STATE * MAX_STATE],
+}
+
+/// The controller's input `u_t`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::ControlInput")]
+pub struct ControlInput {
+    pub t: u64,
+    pub u: [f64; INPUTS],
+    /// Solver status code (see `nrb_controller::SolveStatus`), or a safe-stop code.
+    pub status: u32,
+    pub iterations: u32,
+    pub solve_ns: u64,
+}
+
+/// What happened in the sim at step `t`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::SimEvent")]
+pub struct SimEvent {
+    pub t: u64,
+    /// 0 running, 1 collision, 2 left the world, 3 goal reached, 4 timeout.
+    pub kind: u32,
+    /// The obstacle hit, or −1.
+    pub obstacle: i32,
+}
+
+/// "I am alive", with a sequence number, per process.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::Heartbeat")]
+pub struct Heartbeat {
+    pub process: u32,
+    pub _reserved: u32,
+    pub seq: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    /// Other programs (replay, recorders of older runs) rely on these layouts: change them only
+    /// together with this test and a new type name.
+    #[test]
+    fn layouts_are_pinned() {
+        assert_eq!(
+            (size_of::<Measurement>(), align_of::<Measurement>()),
+            (96, 8)
+        );
+        assert_eq!(offset_of!(Measurement, y), 16);
+        assert_eq!((size_of::<Truth>(), align_of::<Truth>()), (96, 8));
+        assert_eq!(offset_of!(Truth, z), 16);
+        assert_eq!(
+            (size_of::<StateEstimate>(), align_of::<StateEstimate>()),
+            (896, 8)
+        );
+        assert_eq!(offset_of!(StateEstimate, mean), 16);
+        assert_eq!(offset_of!(StateEstimate, covariance), 96);
+        assert_eq!(
+            (size_of::<ControlInput>(), align_of::<ControlInput>()),
+            (40, 8)
+        );
+        assert_eq!(offset_of!(ControlInput, u), 8);
+        assert_eq!(offset_of!(ControlInput, solve_ns), 32);
+        assert_eq!((size_of::<SimEvent>(), align_of::<SimEvent>()), (16, 8));
+        assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (16, 8));
+    }
+}
