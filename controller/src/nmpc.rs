@@ -463,17 +463,21 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     }
 
     /// Replaces the QP's terminal equality by the penalty `½ w ‖x_N − r_N‖²` on its components.
-    fn soften_terminal(&mut self, weight: f64) {
+    /// Returns the penalty's gradient, which is not part of the merit function's.
+    fn soften_terminal(&mut self, weight: f64) -> SVector<f64, NX> {
         let n = self.horizon;
         let e = self.x[n] - self.reference[n];
         let st = &mut self.qp.stages[n];
+        let mut added = SVector::<f64, NX>::zeros();
         for i in 0..NX {
             if self.qp.terminal_mask[i] {
                 st.q[(i, i)] += weight;
                 st.qv[i] += weight * e[i];
+                added[i] = weight * e[i];
                 self.qp.terminal_mask[i] = false;
             }
         }
+        added
     }
 
     fn terminal_violation(&self, x: &[SVector<f64, NX>]) -> f64 {
@@ -514,6 +518,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             // The exact Hessian whenever its QP is convex (a pivot that is not positive definite
             // aborts it at once), convexified stage blocks otherwise. Near a minimum the exact QP
             // is convex again, which restores Newton's fast local convergence.
+            let mut soft_gradient: Option<SVector<f64, NX>> = None;
             self.qp.strict = true;
             self.build_qp(false);
             let mut qp_status = self.qp.solve();
@@ -529,7 +534,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 // straight-line guess at rest, where the heading cannot move the position
                 // sideways): this once, a stiff penalty stands in for it.
                 self.build_qp(true);
-                self.soften_terminal(1e4 * hessian_scale);
+                soft_gradient = Some(self.soften_terminal(1e4 * hessian_scale));
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
             }
@@ -590,6 +595,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 if k < self.horizon {
                     slope += self.qp.stages[k].rv.dot(&self.qp.sol.u[k]);
                 }
+            }
+            if let Some(g) = soft_gradient {
+                slope -= g.dot(&self.qp.sol.x[self.horizon]);
             }
             let slope = slope - self.rho * defect_l1;
             let mut alpha = 1.0;

@@ -15,6 +15,8 @@ mod steer;
 
 /// Exit code for bad input or usage (clap uses the same for its own usage errors).
 const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code for a failed process (or an internal failure of `nrb` itself).
+const EXIT_PROCESS_FAILED: u8 = 3;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -119,7 +121,8 @@ impl From<TerminalArg> for Terminal {
 #[derive(Debug)]
 enum Failure {
     BadInput(anyhow::Error),
-    /// The program itself failed (exit 3 is reserved for processes; this is an internal error).
+    /// The program itself failed: exit 3, like a failed process (1 is reserved for a failed
+    /// mission).
     Internal(anyhow::Error),
     /// The mission failed (no path): exit 1, the result was still written.
     Mission,
@@ -173,6 +176,15 @@ fn run(cli: Cli) -> Result<(), Failure> {
             out,
         } => {
             let s = load_scenario(&scenario)?;
+            if !plan::supported(&s) {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "{}: no planner is compiled for a {} robot with {} tracked obstacles and {} measurement outputs",
+                    scenario.display(),
+                    s.robot().name(),
+                    s.model.tracked_obstacles(),
+                    s.output_dim
+                )));
+            }
             if threads == 0 {
                 return Err(Failure::BadInput(anyhow::anyhow!(
                     "--threads must be at least 1"
@@ -263,7 +275,7 @@ fn main() -> ExitCode {
         }
         Err(Failure::Internal(e)) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            ExitCode::from(EXIT_PROCESS_FAILED)
         }
         Err(Failure::Mission) => ExitCode::from(1),
     }

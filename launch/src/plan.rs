@@ -36,6 +36,14 @@ fn plan_sized<const NX: usize, const NZ: usize, const P: usize>(
     ))
 }
 
+/// Whether a planner is compiled for the scenario's (robot, joint state, outputs) sizes.
+pub fn supported(s: &Scenario) -> bool {
+    matches!(
+        (s.model.robot_dim(), s.state_dim(), s.output_dim),
+        (3, 3, 3) | (3, 5, 5) | (3, 7, 7) | (4, 6, 4) | (4, 4, 2) | (4, 6, 6)
+    )
+}
+
 /// Plans with the planner compiled for the scenario's sizes.
 pub fn plan(
     s: &Scenario,

@@ -91,7 +91,9 @@ where
         let Some(parent) = node["parent"].as_u64() else {
             continue;
         };
-        let p = &tree[parent as usize]["mean"];
+        let Some(p) = tree.get(parent as usize).map(|n| &n["mean"]) else {
+            continue;
+        };
         let mut line = vec![(f(&p[0]), f(&p[1]))];
         line.extend(node["edge"].as_array().into_iter().flatten().map(point));
         chart
@@ -143,6 +145,12 @@ pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
         f(&world["x"][1]) - f(&world["x"][0]),
         f(&world["y"][1]) - f(&world["y"][0]),
     );
+    if !(w > 0.0 && h > 0.0) {
+        bail!(
+            "{}: `world` must have x and y ranges of positive width",
+            input.display()
+        );
+    }
     let height = 900u32;
     let width = ((height as f64) * (w / h)).clamp(200.0, 2400.0) as u32;
     match output.extension().and_then(|e| e.to_str()) {

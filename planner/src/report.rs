@@ -173,10 +173,22 @@ impl PlanReport {
                 .map(|o| ObstacleReport {
                     name: o.name.clone(),
                     vertices: o.inflated.vertices().to_vec(),
-                    covariance: [
-                        [o.covariance[0], o.covariance[1]],
-                        [o.covariance[1], o.covariance[2]],
-                    ],
+                    // A tracked obstacle's covariance is its block of the joint covariance at each
+                    // step (`trajectory[k].covariance` at `state_index`); here, the start's.
+                    covariance: match o.tracked {
+                        Some(k) => {
+                            let j = s.model.obstacle_index(k);
+                            let c = &s.start.covariance;
+                            [
+                                [c[(j, j)], c[(j, j + 1)]],
+                                [c[(j + 1, j)], c[(j + 1, j + 1)]],
+                            ]
+                        }
+                        None => [
+                            [o.covariance[0], o.covariance[1]],
+                            [o.covariance[1], o.covariance[2]],
+                        ],
+                    },
                     velocity_mps: o.velocity_mps,
                     tracked: o.tracked.is_some(),
                     state_index: o.tracked.map(|k| s.model.obstacle_index(k)),

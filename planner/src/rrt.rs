@@ -4,8 +4,10 @@
 //!
 //! Invariant: every live node holds exactly what [`Steerer::steer`] produces from its parent's
 //! stored terminal distribution to its stored target, and that edge passes [`RiskChecker`]. A
-//! rewire re-steers and re-checks the whole subtree; if any descendant becomes infeasible the
-//! rewire is dropped (so no goal node is ever lost and the best cost never increases).
+//! rewire re-steers and re-checks the whole subtree; it is dropped if any descendant becomes
+//! infeasible or the best goal cost would rise, so the best cost never increases. (A re-steered
+//! node other than the best may end just outside the goal region, so the goal-node count can
+//! dip.)
 //!
 //! Steering candidates (choose-parent and rewire) run in parallel on crossbeam scoped threads;
 //! results are gathered by candidate index, so the tree is the same for any thread count.
@@ -114,7 +116,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 got,
             });
         }
-        let workers = (0..threads.max(1))
+        // More workers than cores only adds contention; the tree does not depend on the count.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let workers = (0..threads.clamp(1, cores.max(1) * 2))
             .map(|_| Steerer::new(s))
             .collect::<Result<Vec<_>, _>>()?;
         let start = Gaussian::<NZ>::from_dynamic(&s.start.mean, &s.start.covariance)
@@ -287,8 +291,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .map(|(id, _)| self.nodes[*id].terminal)
             .collect();
         let mut results: Vec<Option<Edge<NX, NZ>>> = vec![None; jobs.len()];
-        let workers = self.workers.len();
-        if workers == 1 || jobs.len() <= 1 {
+        let workers = self.workers.len().min(jobs.len());
+        if workers <= 1 {
             let w = &mut self.workers[0];
             for (i, (_, target)) in jobs.iter().enumerate() {
                 results[i] = w.steer(&starts[i], target);
@@ -301,6 +305,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             let handles: Vec<_> = self
                 .workers
                 .iter_mut()
+                .take(workers)
                 .enumerate()
                 .map(|(w, worker)| {
                     let starts = &starts;
@@ -346,9 +351,12 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             target[1] = p[1] + s * (target[1] - p[1]);
         }
         let radius = self.radius();
-        let near: Vec<usize> = self
-            .near_nodes(&target, radius)
-            .into_iter()
+        // All near nodes are rewiring candidates (the nearest too, unless it becomes the parent);
+        // the nearest is steered first for choose-parent, the others after it.
+        let all_near = self.near_nodes(&target, radius);
+        let near: Vec<usize> = all_near
+            .iter()
+            .copied()
             .filter(|&id| id != nearest)
             .collect();
         // Lines 4–6: the nearest node's edge must be feasible for the iteration to go on.
@@ -385,7 +393,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         }
         let (parent, edge, cost) = best;
         let id = self.add_node(parent, edge, cost);
-        self.rewire(id, &near);
+        self.rewire(id, &all_near);
     }
 
     fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, cost: f64) -> usize {

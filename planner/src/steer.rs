@@ -61,6 +61,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         target: &SVector<f64, NX>,
     ) -> Option<Edge<NX, NZ>> {
         let x0 = SVector::<f64, NX>::from_fn(|i, _| from.mean[i]);
+        // The heading is an angle: steer to the target heading's turn nearest to the current one,
+        // not through a full circle.
+        let mut target = *target;
+        target[2] = x0[2] + nrb_core::linalg::wrap_angle(target[2] - x0[2]);
+        let target = &target;
         self.nmpc.set_target(target);
         self.nmpc.initialize_straight_line(&x0);
         let report = self.nmpc.solve(&x0, &mut || false);
