@@ -3,7 +3,6 @@
 //! second term). The update uses the Joseph form, which keeps the covariance symmetric PSD.
 
 use nalgebra::{SMatrix, SVector};
-use nrb_core::linalg::wrap_angle;
 use nrb_core::{JointModel, Scenario, SensorModel};
 
 use crate::noise::Decorrelated;
@@ -25,15 +24,7 @@ impl<const N: usize, const P: usize> Ekf<N, P> {
         noise: Decorrelated<N, P>,
         initial: Gaussian<N>,
     ) -> Result<Self, FilterError> {
-        if model.state_dim() != N || sensor.output_dim(N, model.robot_dim()) != P {
-            return Err(FilterError::Dimension {
-                expected: (N, P),
-                got: (
-                    model.state_dim(),
-                    sensor.output_dim(model.state_dim(), model.robot_dim()),
-                ),
-            });
-        }
+        crate::check_sizes::<N, P>(&model, &sensor)?;
         Ok(Self {
             model,
             sensor,
@@ -68,9 +59,7 @@ impl<const N: usize, const P: usize> Ekf<N, P> {
 
     fn residual(&self, y: &SVector<f64, P>, y_hat: &SVector<f64, P>) -> SVector<f64, P> {
         let mut r = y - y_hat;
-        for &i in self.sensor.angular_outputs() {
-            r[i] = wrap_angle(r[i]);
-        }
+        crate::wrap_outputs(&self.sensor, &mut r);
         r
     }
 

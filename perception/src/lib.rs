@@ -59,6 +59,36 @@ pub enum FilterError {
     Unsupported { state: usize, outputs: usize },
 }
 
+/// Whether a filter of sizes `N`, `P` fits the model and sensor.
+pub(crate) fn check_sizes<const N: usize, const P: usize>(
+    model: &nrb_core::JointModel,
+    sensor: &nrb_core::SensorModel,
+) -> Result<(), FilterError> {
+    let got = (
+        model.state_dim(),
+        sensor.output_dim(model.state_dim(), model.robot_dim()),
+    );
+    if got == (N, P) {
+        Ok(())
+    } else {
+        Err(FilterError::Dimension {
+            expected: (N, P),
+            got,
+        })
+    }
+}
+
+/// Wraps the sensor's angular components of an output-space vector to (−π, π].
+#[inline]
+pub(crate) fn wrap_outputs<const P: usize>(
+    sensor: &nrb_core::SensorModel,
+    v: &mut SVector<f64, P>,
+) {
+    for &i in sensor.angular_outputs() {
+        v[i] = nrb_core::linalg::wrap_angle(v[i]);
+    }
+}
+
 /// A state distribution by its first two moments.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gaussian<const N: usize> {

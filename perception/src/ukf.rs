@@ -115,15 +115,7 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         params: UkfParams,
         initial: Gaussian<N>,
     ) -> Result<Self, FilterError> {
-        if model.state_dim() != N || sensor.output_dim(N, model.robot_dim()) != P {
-            return Err(FilterError::Dimension {
-                expected: (N, P),
-                got: (
-                    model.state_dim(),
-                    sensor.output_dim(model.state_dim(), model.robot_dim()),
-                ),
-            });
-        }
+        crate::check_sizes::<N, P>(&model, &sensor)?;
         Ok(Self {
             model,
             sensor,
@@ -287,14 +279,10 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         self.wrap_outputs(&mut rel.plus);
         self.wrap_outputs(&mut rel.minus);
         let mut y_mean = reference + rel.weighted_mean(w.mean0, w.rest);
-        for &i in self.sensor.angular_outputs() {
-            y_mean[i] = wrap_angle(y_mean[i]);
-        }
+        crate::wrap_outputs(&self.sensor, &mut y_mean);
         // Residuals Θ_i − ȳ (wrapped) and the matching state deviations ±L_j.
         let mut dy0 = out.centre - y_mean;
-        for &i in self.sensor.angular_outputs() {
-            dy0[i] = wrap_angle(dy0[i]);
-        }
+        crate::wrap_outputs(&self.sensor, &mut dy0);
         let mut dplus = out.plus;
         let mut dminus = out.minus;
         for j in 0..N {
@@ -321,9 +309,7 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         // K = Pxy S⁻¹ by a solve rather than an inverse; K S Kᵀ = Pxy Kᵀ saves a product.
         let k = chol.solve(&pxy.transpose()).transpose();
         let mut innovation = y - y_mean;
-        for &i in self.sensor.angular_outputs() {
-            innovation[i] = wrap_angle(innovation[i]);
-        }
+        crate::wrap_outputs(&self.sensor, &mut innovation);
         let mean = x + k * innovation;
         let mut cov = self.estimate.covariance - pxy * k.transpose();
         symmetrize(&mut cov);
