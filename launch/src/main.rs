@@ -190,7 +190,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     "--threads must be at least 1"
                 )));
             }
-            let options = plan::PlanOptions {
+            let options = nrb_planner::PlanOptions {
                 iterations: iterations.unwrap_or(s.planner.iterations),
                 seed: seed.unwrap_or(s.planner.seed),
                 check: match check {
@@ -204,18 +204,22 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     Some(n) => Some(n),
                     None => s.planner.goal_nodes,
                 },
-                time_budget_s: s.planner.time_budget_s,
             };
             let mut last = std::time::Instant::now();
-            let report = plan::plan(&s, options, &mut |it, nodes, goals| {
-                if last.elapsed().as_millis() >= 500 {
-                    eprint!(
-                        "\rplanning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
-                        options.iterations
-                    );
-                    last = std::time::Instant::now();
-                }
-            })
+            let report = plan::plan(
+                &s,
+                options,
+                s.planner.time_budget_s,
+                &mut |it, nodes, goals| {
+                    if last.elapsed().as_millis() >= 500 {
+                        eprint!(
+                            "\rplanning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
+                            options.iterations
+                        );
+                        last = std::time::Instant::now();
+                    }
+                },
+            )
             .map_err(Failure::Internal)?;
             eprintln!(
                 "\rplan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",

@@ -8,12 +8,14 @@
 //! budgets) are arguments; the same seed gives the same tree for any thread count.
 #![forbid(unsafe_code)]
 
+mod any;
 mod check;
 mod grid;
 mod report;
 mod rrt;
 mod steer;
 
+pub use any::{PlanOptions, plan_scenario, supported};
 pub use check::{RiskChecker, Violation};
 pub use grid::Grid;
 pub use report::{PlanReport, TrajectoryPoint, TreeNode};
