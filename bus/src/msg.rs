@@ -71,6 +71,32 @@ pub struct SimEvent {
     pub obstacle: i32,
 }
 
+/// Longest reference carried (steps).
+pub const MAX_REFERENCE: usize = 4096;
+
+/// One step of the planner's reference: the robot state (zero-padded for the unicycle) and the
+/// planned input from that step.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::ReferencePoint")]
+pub struct ReferencePoint {
+    pub step: u64,
+    pub x: [f64; 4],
+    pub u: [f64; INPUTS],
+}
+
+/// The planner's reference trajectory, `len` points from step 0.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::Trajectory")]
+pub struct Trajectory {
+    pub len: u32,
+    /// 1 if a path was found.
+    pub found: u32,
+    pub cost: f64,
+    pub points: [ReferencePoint; MAX_REFERENCE],
+}
+
 /// "I am alive", with a sequence number, per process.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -111,5 +137,11 @@ mod tests {
         assert_eq!(offset_of!(ControlInput, solve_ns), 32);
         assert_eq!((size_of::<SimEvent>(), align_of::<SimEvent>()), (16, 8));
         assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (16, 8));
+        assert_eq!(
+            (size_of::<ReferencePoint>(), align_of::<ReferencePoint>()),
+            (56, 8)
+        );
+        assert_eq!(size_of::<Trajectory>(), 16 + 56 * MAX_REFERENCE);
+        assert_eq!(offset_of!(Trajectory, points), 16);
     }
 }

@@ -1,0 +1,188 @@
+//! The four processes as separate OS processes on the small fixture world: the robot reaches the
+//! goal, every process exits cleanly, and the estimate and input streams are bit-identical to the
+//! same mission computed in this one process with the same libraries and seed ("the same results
+//! in one process or many"). The test itself is the observer that must see every message.
+
+use std::process::{Child, Command};
+use std::time::Duration;
+
+use nrb_bus::Bus;
+use nrb_bus::msg::{ControlInput, SimEvent, StateEstimate};
+use nrb_nodes::{END, announce_until_go, role};
+
+const SCENARIO: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../tests/fixtures/plan_small.toml"
+);
+
+fn spawn(bin: &str, run: &str, extra: &[&str]) -> Child {
+    Command::new(bin)
+        .args(["--run", run, "--scenario", SCENARIO])
+        .args(extra)
+        .spawn()
+        .expect("process starts")
+}
+
+struct Streams {
+    estimates: Vec<(u64, Vec<u64>)>,
+    inputs: Vec<(u64, [u64; 2])>,
+    last_event: SimEvent,
+}
+
+fn run_stack(tag: &str, seed: &str) -> Streams {
+    let run = format!("stack-{tag}-{}", std::process::id());
+    let bus = Bus::join(&run, "observer").unwrap();
+    let estimates = bus
+        .receiver::<StateEstimate>("perception/estimate")
+        .unwrap();
+    let inputs = bus.receiver::<ControlInput>("controller/input").unwrap();
+    let events = bus.receiver::<SimEvent>("sim/event").unwrap();
+    let mut children = [
+        spawn(
+            env!("CARGO_BIN_EXE_nrb-sim"),
+            &run,
+            &[
+                "--seed",
+                seed,
+                "--expect",
+                "perception,controller,planner,observer",
+            ],
+        ),
+        spawn(env!("CARGO_BIN_EXE_nrb-perception"), &run, &[]),
+        spawn(env!("CARGO_BIN_EXE_nrb-controller"), &run, &[]),
+        spawn(env!("CARGO_BIN_EXE_nrb-planner"), &run, &[]),
+    ];
+    announce_until_go(&bus, role::OBSERVER).unwrap();
+    let mut out = Streams {
+        estimates: Vec::new(),
+        inputs: Vec::new(),
+        last_event: SimEvent {
+            t: 0,
+            kind: 0,
+            obstacle: -1,
+        },
+    };
+    loop {
+        let e = estimates
+            .recv_timeout(Duration::from_secs(120))
+            .unwrap()
+            .expect("an estimate");
+        if e.t == END {
+            break;
+        }
+        out.estimates.push((
+            e.t,
+            e.mean[..e.len as usize]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect(),
+        ));
+        while let Some(u) = inputs.try_recv().unwrap() {
+            out.inputs.push((u.t, [u.u[0].to_bits(), u.u[1].to_bits()]));
+        }
+        while let Some(ev) = events.try_recv().unwrap() {
+            out.last_event = ev;
+        }
+    }
+    while let Some(u) = inputs.recv_timeout(Duration::from_millis(200)).unwrap() {
+        out.inputs.push((u.t, [u.u[0].to_bits(), u.u[1].to_bits()]));
+    }
+    while let Some(e) = events.recv_timeout(Duration::from_millis(200)).unwrap() {
+        out.last_event = e;
+    }
+    eprintln!(
+        "observer: {} estimates, {} inputs, last event {:?}",
+        out.estimates.len(),
+        out.inputs.len(),
+        out.last_event
+    );
+    for c in children.iter_mut() {
+        let status = c.wait().unwrap();
+        assert!(status.success(), "a process failed: {status}");
+    }
+    out
+}
+
+/// The same mission in this process: plan, then plant + UKF + tracker, as the processes do it.
+fn in_process(seed: u64) -> Streams {
+    use nalgebra::SVector;
+    use nrb_controller::{NmpcConfig, Terminal, Tracker};
+    use nrb_perception::AnyUkf;
+    use nrb_planner::{PlanOptions, plan_scenario};
+    use nrb_sim::Plant;
+    let s = nrb_nodes::load_scenario(std::path::Path::new(SCENARIO)).unwrap();
+    let options = PlanOptions {
+        iterations: s.planner.iterations,
+        seed: s.planner.seed,
+        check: s.planner.check,
+        threads: 2,
+        goal_nodes: s.planner.goal_nodes,
+    };
+    let report = plan_scenario(&s, options, &mut |_, _, _| false).unwrap();
+    let states: Vec<SVector<f64, 3>> = report
+        .trajectory
+        .iter()
+        .map(|p| SVector::from_fn(|i, _| p.mean[i]))
+        .collect();
+    let cfg = NmpcConfig::<3, 2>::from_scenario(&s, &s.tracking, Terminal::Free).unwrap();
+    let mut tracker = Tracker::<3, 2>::new(s.robot(), cfg, s.tracking.horizon, usize::MAX).unwrap();
+    tracker.set_reference(0, &states, 0);
+    let mut ukf = AnyUkf::from_scenario(&s).unwrap();
+    let mut plant = Plant::new(&s, seed);
+    let mut y = vec![0.0; plant.output_dim()];
+    let mut y_prev: Option<Vec<f64>> = None;
+    let mut u_prev = [0.0; 2];
+    let mut out = Streams {
+        estimates: Vec::new(),
+        inputs: Vec::new(),
+        last_event: SimEvent {
+            t: 0,
+            kind: 0,
+            obstacle: -1,
+        },
+    };
+    for t in 0..s.sim.max_steps as u64 {
+        plant.measure(&mut y);
+        if let Some(prev) = &y_prev {
+            ukf.predict(&u_prev, Some(prev)).unwrap();
+        }
+        ukf.update(&y).unwrap();
+        out.estimates
+            .push((t, ukf.mean().iter().map(|v| v.to_bits()).collect()));
+        let x_hat = SVector::<f64, 3>::from_fn(|i, _| ukf.mean()[i]);
+        tracker.mark_fresh(t as usize);
+        let cmd = tracker.control(t as usize, &x_hat, &mut || false);
+        out.inputs
+            .push((t, [cmd.u[0].to_bits(), cmd.u[1].to_bits()]));
+        u_prev = [cmd.u[0], cmd.u[1]];
+        y_prev = Some(y.clone());
+        if plant.apply(&u_prev).unwrap().is_terminal() {
+            break;
+        }
+    }
+    out
+}
+
+#[test]
+fn the_stack_reaches_the_goal_and_matches_the_single_process_run() {
+    let a = run_stack("a", "7");
+    assert_eq!(
+        a.last_event.kind, 3,
+        "the run must end at the goal: {:?}",
+        a.last_event
+    );
+    assert!(a.estimates.len() > 50);
+    assert_eq!(a.inputs.len(), a.estimates.len(), "one input per estimate");
+    for (k, (t, _)) in a.estimates.iter().enumerate() {
+        assert_eq!(*t, k as u64, "estimates in step order");
+    }
+    let b = in_process(7);
+    assert_eq!(
+        a.estimates, b.estimates,
+        "estimate streams differ between the processes and one process"
+    );
+    assert_eq!(
+        a.inputs, b.inputs,
+        "input streams differ between the processes and one process"
+    );
+}
