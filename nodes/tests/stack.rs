@@ -23,6 +23,19 @@ fn spawn(bin: &str, run: &str, extra: &[&str]) -> Child {
         .expect("process starts")
 }
 
+/// Kills the processes if the test fails half-way, so that a failure never leaves them (or the
+/// suite) hanging.
+struct Processes(Vec<Child>);
+
+impl Drop for Processes {
+    fn drop(&mut self) {
+        for c in self.0.iter_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 struct Streams {
     estimates: Vec<(u64, Vec<u64>)>,
     inputs: Vec<(u64, [u64; 2])>,
@@ -37,7 +50,7 @@ fn run_stack(tag: &str, seed: &str) -> Streams {
         .unwrap();
     let inputs = bus.receiver::<ControlInput>("controller/input").unwrap();
     let events = bus.receiver::<SimEvent>("sim/event").unwrap();
-    let mut children = [
+    let mut children = Processes(vec![
         spawn(
             env!("CARGO_BIN_EXE_nrb-sim"),
             &run,
@@ -51,7 +64,7 @@ fn run_stack(tag: &str, seed: &str) -> Streams {
         spawn(env!("CARGO_BIN_EXE_nrb-perception"), &run, &[]),
         spawn(env!("CARGO_BIN_EXE_nrb-controller"), &run, &[]),
         spawn(env!("CARGO_BIN_EXE_nrb-planner"), &run, &[]),
-    ];
+    ]);
     announce_until_go(&bus, role::OBSERVER).unwrap();
     let mut out = Streams {
         estimates: Vec::new(),
@@ -96,7 +109,7 @@ fn run_stack(tag: &str, seed: &str) -> Streams {
         out.inputs.len(),
         out.last_event
     );
-    for c in children.iter_mut() {
+    for c in children.0.iter_mut() {
         let status = c.wait().unwrap();
         assert!(status.success(), "a process failed: {status}");
     }
