@@ -38,7 +38,7 @@ macro_rules! sizes {
                     });
                     Ok(PlanReport::new(&planner, s, o.seed, 0.0))
                 })*
-                got => Err(PlanError::Dimension { expected: (0, 0, 0), got }),
+                got => Err(PlanError::Unsupported { got }),
             }
         }
     };

@@ -50,6 +50,8 @@ pub enum StopReason {
 pub enum PlanError {
     #[error(transparent)]
     Steer(#[from] SteerError),
+    #[error("no planner is compiled for (robot, joint, outputs) dimensions {got:?}")]
+    Unsupported { got: (usize, usize, usize) },
     #[error(
         "the scenario has {got:?} (robot, joint, outputs) dimensions; this planner is built for {expected:?}"
     )]
@@ -259,8 +261,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         out
     }
 
-    /// Checks an edge from node `from`.
-    fn feasible(&self, from: usize, edge: &Edge<NX, NZ>) -> bool {
+    /// DR-Feasible (Algorithm 2) of an edge leaving node `from`.
+    pub fn feasible(&self, from: usize, edge: &Edge<NX, NZ>) -> bool {
         let parent = &self.nodes[from];
         let means: Vec<&[f64]> = edge
             .distributions

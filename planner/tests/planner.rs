@@ -17,27 +17,7 @@ type P = Planner<3, 5, 5>;
 
 fn checked_edge(p: &P, id: usize) -> bool {
     let node = &p.nodes[id];
-    let parent = &p.nodes[node.parent.unwrap()];
-    let edge = node.edge.as_ref().unwrap();
-    let means: Vec<&[f64]> = edge
-        .distributions
-        .iter()
-        .map(|g| g.mean.as_slice())
-        .collect();
-    let covs: Vec<&[f64]> = edge
-        .distributions
-        .iter()
-        .map(|g| g.covariance.as_slice())
-        .collect();
-    p.checker()
-        .check_edge(
-            parent.step + 1,
-            parent.terminal.mean.as_slice(),
-            &means,
-            &covs,
-            5,
-        )
-        .is_ok()
+    p.feasible(node.parent.unwrap(), node.edge.as_ref().unwrap())
 }
 
 #[test]

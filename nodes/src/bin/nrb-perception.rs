@@ -24,14 +24,13 @@ fn main() -> anyhow::Result<()> {
             .recv_timeout(PEER_TIMEOUT)?
             .context("the sim sent no measurement")?;
         if m.t == END {
-            let mut end = StateEstimate {
+            let end = StateEstimate {
                 t: END,
                 len: 0,
                 status: 0,
                 mean: [0.0; MAX_STATE],
                 covariance: [0.0; MAX_STATE * MAX_STATE],
             };
-            end.len = 0;
             estimate.send(&end)?;
             return Ok(());
         }
