@@ -1,22 +1,57 @@
 //! `Bus`, `Sender`, `Receiver`: typed iceoryx2 publish-subscribe, each topic paired with an event
 //! service of the same name so that a receiver *sleeps* until a sample is announced (no polling).
 //!
-//! Every run has its own iceoryx2 prefix (`nrb_<run id>_`), so two runs on one machine never see
-//! each other, and a receiver that must see every message gets lossless delivery: safe overflow
+//! Every run has its own namespace: its services are `<run id>/<topic>` and its nodes
+//! `<run id>/<process>`, all in one iceoryx2 domain (prefix `nrb_`), so two runs on one machine
+//! never see each other, and whatever a killed run left behind is removed by the dead-node
+//! cleanup of the next process that joins any run, and a receiver that must see every message gets lossless delivery: safe overflow
 //! off, so a full queue makes the sender wait instead of overwriting.
 
+use std::cell::Cell;
 use std::fmt::Debug;
-use std::time::Duration;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
+use iceoryx2::node::NodeView;
+use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
+use crate::msg::{Heartbeat, role_code};
+
 /// Queue depth per receiver: the lockstep loop has at most one message per topic in flight, the
 /// rest is slack for recorders that fall behind briefly.
 const BUFFER: usize = 64;
+
+/// Queue depth of a topic: large messages (the reference, the tree) come once per planning round,
+/// and a deep queue of them would reserve hundreds of megabytes of shared memory.
+fn buffer_for<T>() -> usize {
+    if std::mem::size_of::<T>() > 64 * 1024 {
+        4
+    } else {
+        BUFFER
+    }
+}
+
+/// How long a receiver sleeps between liveness checks of the peers it waits for: a peer that dies
+/// is noticed within about this long.
+const SLICE: Duration = Duration::from_millis(100);
+
+/// How often a process says it is alive on `heartbeat`.
+const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
+
+/// A blocked sender checks whether a node of the run died at most this often.
+const BACKPRESSURE_CHECK: Duration = Duration::from_millis(100);
+
+/// The iceoryx2 prefix of every run's files.
+const DOMAIN: &[u8] = b"nrb_";
+
+/// Latched: iceoryx2's signal handler reports SIGINT / SIGTERM once, and several loops ask.
+static TERMINATION: AtomicBool = AtomicBool::new(false);
 
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -25,6 +60,18 @@ pub enum BusError {
     RunId(String),
     #[error("iceoryx2: {context}: {message}")]
     Ipc { context: String, message: String },
+    #[error(
+        "{process}: lost {peers} while waiting on `{topic}` (the process exited or was killed)"
+    )]
+    PeerLost {
+        process: String,
+        topic: String,
+        peers: String,
+    },
+    #[error("{process}: a receiver of `{topic}` died with a full queue; message not delivered")]
+    ReceiverDead { process: String, topic: String },
+    #[error("{process}: stopped by SIGINT/SIGTERM")]
+    Terminated { process: String },
 }
 
 fn ipc<E: Debug>(context: impl Into<String>) -> impl FnOnce(E) -> BusError {
@@ -40,6 +87,10 @@ fn ipc<E: Debug>(context: impl Into<String>) -> impl FnOnce(E) -> BusError {
 pub struct Bus {
     node: Node<ipc::Service>,
     run_id: String,
+    process: String,
+    heartbeat: Option<Sender<Heartbeat>>,
+    heartbeat_seq: Cell<u64>,
+    last_beat: Cell<Instant>,
 }
 
 impl Bus {
@@ -54,27 +105,122 @@ impl Bus {
             return Err(BusError::RunId(run_id.to_string()));
         }
         let mut config = Config::default();
-        config.global.prefix =
-            FileName::new(format!("nrb_{run_id}_").as_bytes()).map_err(ipc("run prefix"))?;
-        let name = NodeName::new(process).map_err(ipc("node name"))?;
+        // One domain for every run: a per-run prefix would leave iceoryx2's persistent node
+        // counter of each run behind in /dev/shm.
+        config.global.prefix = FileName::new(DOMAIN).map_err(ipc("domain prefix"))?;
+        let name = NodeName::new(&format!("{run_id}/{process}")).map_err(ipc("node name"))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&config)
             .create::<ipc::Service>()
             .map_err(ipc(format!("create node {process}")))?;
         Node::<ipc::Service>::try_cleanup_dead_nodes(&node);
-        Ok(Self {
+        let mut bus = Self {
             node,
             run_id: run_id.to_string(),
-        })
+            process: process.to_string(),
+            heartbeat: None,
+            heartbeat_seq: Cell::new(0),
+            last_beat: Cell::new(Instant::now()),
+        };
+        // Installs iceoryx2's handler now, so that a SIGTERM at any time is seen as a request
+        // to stop (and the process leaves through its destructors) rather than killing it.
+        bus.termination_requested();
+        bus.heartbeat = Some(bus.sender::<Heartbeat>("heartbeat")?);
+        bus.beat_now()?;
+        Ok(bus)
     }
 
     pub fn run_id(&self) -> &str {
         &self.run_id
     }
 
-    fn service_name(topic: &str) -> Result<ServiceName, BusError> {
-        ServiceName::new(topic).map_err(ipc(format!("service name {topic}")))
+    pub fn process(&self) -> &str {
+        &self.process
+    }
+
+    /// Whether SIGINT or SIGTERM arrived (latched).
+    pub fn termination_requested(&self) -> bool {
+        if TERMINATION.load(Ordering::Relaxed) {
+            return true;
+        }
+        if self.node.wait(Duration::ZERO).is_err() {
+            TERMINATION.store(true, Ordering::Relaxed);
+            return true;
+        }
+        false
+    }
+
+    /// `Err(Terminated)` once SIGINT or SIGTERM arrived.
+    pub fn check_termination(&self) -> Result<(), BusError> {
+        if self.termination_requested() {
+            return Err(BusError::Terminated {
+                process: self.process.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    fn beat_now(&self) -> Result<(), BusError> {
+        if let Some(h) = &self.heartbeat {
+            let seq = self.heartbeat_seq.get();
+            h.send(&Heartbeat {
+                process: role_code(&self.process),
+                _reserved: 0,
+                seq,
+            })?;
+            self.heartbeat_seq.set(seq + 1);
+        }
+        self.last_beat.set(Instant::now());
+        Ok(())
+    }
+
+    /// Sends this process's heartbeat if the last one is older than the heartbeat period, and
+    /// reports a pending SIGINT/SIGTERM. Cheap enough to call every step.
+    pub fn beat(&self) -> Result<(), BusError> {
+        if self.last_beat.get().elapsed() >= HEARTBEAT_PERIOD {
+            self.check_termination()?;
+            self.beat_now()?;
+        }
+        Ok(())
+    }
+
+    /// The names of the processes of this run whose nodes are alive.
+    pub fn alive(&self) -> Result<Vec<String>, BusError> {
+        let mut names = Vec::new();
+        let ours = format!("{}/", self.run_id);
+        Node::<ipc::Service>::list(self.node.config(), |state| {
+            if let NodeState::Alive(view) = state
+                && let Some(d) = view.details()
+                && let Some(name) = d.name().as_str().strip_prefix(&ours)
+            {
+                names.push(name.to_string());
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(ipc("list nodes"))?;
+        Ok(names)
+    }
+
+    /// Which of `peers` have no live node in this run.
+    pub fn missing(&self, peers: &[&str]) -> Result<Vec<String>, BusError> {
+        let alive = self.alive()?;
+        Ok(peers
+            .iter()
+            .filter(|p| !alive.iter().any(|a| a == *p))
+            .map(|p| p.to_string())
+            .collect())
+    }
+
+    /// Removes what dead processes of this run left behind (their nodes, ports, and services
+    /// nobody else holds), through iceoryx2's own cleanup. Returns how many nodes were removed.
+    pub fn cleanup_dead(&self) -> u64 {
+        Node::<ipc::Service>::try_cleanup_dead_nodes(&self.node).cleanups
+    }
+
+    fn service_name(&self, topic: &str) -> Result<ServiceName, BusError> {
+        ServiceName::new(&format!("{}/{topic}", self.run_id))
+            .map_err(ipc(format!("service name {topic}")))
     }
 
     fn event(
@@ -82,9 +228,9 @@ impl Bus {
         topic: &str,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, BusError> {
         self.node
-            .service_builder(&Self::service_name(topic)?)
+            .service_builder(&self.service_name(topic)?)
             .event()
-            .max_notifiers(8)
+            .max_notifiers(16)
             .max_listeners(16)
             .open_or_create()
             .map_err(ipc(format!("event service {topic}")))
@@ -98,11 +244,11 @@ impl Bus {
         BusError,
     > {
         self.node
-            .service_builder(&Self::service_name(topic)?)
+            .service_builder(&self.service_name(topic)?)
             .publish_subscribe::<T>()
-            .max_publishers(4)
+            .max_publishers(16)
             .max_subscribers(16)
-            .subscriber_max_buffer_size(BUFFER)
+            .subscriber_max_buffer_size(buffer_for::<T>())
             .history_size(0)
             .enable_safe_overflow(false)
             .open_or_create()
@@ -114,10 +260,38 @@ impl Bus {
         &self,
         topic: &str,
     ) -> Result<Sender<T>, BusError> {
+        // A receiver that died with a full queue would block this sender for ever: while blocked,
+        // look (at most every BACKPRESSURE_CHECK) for a dead node in the run, and give up then.
+        let config = self.node.config().clone();
+        let ours = format!("{}/", self.run_id);
+        let last_check = Arc::new(AtomicU64::new(0));
+        let handler = move |info: &iceoryx2::port::BackpressureInfo| {
+            let ms = info.elapsed_time.as_millis() as u64;
+            let step = BACKPRESSURE_CHECK.as_millis() as u64;
+            if ms / step <= last_check.load(Ordering::Relaxed) {
+                return BackpressureAction::Retry;
+            }
+            last_check.store(ms / step, Ordering::Relaxed);
+            let mut dead = false;
+            let _ = Node::<ipc::Service>::list(&config, |state| {
+                if let NodeState::Dead(view) = state
+                    && let Some(d) = view.details()
+                {
+                    dead |= d.name().as_str().starts_with(&ours);
+                }
+                CallbackProgression::Continue
+            });
+            if dead {
+                BackpressureAction::DiscardDataAndFail
+            } else {
+                BackpressureAction::Retry
+            }
+        };
         let publisher = self
             .pubsub::<T>(topic)?
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(handler)
             .create()
             .map_err(ipc(format!("publisher {topic}")))?;
         let notifier = self
@@ -129,6 +303,7 @@ impl Bus {
             publisher,
             notifier,
             topic: topic.to_string(),
+            process: self.process.clone(),
         })
     }
 
@@ -140,7 +315,7 @@ impl Bus {
         let subscriber = self
             .pubsub::<T>(topic)?
             .subscriber_builder()
-            .buffer_size(BUFFER)
+            .buffer_size(buffer_for::<T>())
             .create()
             .map_err(ipc(format!("subscriber {topic}")))?;
         let listener = self
@@ -162,6 +337,7 @@ pub struct Sender<T: ZeroCopySend + Debug + Copy + 'static> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     topic: String,
+    process: String,
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Sender<T> {
@@ -171,14 +347,69 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Sender<T> {
             .publisher
             .loan_uninit()
             .map_err(ipc(format!("loan on {}", self.topic)))?;
-        let delivered = sample
-            .write_payload(*msg)
-            .send()
-            .map_err(ipc(format!("send on {}", self.topic)))?;
+        let delivered = match sample.write_payload(*msg).send() {
+            Ok(n) => n,
+            Err(iceoryx2::port::SendError::UnableToDeliver) => {
+                return Err(BusError::ReceiverDead {
+                    process: self.process.clone(),
+                    topic: self.topic.clone(),
+                });
+            }
+            Err(e) => return Err(ipc(format!("send on {}", self.topic))(e)),
+        };
         self.notifier
             .notify()
             .map_err(ipc(format!("notify on {}", self.topic)))?;
         Ok(delivered)
+    }
+}
+
+/// A receiver that [`Bus::wait_loop`] can sleep on, whatever its message type.
+pub trait Wakeable {
+    fn listener(&self) -> &Listener<ipc::Service>;
+}
+
+impl<T: ZeroCopySend + Debug + Copy + 'static> Wakeable for Receiver<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+}
+
+impl Bus {
+    /// Sleeps until any of `receivers` is announced or `tick` passes, then calls `on_wake`, for
+    /// as long as it returns `Ok(true)`. For processes that serve many topics (the recorder, the
+    /// bridge): one iceoryx2 WaitSet over all their event listeners, no polling.
+    pub fn wait_loop<E: From<BusError>>(
+        &self,
+        receivers: &[&dyn Wakeable],
+        tick: Duration,
+        mut on_wake: impl FnMut() -> Result<bool, E>,
+    ) -> Result<(), E> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(ipc("create waitset"))?;
+        let mut guards = Vec::with_capacity(receivers.len());
+        for r in receivers {
+            guards.push(
+                waitset
+                    .attach_notification(r.listener())
+                    .map_err(ipc("attach to waitset"))?,
+            );
+        }
+        loop {
+            waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, tick)
+                .map_err(ipc("wait on waitset"))?;
+            for r in receivers {
+                r.listener()
+                    .try_wait(|_| {})
+                    .map_err(ipc("drain listener"))?;
+            }
+            if !on_wake()? {
+                return Ok(());
+            }
+        }
     }
 }
 
@@ -216,5 +447,35 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Receiver<T> {
                 .timed_wait(|_| {}, deadline - now)
                 .map_err(ipc(format!("wait on {}", self.topic)))?;
         }
+    }
+
+    /// The next message, however long it takes, as long as the processes in `from` (the ones
+    /// that publish it) are alive: a lost peer is an error within about `SLICE`, as is a
+    /// SIGINT/SIGTERM to this process. Sends this process's heartbeat while it waits.
+    pub fn recv(&self, bus: &Bus, from: &[&str]) -> Result<T, BusError> {
+        bus.beat()?;
+        loop {
+            if let Some(m) = self.recv_timeout(SLICE)? {
+                return Ok(m);
+            }
+            bus.check_termination()?;
+            bus.beat()?;
+            let missing = bus.missing(from)?;
+            if !missing.is_empty() {
+                // A peer that sent its last message and then exited is not lost: look again.
+                if let Some(m) = self.try_recv()? {
+                    return Ok(m);
+                }
+                return Err(BusError::PeerLost {
+                    process: bus.process.clone(),
+                    topic: self.topic.clone(),
+                    peers: missing.join(", "),
+                });
+            }
+        }
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
     }
 }

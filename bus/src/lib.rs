@@ -8,4 +8,4 @@
 mod channel;
 pub mod msg;
 
-pub use channel::{Bus, BusError, Receiver, Sender};
+pub use channel::{Bus, BusError, Receiver, Sender, Wakeable};

@@ -62,13 +62,15 @@ pub struct ControlInput {
 /// What happened in the sim at step `t`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("nrb::SimEvent")]
+#[type_name("nrb::SimEvent/2")]
 pub struct SimEvent {
     pub t: u64,
     /// 0 running, 1 collision, 2 left the world, 3 goal reached, 4 timeout.
     pub kind: u32,
     /// The obstacle hit, or −1.
     pub obstacle: i32,
+    /// Distance from the robot's disc to the nearest obstacle (negative inside), metres.
+    pub clearance: f64,
 }
 
 /// Longest reference carried (steps).
@@ -78,23 +80,98 @@ pub const MAX_REFERENCE: usize = 4096;
 /// planned input from that step.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("nrb::ReferencePoint")]
+#[type_name("nrb::ReferencePoint/2")]
 pub struct ReferencePoint {
     pub step: u64,
     pub x: [f64; 4],
     pub u: [f64; INPUTS],
+    /// The planned covariance of the position (row-major 2 × 2), for the 2σ ellipses.
+    pub p_xy: [f64; 4],
 }
 
 /// The planner's reference trajectory, `len` points from step 0.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("nrb::Trajectory")]
+#[type_name("nrb::Trajectory/2")]
 pub struct Trajectory {
     pub len: u32,
     /// 1 if a path was found.
     pub found: u32,
     pub cost: f64,
     pub points: [ReferencePoint; MAX_REFERENCE],
+}
+
+/// Largest tree carried (nodes).
+pub const MAX_TREE: usize = 8192;
+
+/// One node of the planner's tree: its parent (−1 for the root), whether it is in the goal, its
+/// cost-to-come, and the mean robot state it holds (zero-padded for the unicycle).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::TreeNode")]
+pub struct TreeNode {
+    pub parent: i32,
+    pub in_goal: u32,
+    pub cost: f64,
+    pub x: [f64; 4],
+}
+
+/// The planner's tree when it published its reference (`len` nodes, node 0 the root).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::Tree")]
+pub struct Tree {
+    pub len: u32,
+    pub iterations: u32,
+    pub goal_nodes: u32,
+    /// 1 if `len` was capped at `MAX_TREE`.
+    pub truncated: u32,
+    pub nodes: [TreeNode; MAX_TREE],
+}
+
+/// The planner's progress while it plans (about every 100 ms, and once when it is done).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::PlanProgress")]
+pub struct PlanProgress {
+    pub iterations: u32,
+    pub nodes: u32,
+    pub goal_nodes: u32,
+    /// 1 in the last message of a planning round.
+    pub done: u32,
+    /// Cheapest goal cost so far (NaN while none).
+    pub best_cost: f64,
+    pub elapsed_ns: u64,
+}
+
+/// The code a process puts in `Heartbeat::process`.
+pub fn role_code(process: &str) -> u32 {
+    match process {
+        "sim" => 1,
+        "perception" => 2,
+        "controller" => 3,
+        "planner" => 4,
+        "observer" => 5,
+        "recorder" => 6,
+        "bridge" => 7,
+        "launch" => 8,
+        _ => 0,
+    }
+}
+
+/// The process name of a `Heartbeat::process` code.
+pub fn role_name(code: u32) -> &'static str {
+    match code {
+        1 => "sim",
+        2 => "perception",
+        3 => "controller",
+        4 => "planner",
+        5 => "observer",
+        6 => "recorder",
+        7 => "bridge",
+        8 => "launch",
+        _ => "other",
+    }
 }
 
 /// "I am alive", with a sequence number, per process.
@@ -135,13 +212,26 @@ mod tests {
         );
         assert_eq!(offset_of!(ControlInput, u), 8);
         assert_eq!(offset_of!(ControlInput, solve_ns), 32);
-        assert_eq!((size_of::<SimEvent>(), align_of::<SimEvent>()), (16, 8));
+        assert_eq!((size_of::<SimEvent>(), align_of::<SimEvent>()), (24, 8));
         assert_eq!((size_of::<Heartbeat>(), align_of::<Heartbeat>()), (16, 8));
         assert_eq!(
             (size_of::<ReferencePoint>(), align_of::<ReferencePoint>()),
-            (56, 8)
+            (88, 8)
         );
-        assert_eq!(size_of::<Trajectory>(), 16 + 56 * MAX_REFERENCE);
+        assert_eq!(offset_of!(ReferencePoint, p_xy), 56);
+        assert_eq!(size_of::<Trajectory>(), 16 + 88 * MAX_REFERENCE);
         assert_eq!(offset_of!(Trajectory, points), 16);
+        assert_eq!((size_of::<TreeNode>(), align_of::<TreeNode>()), (48, 8));
+        assert_eq!(offset_of!(TreeNode, x), 16);
+        assert_eq!(size_of::<Tree>(), 16 + 48 * MAX_TREE);
+        assert_eq!(offset_of!(Tree, nodes), 16);
+        assert_eq!(
+            (size_of::<PlanProgress>(), align_of::<PlanProgress>()),
+            (32, 8)
+        );
+        for code in 0..10 {
+            let name = role_name(code);
+            assert!(name == "other" || role_code(name) == code);
+        }
     }
 }

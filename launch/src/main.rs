@@ -9,14 +9,18 @@ use clap::{Parser, Subcommand, ValueEnum};
 use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
+mod inspect;
 mod plan;
 mod plot;
+mod run;
 mod steer;
 
 /// Exit code for bad input or usage (clap uses the same for its own usage errors).
 const EXIT_BAD_INPUT: u8 = 2;
 /// Exit code for a failed process (or an internal failure of `nrb` itself).
 const EXIT_PROCESS_FAILED: u8 = 3;
+/// Exit code after SIGINT / SIGTERM.
+const EXIT_INTERRUPTED: u8 = 130;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -31,6 +35,46 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the whole stack (sim, perception, planner, controller, recorder; the zenoh bridge
+    /// with --zenoh) as separate processes, with a progress line and a summary.
+    Run {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Sim seed (default: the scenario's `sim.seed`).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Directory for the recording (`run.mcap`) and the processes' logs.
+        #[arg(long, default_value = "run")]
+        out: PathBuf,
+        /// Pace the loop at the scenario's dt instead of as fast as possible.
+        #[arg(long)]
+        realtime: bool,
+        /// Start the zenoh bridge, listening on this endpoint (e.g. tcp/127.0.0.1:7447).
+        #[arg(long, num_args = 0..=1, default_missing_value = "tcp/127.0.0.1:7447")]
+        zenoh: Option<String>,
+        /// Planner iterations (default: the scenario's).
+        #[arg(long)]
+        iterations: Option<usize>,
+        /// No progress line and no summary.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Show a recording: topics, counts, schemas, time range, scenario; says if it is truncated.
+    Inspect {
+        /// A recording written by `nrb run`.
+        file: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// One process of the stack (started by `nrb run`).
+    #[command(hide = true)]
+    Node {
+        /// sim, perception, controller, planner or recorder.
+        role: String,
+        #[command(flatten)]
+        args: nrb_nodes::Args,
+    },
     /// Validate a scenario file and print it, resolved, as JSON.
     Check {
         /// The scenario file (TOML).
@@ -124,8 +168,10 @@ enum Failure {
     /// The program itself failed: exit 3, like a failed process (1 is reserved for a failed
     /// mission).
     Internal(anyhow::Error),
-    /// The mission failed (no path): exit 1, the result was still written.
+    /// The mission failed (no path, collision, timeout): exit 1, the result was still written.
     Mission,
+    /// Stopped by SIGINT / SIGTERM (exit 130, the shell's convention).
+    Interrupted,
 }
 
 fn check_state(s: &Scenario, flag: &str, v: &[f64]) -> Result<(), Failure> {
@@ -156,8 +202,57 @@ fn load_scenario(path: &Path) -> Result<Scenario, Failure> {
         .map_err(|e| Failure::BadInput(anyhow::Error::new(e).context("invalid scenario")))
 }
 
+fn unsupported(path: &Path, s: &Scenario) -> Failure {
+    Failure::BadInput(anyhow::anyhow!(
+        "{}: no planner is compiled for a {} robot with {} tracked obstacles and {} measurement outputs",
+        path.display(),
+        s.robot().name(),
+        s.model.tracked_obstacles(),
+        s.output_dim
+    ))
+}
+
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
+        Command::Node { .. } => unreachable!("handled in main"),
+        Command::Run {
+            scenario,
+            seed,
+            out,
+            realtime,
+            zenoh,
+            iterations,
+            quiet,
+        } => {
+            let s = load_scenario(&scenario)?;
+            if !plan::supported(&s) {
+                return Err(unsupported(&scenario, &s));
+            }
+            let options = run::RunOptions {
+                scenario,
+                seed,
+                out,
+                realtime,
+                zenoh,
+                iterations,
+                quiet,
+            };
+            match run::run(&s, &options).map_err(Failure::Internal)? {
+                run::RunEnd::Finished { kind: 3 } => Ok(()),
+                run::RunEnd::Finished { .. } => Err(Failure::Mission),
+                run::RunEnd::ProcessFailed { name, status, .. } => Err(Failure::Internal(
+                    anyhow::anyhow!("process {name} failed: {status}"),
+                )),
+                run::RunEnd::Interrupted => Err(Failure::Interrupted),
+            }
+        }
+        Command::Inspect { file, json } => {
+            let complete = inspect::inspect(&file, json).map_err(Failure::BadInput)?;
+            if !complete {
+                eprintln!("warning: {} is truncated", file.display());
+            }
+            Ok(())
+        }
         Command::Check { scenario } => {
             let s = load_scenario(&scenario)?;
             let json = serde_json::to_string_pretty(&s)
@@ -177,13 +272,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
         } => {
             let s = load_scenario(&scenario)?;
             if !plan::supported(&s) {
-                return Err(Failure::BadInput(anyhow::anyhow!(
-                    "{}: no planner is compiled for a {} robot with {} tracked obstacles and {} measurement outputs",
-                    scenario.display(),
-                    s.robot().name(),
-                    s.model.tracked_obstacles(),
-                    s.output_dim
-                )));
+                return Err(unsupported(&scenario, &s));
             }
             if threads == 0 {
                 return Err(Failure::BadInput(anyhow::anyhow!(
@@ -271,6 +360,17 @@ fn run(cli: Cli) -> Result<(), Failure> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Command::Node { role, args } = &cli.command {
+        let result = match role.as_str() {
+            "sim" => nrb_nodes::sim::run(args),
+            "perception" => nrb_nodes::perception::run(args),
+            "controller" => nrb_nodes::controller::run(args),
+            "planner" => nrb_nodes::planner::run(args),
+            "recorder" => nrb_nodes::recorder::run(args),
+            other => Err(anyhow::anyhow!("unknown process role {other:?}")),
+        };
+        return nrb_nodes::exit_code(role, result);
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(Failure::BadInput(e)) => {
@@ -282,5 +382,6 @@ fn main() -> ExitCode {
             ExitCode::from(EXIT_PROCESS_FAILED)
         }
         Err(Failure::Mission) => ExitCode::from(1),
+        Err(Failure::Interrupted) => ExitCode::from(EXIT_INTERRUPTED),
     }
 }

@@ -1,10 +1,12 @@
 //! The four processes as separate OS processes on the small fixture world: the robot reaches the
 //! goal, every process exits cleanly, and the estimate and input streams are bit-identical to the
 //! same mission computed in this one process with the same libraries and seed ("the same results
-//! in one process or many"). The test itself is the observer that must see every message.
+//! in one process or many"), and the same seed twice gives the same streams. A process killed
+//! with SIGKILL mid-run is noticed by the others, which exit naming it; the next run on the same
+//! run id works. The test itself is the observer that must see every message.
 
-use std::process::{Child, Command};
-use std::time::Duration;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 use nrb_bus::Bus;
 use nrb_bus::msg::{ControlInput, SimEvent, StateEstimate};
@@ -19,8 +21,37 @@ fn spawn(bin: &str, run: &str, extra: &[&str]) -> Child {
     Command::new(bin)
         .args(["--run", run, "--scenario", SCENARIO])
         .args(extra)
+        .stderr(Stdio::piped())
         .spawn()
         .expect("process starts")
+}
+
+/// sim, perception, controller, planner, in that order.
+fn spawn_stack(run: &str, seed: &str) -> Processes {
+    Processes(vec![
+        spawn(
+            env!("CARGO_BIN_EXE_nrb-sim"),
+            run,
+            &[
+                "--seed",
+                seed,
+                "--expect",
+                "perception,controller,planner,observer",
+            ],
+        ),
+        spawn(env!("CARGO_BIN_EXE_nrb-perception"), run, &[]),
+        spawn(env!("CARGO_BIN_EXE_nrb-controller"), run, &[]),
+        spawn(env!("CARGO_BIN_EXE_nrb-planner"), run, &[]),
+    ])
+}
+
+fn stderr_of(c: &mut Child) -> String {
+    use std::io::Read;
+    let mut text = String::new();
+    if let Some(mut e) = c.stderr.take() {
+        let _ = e.read_to_string(&mut text);
+    }
+    text
 }
 
 /// Kills the processes if the test fails half-way, so that a failure never leaves them (or the
@@ -44,27 +75,17 @@ struct Streams {
 
 fn run_stack(tag: &str, seed: &str) -> Streams {
     let run = format!("stack-{tag}-{}", std::process::id());
-    let bus = Bus::join(&run, "observer").unwrap();
+    run_stack_on(&run, seed)
+}
+
+fn run_stack_on(run: &str, seed: &str) -> Streams {
+    let bus = Bus::join(run, "observer").unwrap();
     let estimates = bus
         .receiver::<StateEstimate>("perception/estimate")
         .unwrap();
     let inputs = bus.receiver::<ControlInput>("controller/input").unwrap();
     let events = bus.receiver::<SimEvent>("sim/event").unwrap();
-    let mut children = Processes(vec![
-        spawn(
-            env!("CARGO_BIN_EXE_nrb-sim"),
-            &run,
-            &[
-                "--seed",
-                seed,
-                "--expect",
-                "perception,controller,planner,observer",
-            ],
-        ),
-        spawn(env!("CARGO_BIN_EXE_nrb-perception"), &run, &[]),
-        spawn(env!("CARGO_BIN_EXE_nrb-controller"), &run, &[]),
-        spawn(env!("CARGO_BIN_EXE_nrb-planner"), &run, &[]),
-    ]);
+    let mut children = spawn_stack(run, seed);
     announce_until_go(&bus, role::OBSERVER).unwrap();
     let mut out = Streams {
         estimates: Vec::new(),
@@ -73,6 +94,7 @@ fn run_stack(tag: &str, seed: &str) -> Streams {
             t: 0,
             kind: 0,
             obstacle: -1,
+            clearance: 0.0,
         },
     };
     loop {
@@ -110,8 +132,9 @@ fn run_stack(tag: &str, seed: &str) -> Streams {
         out.last_event
     );
     for c in children.0.iter_mut() {
+        let err = stderr_of(c);
         let status = c.wait().unwrap();
-        assert!(status.success(), "a process failed: {status}");
+        assert!(status.success(), "a process failed: {status}: {err}");
     }
     out
 }
@@ -152,6 +175,7 @@ fn in_process(seed: u64) -> Streams {
             t: 0,
             kind: 0,
             obstacle: -1,
+            clearance: 0.0,
         },
     };
     for t in 0..s.sim.max_steps as u64 {
@@ -189,6 +213,12 @@ fn the_stack_reaches_the_goal_and_matches_the_single_process_run() {
     for (k, (t, _)) in a.estimates.iter().enumerate() {
         assert_eq!(*t, k as u64, "estimates in step order");
     }
+    let again = run_stack("again", "7");
+    assert_eq!(
+        a.estimates, again.estimates,
+        "same seed, different estimates"
+    );
+    assert_eq!(a.inputs, again.inputs, "same seed, different inputs");
     let b = in_process(7);
     assert_eq!(
         a.estimates, b.estimates,
@@ -198,4 +228,67 @@ fn the_stack_reaches_the_goal_and_matches_the_single_process_run() {
         a.inputs, b.inputs,
         "input streams differ between the processes and one process"
     );
+}
+
+/// SIGKILL of `victim` (an index into sim, perception, controller, planner) after 20 steps: every
+/// other process exits with an error that names a lost peer; the same run id then works again.
+fn kill_mid_run(victim: usize) {
+    let names = ["sim", "perception", "controller", "planner"];
+    let run = format!("stack-kill{victim}-{}", std::process::id());
+    {
+        let bus = Bus::join(&run, "observer").unwrap();
+        let estimates = bus
+            .receiver::<StateEstimate>("perception/estimate")
+            .unwrap();
+        let mut children = spawn_stack(&run, "7");
+        announce_until_go(&bus, role::OBSERVER).unwrap();
+        let mut seen = 0;
+        while seen < 20 {
+            let e = estimates.recv_timeout(Duration::from_secs(120)).unwrap();
+            seen += usize::from(e.is_some());
+        }
+        drop(estimates);
+        drop(bus);
+        children.0[victim].kill().unwrap();
+        let killed_at = Instant::now();
+        children.0[victim].wait().unwrap();
+        for (k, c) in children.0.iter_mut().enumerate() {
+            if k == victim {
+                continue;
+            }
+            let err = stderr_of(c);
+            let status = c.wait().unwrap();
+            eprintln!(
+                "{} exited {status} {:.3} s after the kill of {}",
+                names[k],
+                killed_at.elapsed().as_secs_f64(),
+                names[victim]
+            );
+            assert!(
+                err.contains("lost") || err.contains("died"),
+                "{} must report the lost peer, said: {err}",
+                names[k]
+            );
+            assert!(
+                !status.success() || err.contains("lost"),
+                "{}: {err}",
+                names[k]
+            );
+        }
+    }
+    let next = run_stack_on(&run, "7");
+    assert_eq!(
+        next.last_event.kind, 3,
+        "the next run on {run} reaches the goal"
+    );
+}
+
+#[test]
+fn a_killed_controller_stops_the_others_and_the_next_run_works() {
+    kill_mid_run(2);
+}
+
+#[test]
+fn a_killed_sim_stops_the_others_and_the_next_run_works() {
+    kill_mid_run(0);
 }

@@ -1,74 +1,8 @@
-//! The sim process: the plant of `nrb-sim` on the bus. Publishes `y_t`, the truth and the step's
-//! event, waits for `u_t`, steps; coordinates the start barrier and the end of the run.
+//! The sim process as its own binary (the same as `nrb node sim`).
 
-use anyhow::{Context, bail};
 use clap::Parser;
-use nrb_bus::Bus;
-use nrb_bus::msg::{ControlInput, MAX_OUTPUTS, MAX_STATE, Measurement, SimEvent, Truth};
-use nrb_nodes::{Args, END, PEER_TIMEOUT, load_scenario, parse_roles, wait_for_participants};
-use nrb_sim::{Outcome, Plant};
 
-fn event_code(o: Outcome) -> (u32, i32) {
-    match o {
-        Outcome::Running => (0, -1),
-        Outcome::Collision { obstacle } => (1, obstacle as i32),
-        Outcome::LeftWorld => (2, -1),
-        Outcome::GoalReached => (3, -1),
-        Outcome::Timeout => (4, -1),
-    }
-}
-
-fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
-    let s = load_scenario(&args.scenario)?;
-    let bus = Bus::join(&args.run, "sim")?;
-    let measurement = bus.sender::<Measurement>("sim/measurement")?;
-    let truth = bus.sender::<Truth>("sim/truth")?;
-    let event = bus.sender::<SimEvent>("sim/event")?;
-    let input = bus.receiver::<ControlInput>("controller/input")?;
-    wait_for_participants(&bus, &parse_roles(&args.expect)?)?;
-
-    let mut plant = Plant::new(&s, args.seed.unwrap_or(s.sim.seed));
-    let p = plant.output_dim();
-    let mut y = vec![0.0; p];
-    let mut outcome = plant.outcome();
-    let mut t = 0u64;
-    while !outcome.is_terminal() {
-        plant.measure(&mut y);
-        let mut m = Measurement {
-            t,
-            len: p as u32,
-            _reserved: 0,
-            y: [0.0; MAX_OUTPUTS],
-        };
-        m.y[..p].copy_from_slice(&y);
-        let z = plant.state();
-        let mut tr = Truth {
-            t,
-            len: z.len() as u32,
-            _reserved: 0,
-            z: [0.0; MAX_STATE],
-        };
-        tr.z[..z.len()].copy_from_slice(z);
-        truth.send(&tr)?;
-        measurement.send(&m)?;
-        let u = input
-            .recv_timeout(PEER_TIMEOUT)?
-            .context("the controller sent no input")?;
-        if u.t != t {
-            bail!("input for step {} while the sim is at step {t}", u.t);
-        }
-        outcome = plant.apply(&u.u)?;
-        t += 1;
-        let (kind, obstacle) = event_code(outcome);
-        event.send(&SimEvent { t, kind, obstacle })?;
-    }
-    measurement.send(&Measurement {
-        t: END,
-        len: 0,
-        _reserved: 0,
-        y: [0.0; MAX_OUTPUTS],
-    })?;
-    eprintln!("sim: {outcome:?} after {t} steps");
-    Ok(())
+fn main() -> std::process::ExitCode {
+    let args = nrb_nodes::Args::parse();
+    nrb_nodes::exit_code("sim", nrb_nodes::sim::run(&args))
 }

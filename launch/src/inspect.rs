@@ -1,0 +1,71 @@
+//! `nrb inspect FILE.mcap`: topics with their message counts and schemas, the time range, the
+//! run's metadata (scenario, seed, program), and whether the file is complete or was cut short.
+
+use std::path::Path;
+
+use anyhow::Context;
+use serde_json::json;
+
+pub fn inspect(path: &Path, as_json: bool) -> anyhow::Result<bool> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let rec = nrb_nodes::playback::read(&bytes)
+        .with_context(|| format!("{} is not a readable recording", path.display()))?;
+    let counts = rec.counts();
+    let first = rec.messages.iter().map(|m| m.log_time).min();
+    let last = rec.messages.iter().map(|m| m.log_time).max();
+    let run = rec.metadata.get("run").cloned().unwrap_or_default();
+    let schema_of = |topic: &str| {
+        rec.on(topic)
+            .next()
+            .map(|m| (m.schema.clone(), m.encoding.clone()))
+            .unwrap_or_default()
+    };
+    if as_json {
+        let topics: Vec<_> = counts
+            .iter()
+            .map(|(t, n)| {
+                let (schema, encoding) = schema_of(t);
+                json!({"topic": t, "count": n, "schema": schema, "encoding": encoding})
+            })
+            .collect();
+        let doc = json!({
+            "file": path.display().to_string(),
+            "truncated": rec.truncated.is_some(),
+            "truncation": rec.truncated,
+            "messages": rec.messages.len(),
+            "start_ns": first, "end_ns": last,
+            "run": run,
+            "recorded_counts": rec.metadata.get("counts"),
+            "topics": topics,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        println!("file:      {}", path.display());
+        match &rec.truncated {
+            None => println!("status:    complete"),
+            Some(why) => {
+                println!("status:    TRUNCATED — read up to the last complete chunk ({why})")
+            }
+        }
+        println!(
+            "scenario:  {}   seed: {}   program: {}",
+            run.get("scenario_name").map_or("?", String::as_str),
+            run.get("seed").map_or("?", String::as_str),
+            run.get("program").map_or("?", String::as_str)
+        );
+        if let (Some(a), Some(b)) = (first, last) {
+            println!(
+                "time:      {:.3} s of wall clock ({} .. {} ns since 1970)",
+                (b - a) as f64 * 1e-9,
+                a,
+                b
+            );
+        }
+        println!("messages:  {}", rec.messages.len());
+        for (t, n) in &counts {
+            let (schema, encoding) = schema_of(t);
+            println!("  {t:<24} {n:>8}  {schema} ({encoding})");
+        }
+    }
+    Ok(rec.truncated.is_none())
+}

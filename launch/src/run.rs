@@ -1,0 +1,383 @@
+//! `nrb run`: starts sim, perception, planner, controller and recorder (and the zenoh bridge when
+//! asked) as separate processes of this same executable (`nrb node ROLE`), shows a live progress
+//! line from the bus, and supervises them: a process that fails makes the others stop within a
+//! second, and `nrb` exits 3 naming it. SIGINT/SIGTERM stop everything with the recording
+//! finished. Afterwards iceoryx2's dead-node cleanup removes whatever the run left in shared
+//! memory.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use nrb_bus::Bus;
+use nrb_bus::msg::{PlanProgress, SimEvent, StateEstimate, Truth};
+use nrb_core::Scenario;
+use nrb_nodes::{END, announce_until_go, role, wire};
+
+/// How long stopped processes get to leave on their own before SIGKILL.
+const GRACE: Duration = Duration::from_millis(800);
+
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub scenario: PathBuf,
+    pub seed: Option<u64>,
+    pub out: PathBuf,
+    pub realtime: bool,
+    pub zenoh: Option<String>,
+    pub iterations: Option<usize>,
+    pub quiet: bool,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub enum RunEnd {
+    /// The sim finished: the last event's kind (3 = goal).
+    Finished { kind: u32 },
+    /// A process failed first: its name, exit status and the end of its log.
+    ProcessFailed {
+        name: String,
+        status: String,
+        log_tail: String,
+    },
+    /// SIGINT / SIGTERM.
+    Interrupted,
+}
+
+struct Proc {
+    name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+    log: PathBuf,
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(9)) => "killed by SIGKILL".to_string(),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => status.to_string(),
+    }
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+fn terminate(p: &Proc) {
+    if p.status.is_none() {
+        let pid = rustix::process::Pid::from_raw(p.child.id() as i32);
+        if let Some(pid) = pid {
+            let _ = rustix::process::kill_process(pid, rustix::process::Signal::TERM);
+        }
+    }
+}
+
+/// The live state shown on the progress line and in the summary.
+#[derive(Debug, Default)]
+struct Live {
+    step: u64,
+    dist_to_goal: f64,
+    cov_trace: f64,
+    planning: Option<PlanProgress>,
+    planned: Option<PlanProgress>,
+    last_event: Option<SimEvent>,
+    min_clearance: f64,
+    path_length: f64,
+    last_pos: Option<[f64; 2]>,
+}
+
+fn dist_to_rect(r: &nrb_core::Rect, p: [f64; 2]) -> f64 {
+    let dx = (r.x[0] - p[0]).max(p[0] - r.x[1]).max(0.0);
+    let dy = (r.y[0] - p[1]).max(p[1] - r.y[1]).max(0.0);
+    dx.hypot(dy)
+}
+
+impl Live {
+    fn line(&self, s: &Scenario) -> String {
+        if self.planned.is_none() {
+            return match &self.planning {
+                Some(p) => format!(
+                    "planning: iteration {}/{}, {} nodes, {} in the goal, {:.1} s",
+                    p.iterations,
+                    s.planner.iterations,
+                    p.nodes,
+                    p.goal_nodes,
+                    p.elapsed_ns as f64 * 1e-9
+                ),
+                None => "planning: starting".to_string(),
+            };
+        }
+        let risk = (self.step as f64 * s.risk.alpha_step).min(s.risk.beta.unwrap_or(f64::INFINITY));
+        format!(
+            "step {:>4} | {:6.2} m to goal | tr(P) {:9.3e} | risk used {:.4}{} | clearance {:.3} m",
+            self.step,
+            self.dist_to_goal,
+            self.cov_trace,
+            risk,
+            s.risk.beta.map_or(String::new(), |b| format!(" of β={b}")),
+            self.min_clearance
+        )
+    }
+}
+
+pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
+    std::fs::create_dir_all(&o.out)
+        .with_context(|| format!("cannot create the output directory {}", o.out.display()))?;
+    let logs = o.out.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let run_id = format!("run{}-{nanos}", std::process::id());
+    let exe = std::env::current_exe().context("cannot find the nrb executable")?;
+
+    let bus = Bus::join(&run_id, "launch")?;
+    let estimates = bus.receiver::<StateEstimate>("perception/estimate")?;
+    let events = bus.receiver::<SimEvent>("sim/event")?;
+    let truth = bus.receiver::<Truth>("sim/truth")?;
+    let progress = bus.receiver::<PlanProgress>("planner/progress")?;
+
+    let mut roles: Vec<&'static str> =
+        vec!["recorder", "sim", "perception", "controller", "planner"];
+    if o.zenoh.is_some() {
+        roles.push("bridge");
+    }
+    let mut expect: Vec<&str> = roles.iter().copied().filter(|r| *r != "sim").collect();
+    expect.push("launch");
+    let expect = expect.join(",");
+    let mut procs: Vec<Proc> = Vec::new();
+    for name in &roles {
+        let log = logs.join(format!("{name}.log"));
+        let mut cmd = Command::new(&exe);
+        cmd.args(["node", name, "--run", &run_id, "--scenario"])
+            .arg(&o.scenario)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(File::create(&log)?);
+        if let Some(seed) = o.seed {
+            cmd.args(["--seed", &seed.to_string()]);
+        }
+        match *name {
+            "sim" => {
+                cmd.args(["--expect", &expect]);
+                if o.realtime {
+                    cmd.arg("--realtime");
+                }
+            }
+            "planner" => {
+                if let Some(n) = o.iterations {
+                    cmd.args(["--iterations", &n.to_string()]);
+                }
+            }
+            "recorder" => {
+                cmd.arg("--out").arg(&o.out);
+            }
+            "bridge" => {
+                cmd.args(["--zenoh", o.zenoh.as_deref().unwrap_or_default()]);
+            }
+            _ => {}
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start the {name} process"))?;
+        procs.push(Proc {
+            name,
+            child,
+            status: None,
+            log,
+        });
+    }
+
+    let mut live = Live {
+        min_clearance: f64::INFINITY,
+        dist_to_goal: f64::NAN,
+        ..Live::default()
+    };
+    let mut end: Option<RunEnd> = None;
+    let result = (|| -> anyhow::Result<()> {
+        // The barrier, while watching the children: one that dies now fails the run too.
+        let started = Instant::now();
+        loop {
+            match announce_until_go(&bus, role::LAUNCH) {
+                Ok(()) => break,
+                Err(e) => {
+                    for p in procs.iter_mut() {
+                        if let Some(st) = p.child.try_wait()?
+                            && !st.success()
+                        {
+                            p.status = Some(st);
+                            end = Some(RunEnd::ProcessFailed {
+                                name: p.name.to_string(),
+                                status: describe(st),
+                                log_tail: tail(&p.log, 5),
+                            });
+                            return Ok(());
+                        }
+                    }
+                    if started.elapsed() > Duration::from_secs(60) || bus.termination_requested() {
+                        return Err(e);
+                    }
+                }
+            }
+        }
+        let mut last_print = Instant::now();
+        let stderr = std::io::stderr();
+        let receivers: [&dyn nrb_bus::Wakeable; 4] = [&estimates, &events, &truth, &progress];
+        bus.wait_loop(
+            &receivers,
+            Duration::from_millis(50),
+            || -> anyhow::Result<bool> {
+                while let Some(p) = progress.try_recv()? {
+                    if p.done == 1 {
+                        live.planned = Some(p);
+                    } else {
+                        live.planning = Some(p);
+                    }
+                }
+                while let Some(t) = truth.try_recv()? {
+                    let p = [t.z[0], t.z[1]];
+                    if let Some(q) = live.last_pos {
+                        live.path_length += (p[0] - q[0]).hypot(p[1] - q[1]);
+                    }
+                    live.last_pos = Some(p);
+                }
+                while let Some(e) = estimates.try_recv()? {
+                    if e.t != END {
+                        let n = e.len as usize;
+                        live.step = e.t;
+                        live.dist_to_goal = dist_to_rect(&s.goal, [e.mean[0], e.mean[1]]);
+                        live.cov_trace = (0..n).map(|i| e.covariance[i * n + i]).sum();
+                    }
+                }
+                while let Some(e) = events.try_recv()? {
+                    live.min_clearance = live.min_clearance.min(e.clearance);
+                    live.last_event = Some(e);
+                }
+                if !o.quiet && last_print.elapsed() >= Duration::from_millis(200) {
+                    last_print = Instant::now();
+                    let mut err = stderr.lock();
+                    let _ = write!(err, "\r\x1b[2K{}", live.line(s));
+                    let _ = err.flush();
+                }
+                if bus.termination_requested() {
+                    end = Some(RunEnd::Interrupted);
+                    return Ok(false);
+                }
+                bus.beat()?;
+                let mut all_done = true;
+                // Of the processes found failed in the same look, the one that failed first is the
+                // one killed by a signal, else one that did not just lose a peer.
+                let mut failed: Option<(u8, &Proc)> = None;
+                for p in procs.iter_mut() {
+                    if p.status.is_none() {
+                        p.status = p.child.try_wait()?;
+                    }
+                    match p.status {
+                        Some(st) if !st.success() => {
+                            use std::os::unix::process::ExitStatusExt;
+                            let log = tail(&p.log, 5);
+                            let rank = if st.signal().is_some() {
+                                0
+                            } else if log.contains("lost") || log.contains("died with a full queue")
+                            {
+                                2
+                            } else {
+                                1
+                            };
+                            if failed.is_none_or(|(r, _)| rank < r) {
+                                failed = Some((rank, p));
+                            }
+                        }
+                        Some(_) => {}
+                        None => all_done = false,
+                    }
+                }
+                if let Some((_, p)) = failed {
+                    end = Some(RunEnd::ProcessFailed {
+                        name: p.name.to_string(),
+                        status: describe(p.status.unwrap_or_default()),
+                        log_tail: tail(&p.log, 5),
+                    });
+                    return Ok(false);
+                }
+                if all_done {
+                    end = Some(RunEnd::Finished {
+                        kind: live.last_event.map_or(0, |e| e.kind),
+                    });
+                    return Ok(false);
+                }
+                Ok(true)
+            },
+        )
+    })();
+    if !o.quiet {
+        eprintln!("\r\x1b[2K{}", live.line(s));
+    }
+    // Stop whatever still runs: SIGTERM, a grace period, then SIGKILL.
+    for p in &procs {
+        terminate(p);
+    }
+    let deadline = Instant::now() + GRACE;
+    for p in procs.iter_mut() {
+        while p.status.is_none() {
+            p.status = p.child.try_wait()?;
+            if p.status.is_none() {
+                if Instant::now() >= deadline {
+                    let _ = p.child.kill();
+                    p.status = Some(p.child.wait()?);
+                } else {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        }
+    }
+    drop((estimates, events, truth, progress));
+    bus.cleanup_dead();
+    result?;
+    let end = end.unwrap_or(RunEnd::Interrupted);
+    if !o.quiet {
+        summary(s, o, &live, &end);
+    }
+    Ok(end)
+}
+
+fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
+    let outcome = match end {
+        RunEnd::Finished { kind } => wire::event_name(*kind).replace('_', " "),
+        RunEnd::ProcessFailed { name, status, .. } => format!("process {name} failed ({status})"),
+        RunEnd::Interrupted => "interrupted".to_string(),
+    };
+    let steps = live.last_event.map_or(0, |e| e.t);
+    eprintln!("outcome:          {outcome}");
+    eprintln!(
+        "steps:            {steps} ({:.1} s simulated)",
+        steps as f64 * s.model.dt_s
+    );
+    eprintln!("path length:      {:.3} m", live.path_length);
+    eprintln!("min clearance:    {:.3} m", live.min_clearance);
+    match &live.planned {
+        Some(p) => eprintln!(
+            "planning:         {:.2} s, {} iterations, {} nodes, {} in the goal, cost {}",
+            p.elapsed_ns as f64 * 1e-9,
+            p.iterations,
+            p.nodes,
+            p.goal_nodes,
+            if p.best_cost.is_finite() {
+                format!("{:.3}", p.best_cost)
+            } else {
+                "- (no path)".to_string()
+            }
+        ),
+        None => eprintln!("planning:         not finished"),
+    }
+    eprintln!("recording:        {}", o.out.join("run.mcap").display());
+    if let RunEnd::ProcessFailed { log_tail, name, .. } = end {
+        eprintln!("last lines of {name}'s log:\n{log_tail}");
+    }
+}

@@ -1,0 +1,307 @@
+//! The recorder process: every message of every topic of the run into `DIR/run.mcap` (JSON with
+//! JSON schemas, one channel per topic), the resolved scenario, seed and program version as
+//! metadata, and a `foxglove.SceneUpdate` channel. Chunks are closed at least every second, so a
+//! recorder killed with SIGKILL loses at most the last second; a SIGINT/SIGTERM, the end of the
+//! run, or the loss of every other process finishes the file properly.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use nrb_bus::msg::{
+    ControlInput, Heartbeat, Measurement, PlanProgress, SimEvent, StateEstimate, Trajectory, Tree,
+    Truth,
+};
+use nrb_bus::{Bus, BusError, Wakeable};
+use nrb_core::Scenario;
+use serde_json::{Value, json};
+
+use crate::{Args, CORE, END, announce_until_go, load_scenario, role, scene, wire};
+
+/// How often chunks are closed (what a SIGKILL of the recorder can lose at most).
+const FLUSH_PERIOD: Duration = Duration::from_millis(500);
+
+/// An MCAP file being written: one channel per topic, counts per topic.
+pub struct Recording {
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: BTreeMap<String, u16>,
+    counts: BTreeMap<String, u64>,
+    last_flush: Instant,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for Recording {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recording")
+            .field("path", &self.path)
+            .field("counts", &self.counts)
+            .finish()
+    }
+}
+
+pub fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+impl Recording {
+    /// Creates the file, its channels and the run's metadata, and writes `/scenario`.
+    pub fn create(
+        path: &Path,
+        s: &Scenario,
+        toml: &str,
+        seed: u64,
+        run_id: &str,
+    ) -> anyhow::Result<Self> {
+        let file = File::create(path)
+            .with_context(|| format!("cannot create the recording {}", path.display()))?;
+        let mut writer = mcap::Writer::new(BufWriter::new(file))?;
+        let mut channels = BTreeMap::new();
+        let mut topics: Vec<&str> = vec!["/scenario"];
+        topics.extend(wire::TOPICS.iter().map(|t| t.1));
+        for topic in topics {
+            let (name, schema) = wire::schema_of(topic);
+            let id = writer.add_schema(&name, "jsonschema", schema.as_bytes())?;
+            let ch = writer.add_channel(id, topic, "json", &BTreeMap::new())?;
+            channels.insert(topic.to_string(), ch);
+        }
+        let id = writer.add_schema(scene::SCHEMA_NAME, "jsonschema", scene::schema().as_bytes())?;
+        let ch = writer.add_channel(id, scene::TOPIC, "json", &BTreeMap::new())?;
+        channels.insert(scene::TOPIC.to_string(), ch);
+        let resolved = serde_json::to_string(s)?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "run".into(),
+            metadata: BTreeMap::from([
+                ("run_id".to_string(), run_id.to_string()),
+                ("seed".to_string(), seed.to_string()),
+                ("scenario_name".to_string(), s.name.clone()),
+                (
+                    "program".to_string(),
+                    format!("nrb {}", env!("CARGO_PKG_VERSION")),
+                ),
+                ("started_unix_ns".to_string(), now_ns().to_string()),
+            ]),
+        })?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: "scenario".into(),
+            metadata: BTreeMap::from([
+                ("toml".to_string(), toml.to_string()),
+                ("resolved_json".to_string(), resolved),
+            ]),
+        })?;
+        let mut rec = Self {
+            writer,
+            channels,
+            counts: BTreeMap::new(),
+            last_flush: Instant::now(),
+            path: path.to_path_buf(),
+        };
+        let scenario = json!({"scenario": s, "toml": toml, "seed": seed});
+        rec.write("/scenario", &scenario)?;
+        rec.write(scene::TOPIC, &scene::world(s, now_ns(), 0, None))?;
+        Ok(rec)
+    }
+
+    pub fn write(&mut self, topic: &str, v: &Value) -> anyhow::Result<()> {
+        let channel_id = *self
+            .channels
+            .get(topic)
+            .with_context(|| format!("no channel {topic}"))?;
+        let count = self.counts.entry(topic.to_string()).or_insert(0);
+        let t = now_ns();
+        self.writer.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: *count as u32,
+                log_time: t,
+                publish_time: t,
+            },
+            &serde_json::to_vec(v)?,
+        )?;
+        *count += 1;
+        Ok(())
+    }
+
+    /// Closes the current chunk if the last one is older than the flush period.
+    pub fn maybe_flush(&mut self) -> anyhow::Result<()> {
+        if self.last_flush.elapsed() >= FLUSH_PERIOD {
+            self.writer.flush()?;
+            self.last_flush = Instant::now();
+        }
+        Ok(())
+    }
+
+    pub fn counts(&self) -> &BTreeMap<String, u64> {
+        &self.counts
+    }
+
+    /// Writes the per-topic counts as metadata, then the summary and footer.
+    pub fn finish(mut self, ended: &str) -> anyhow::Result<BTreeMap<String, u64>> {
+        let mut meta: BTreeMap<String, String> = self
+            .counts
+            .iter()
+            .map(|(k, v)| (k.clone(), v.to_string()))
+            .collect();
+        meta.insert("ended".to_string(), ended.to_string());
+        self.writer.write_metadata(&mcap::records::Metadata {
+            name: "counts".into(),
+            metadata: meta,
+        })?;
+        self.writer.finish()?;
+        Ok(self.counts)
+    }
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let s = load_scenario(&args.scenario)?;
+    let toml = std::fs::read_to_string(&args.scenario)?;
+    let dir = args.out.clone().context("the recorder needs --out DIR")?;
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
+    let path = dir.join("run.mcap");
+    let bus = Bus::join(&args.run, "recorder")?;
+    let truth = bus.receiver::<Truth>("sim/truth")?;
+    let measurement = bus.receiver::<Measurement>("sim/measurement")?;
+    let event = bus.receiver::<SimEvent>("sim/event")?;
+    let estimate = bus.receiver::<StateEstimate>("perception/estimate")?;
+    let input = bus.receiver::<ControlInput>("controller/input")?;
+    let trajectory = bus.receiver::<Trajectory>("planner/trajectory")?;
+    let tree = bus.receiver::<Tree>("planner/tree")?;
+    let progress = bus.receiver::<PlanProgress>("planner/progress")?;
+    let heartbeat = bus.receiver::<Heartbeat>("heartbeat")?;
+    let seed = args.seed(&s);
+    let mut rec = Recording::create(&path, &s, &toml, seed, &args.run)?;
+    announce_until_go(&bus, role::RECORDER)?;
+
+    let moving = s
+        .obstacles
+        .iter()
+        .any(|o| o.tracked.is_some() || o.velocity_mps != [0.0, 0.0]);
+    // Truths by step, until the estimate of the same step is drawn with them.
+    let mut truths: BTreeMap<u64, Truth> = BTreeMap::new();
+    let mut to_draw: Vec<StateEstimate> = Vec::new();
+    let mut last_tree: Option<Box<Tree>> = None;
+    let (mut ended_estimates, mut ended_events) = (false, false);
+    let mut ended = "complete";
+    let mut last_check = Instant::now();
+    let receivers: [&dyn Wakeable; 9] = [
+        &truth,
+        &measurement,
+        &event,
+        &estimate,
+        &input,
+        &trajectory,
+        &tree,
+        &progress,
+        &heartbeat,
+    ];
+    bus.wait_loop(
+        &receivers,
+        Duration::from_millis(100),
+        || -> anyhow::Result<bool> {
+            // Until a pass finds nothing: the end markers arrive on other topics than the
+            // last truths and measurements, which may still be queued behind them.
+            loop {
+                let mut n = 0u64;
+                // Drained in the loop's causal order, so the file reads step by step.
+                while let Some(m) = truth.try_recv()? {
+                    n += 1;
+                    rec.write("/sim/truth", &wire::truth(&m))?;
+                    if moving {
+                        let z = &m.z[..m.len as usize];
+                        rec.write(scene::TOPIC, &scene::world(&s, now_ns(), m.t, Some(z)))?;
+                    }
+                    truths.insert(m.t, m);
+                }
+                while let Some(m) = measurement.try_recv()? {
+                    n += 1;
+                    rec.write("/sim/measurement", &wire::measurement(&m))?;
+                }
+                while let Some(m) = estimate.try_recv()? {
+                    n += 1;
+                    rec.write("/perception/estimate", &wire::estimate(&m))?;
+                    if m.t == END {
+                        ended_estimates = true;
+                    } else {
+                        to_draw.push(m);
+                    }
+                }
+                while let Some(m) = input.try_recv()? {
+                    n += 1;
+                    rec.write("/controller/input", &wire::input(&m))?;
+                }
+                while let Some(m) = event.try_recv()? {
+                    n += 1;
+                    rec.write("/sim/event", &wire::event(&m))?;
+                    ended_events |= m.kind != 0;
+                }
+                while let Some(m) = progress.try_recv()? {
+                    n += 1;
+                    rec.write("/planner/progress", &wire::progress(&m))?;
+                }
+                while let Some(m) = tree.try_recv()? {
+                    n += 1;
+                    rec.write("/planner/tree", &wire::tree(&m))?;
+                    last_tree = Some(Box::new(m));
+                }
+                while let Some(m) = trajectory.try_recv()? {
+                    n += 1;
+                    rec.write("/planner/trajectory", &wire::trajectory(&m))?;
+                    if let Some(t) = &last_tree {
+                        rec.write(scene::TOPIC, &scene::plan(now_ns(), t, Some(&m)))?;
+                    }
+                }
+                while let Some(m) = heartbeat.try_recv()? {
+                    rec.write("/heartbeat", &wire::heartbeat(&m))?;
+                }
+                if n == 0 {
+                    break;
+                }
+            }
+            // The robot is drawn once the truth of the estimate's step is in.
+            let mut k = 0;
+            while k < to_draw.len() {
+                let m = &to_draw[k];
+                if let Some(tr) = truths.get(&m.t) {
+                    let n = m.len as usize;
+                    let est = (&m.mean[..n], &m.covariance[..n * n]);
+                    let v = scene::robot(&s, now_ns(), &tr.z[..tr.len as usize], Some(est));
+                    rec.write(scene::TOPIC, &v)?;
+                    truths = truths.split_off(&m.t);
+                    to_draw.remove(k);
+                } else {
+                    k += 1;
+                }
+            }
+            rec.maybe_flush()?;
+            match bus.beat() {
+                // A stop request finishes the file (below) rather than abandoning it.
+                Ok(()) | Err(BusError::Terminated { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+            if ended_estimates && ended_events {
+                return Ok(false);
+            }
+            if bus.termination_requested() {
+                ended = "stopped";
+                return Ok(false);
+            }
+            if last_check.elapsed() >= Duration::from_millis(100) {
+                last_check = Instant::now();
+                if bus.missing(&CORE)?.len() == CORE.len() {
+                    ended = "peers_gone";
+                    return Ok(false);
+                }
+            }
+            Ok(true)
+        },
+    )?;
+    let counts = rec.finish(ended)?;
+    let total: u64 = counts.values().sum();
+    eprintln!("recorder: {total} messages in {} ({ended})", path.display());
+    Ok(())
+}

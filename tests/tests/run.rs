@@ -1,0 +1,321 @@
+//! `nrb run` end to end, as a user runs it: the mission reaches the goal and exits 0; the
+//! recording holds every message of every topic (counts agree with the lockstep protocol and
+//! with the recorder's own tally), in JSON that satisfies each channel's JSON schema; a broken
+//! scenario exits 2 before any process starts; SIGKILL of each process in turn makes `nrb` exit 3
+//! naming it, with a readable recording and nothing left in shared memory.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nrb_nodes::playback::{self, Recorded};
+use nrb_tests::{nrb, nrb_binary, repo_root};
+use serde_json::Value;
+
+const FIXTURE: &str = "tests/fixtures/plan_small.toml";
+
+fn out_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("nrb-run-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn read(dir: &Path) -> Recorded {
+    let bytes = std::fs::read(dir.join("run.mcap")).expect("the recording exists");
+    playback::read(&bytes).expect("the recording is MCAP")
+}
+
+/// Every `required` property of the channel's JSON schema is present, with the declared JSON
+/// type where the schema names one.
+fn check_schema(m: &playback::Message) {
+    let schema: Value = serde_json::from_str(&m.schema_data).expect("schema is JSON");
+    let props = schema["properties"]
+        .as_object()
+        .expect("schema has properties");
+    for key in schema["required"]
+        .as_array()
+        .expect("schema lists required keys")
+    {
+        let key = key.as_str().unwrap();
+        let v = m
+            .json
+            .get(key)
+            .unwrap_or_else(|| panic!("{}: message lacks required {key}", m.topic));
+        let ty = &props[key]["type"];
+        let types: Vec<&str> = match ty {
+            Value::String(t) => vec![t.as_str()],
+            Value::Array(a) => a.iter().filter_map(Value::as_str).collect(),
+            _ => continue,
+        };
+        let ok = types.iter().any(|t| match *t {
+            "integer" => v.is_u64() || v.is_i64(),
+            "number" => v.is_number(),
+            "null" => v.is_null(),
+            "string" => v.is_string(),
+            "boolean" => v.is_boolean(),
+            "array" => v.is_array(),
+            "object" => v.is_object(),
+            _ => true,
+        });
+        assert!(ok, "{}: {key} = {v} is not {types:?}", m.topic);
+    }
+}
+
+fn leftovers(run_id: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let needle = run_id.to_string();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let mut stack = vec![PathBuf::from(dir)];
+        while let Some(d) = stack.pop() {
+            let Ok(entries) = std::fs::read_dir(&d) else {
+                continue;
+            };
+            for e in entries.flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    stack.push(p.clone());
+                }
+                if p.to_string_lossy().contains(&needle) {
+                    found.push(p.display().to_string());
+                }
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn a_run_reaches_the_goal_and_records_every_message() {
+    let dir = out_dir("ok");
+    let out = nrb(&["run", FIXTURE, "--out", dir.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    assert!(
+        stderr.contains("outcome:          goal reached"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("min clearance:"), "{stderr}");
+
+    let rec = read(&dir);
+    assert!(
+        rec.truncated.is_none(),
+        "complete file: {:?}",
+        rec.truncated
+    );
+    let counts = rec.counts();
+    for topic in [
+        "/scenario",
+        "/sim/truth",
+        "/sim/measurement",
+        "/sim/event",
+        "/perception/estimate",
+        "/controller/input",
+        "/planner/trajectory",
+        "/planner/tree",
+        "/planner/progress",
+        "/heartbeat",
+        "/foxglove/scene",
+    ] {
+        assert!(
+            counts.get(topic).copied().unwrap_or(0) > 0,
+            "{topic} missing: {counts:?}"
+        );
+    }
+    // The lockstep protocol fixes the counts: N steps give N truths, inputs and events, and
+    // N + 1 measurements and estimates (the last ones are the end markers).
+    let steps = counts["/sim/truth"];
+    assert_eq!(counts["/controller/input"], steps);
+    assert_eq!(counts["/sim/event"], steps);
+    assert_eq!(counts["/sim/measurement"], steps + 1);
+    assert_eq!(counts["/perception/estimate"], steps + 1);
+    assert_eq!(counts["/scenario"], 1);
+    // The recorder's own tally, written at the end, agrees with what the file holds.
+    let tally = &rec.metadata["counts"];
+    for (topic, n) in &counts {
+        assert_eq!(tally[topic], n.to_string(), "{topic}");
+    }
+    assert_eq!(tally["ended"], "complete");
+    // Steps in order, and the run ended at the goal.
+    for (k, m) in rec
+        .on("/perception/estimate")
+        .take(steps as usize)
+        .enumerate()
+    {
+        assert_eq!(m.json["t"], k as u64);
+        let n = m.json["mean"].as_array().unwrap().len();
+        assert_eq!(m.json["covariance"].as_array().unwrap().len(), n);
+    }
+    let last = rec.on("/sim/event").last().unwrap();
+    assert_eq!(last.json["kind"], "goal_reached");
+    for m in &rec.messages {
+        assert_eq!(m.encoding, "json/jsonschema", "{}", m.topic);
+        if m.topic != "/foxglove/scene" {
+            check_schema(m);
+        }
+    }
+    let scene = rec.on("/foxglove/scene").next().unwrap();
+    assert_eq!(scene.schema, "foxglove.SceneUpdate");
+    assert!(scene.json["entities"].as_array().unwrap().len() >= 3);
+    // Metadata: the resolved scenario and the seed.
+    assert_eq!(rec.metadata["run"]["seed"], "1");
+    assert!(rec.metadata["scenario"]["toml"].contains("plan-small"));
+    let run_id = rec.metadata["run"]["run_id"].clone();
+    assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
+
+    // `nrb inspect` reads it back.
+    let inspect = nrb(&["inspect", dir.join("run.mcap").to_str().unwrap(), "--json"]);
+    assert_eq!(inspect.status.code(), Some(0));
+    let doc: Value = serde_json::from_slice(&inspect.stdout).unwrap();
+    assert_eq!(doc["truncated"], false);
+    assert_eq!(doc["messages"], rec.messages.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bad_scenario_exits_2_before_any_process_starts() {
+    let dir = out_dir("bad");
+    let out = nrb(&[
+        "run",
+        "tests/fixtures/invalid/alpha_out_of_range.toml",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("alpha") || stderr.contains("risk"),
+        "{stderr}"
+    );
+    assert!(!dir.exists(), "nothing may be started or written");
+}
+
+/// The pid of `nrb`'s child process running `role`.
+fn child_pid(parent: u32, role: &str) -> Option<i32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // The parent pid is the 2nd field after the parenthesised command name.
+        let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+        let ppid: u32 = after
+            .split_whitespace()
+            .nth(1)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+        if ppid == parent && args.len() > 2 && args[1] == b"node" && args[2] == role.as_bytes() {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+/// Starts a paced run (the fixture's mission then lasts ~50 s, long enough to act mid-run)
+/// and returns once the loop is stepping: estimates in the (flushed) recording.
+// The caller waits for the returned child; the lint cannot see through the return.
+#[allow(clippy::zombie_processes)]
+fn start_paced(dir: &Path) -> std::process::Child {
+    let mut child = Command::new(nrb_binary())
+        .args(["run", FIXTURE, "--realtime", "--quiet", "--out"])
+        .arg(dir)
+        .current_dir(repo_root())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    loop {
+        if started.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the run never started stepping");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        if let Ok(bytes) = std::fs::read(dir.join("run.mcap"))
+            && let Ok(rec) = playback::read(&bytes)
+            && rec.on("/perception/estimate").count() >= 3
+        {
+            return child;
+        }
+    }
+}
+
+#[test]
+fn sigterm_stops_everything_with_the_recording_finished() {
+    let dir = out_dir("term");
+    let child = start_paced(&dir);
+    let nrb_pid = child.id();
+    rustix::process::kill_process(
+        rustix::process::Pid::from_raw(nrb_pid as i32).unwrap(),
+        rustix::process::Signal::TERM,
+    )
+    .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    for r in ["sim", "perception", "controller", "planner", "recorder"] {
+        assert!(child_pid(nrb_pid, r).is_none(), "{r} left running");
+    }
+    let rec = read(&dir);
+    assert!(rec.truncated.is_none(), "{:?}", rec.truncated);
+    assert_eq!(rec.metadata["counts"]["ended"], "stopped");
+    let run_id = rec.metadata["run"]["run_id"].clone();
+    assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn kill_during_run(role: &str) {
+    let dir = out_dir(&format!("kill-{role}"));
+    let child = start_paced(&dir);
+    let pid = child_pid(child.id(), role).unwrap_or_else(|| panic!("no {role} process"));
+    rustix::process::kill_process(
+        rustix::process::Pid::from_raw(pid).unwrap(),
+        rustix::process::Signal::KILL,
+    )
+    .unwrap();
+    let killed = Instant::now();
+    let nrb_pid = child.id();
+    let out = child.wait_with_output().unwrap();
+    let stopped = killed.elapsed();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!(
+        "SIGKILL {role}: nrb exited {} after {stopped:?}",
+        out.status
+    );
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(
+        stderr.contains(&format!("process {role} failed: killed by SIGKILL")),
+        "{stderr}"
+    );
+    for r in ["sim", "perception", "controller", "planner", "recorder"] {
+        assert!(child_pid(nrb_pid, r).is_none(), "{r} left running");
+    }
+    let rec = read(&dir);
+    assert!(rec.on("/perception/estimate").count() >= 3);
+    if role != "recorder" {
+        let log = std::fs::read_to_string(dir.join("logs/recorder.log")).unwrap_or_default();
+        assert!(rec.truncated.is_none(), "{role}: {:?} {log}", rec.truncated);
+        let counts = rec
+            .metadata
+            .get("counts")
+            .unwrap_or_else(|| panic!("{role}: {log}"));
+        let ended = &counts["ended"];
+        assert!(
+            ended == "stopped" || ended == "peers_gone",
+            "{role}: {ended}"
+        );
+    }
+    let run_id = rec.metadata["run"]["run_id"].clone();
+    assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sigkill_of_each_process_exits_3_naming_it() {
+    for role in ["sim", "perception", "controller", "planner", "recorder"] {
+        kill_during_run(role);
+    }
+}
