@@ -10,6 +10,7 @@ use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
 mod inspect;
+mod monitor;
 mod plan;
 mod plot;
 mod run;
@@ -66,6 +67,21 @@ enum Command {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
+    },
+    /// Show the live state of a run through its zenoh bridge (`nrb run --zenoh`).
+    Monitor {
+        /// The bridge's endpoint.
+        #[arg(long, default_value = nrb_nodes::bridge::DEFAULT_ENDPOINT)]
+        connect: String,
+        /// A run id (default: the latest run on that bridge).
+        #[arg(long)]
+        run: Option<String>,
+        /// Print every received message as a JSON line instead of the live line.
+        #[arg(long)]
+        json: bool,
+        /// Give up after this many seconds without a message.
+        #[arg(long, default_value_t = 30.0)]
+        idle_timeout: f64,
     },
     /// One process of the stack (started by `nrb run`).
     #[command(hide = true)]
@@ -246,6 +262,26 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 run::RunEnd::Interrupted => Err(Failure::Interrupted),
             }
         }
+        Command::Monitor {
+            connect,
+            run,
+            json,
+            idle_timeout,
+        } => {
+            if !(idle_timeout.is_finite() && idle_timeout > 0.0) {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "--idle-timeout must be a positive number of seconds"
+                )));
+            }
+            let options = monitor::MonitorOptions {
+                connect,
+                run,
+                json,
+                idle_timeout: std::time::Duration::from_secs_f64(idle_timeout),
+            };
+            monitor::monitor(&options).map_err(Failure::Internal)?;
+            Ok(())
+        }
         Command::Inspect { file, json } => {
             let complete = inspect::inspect(&file, json).map_err(Failure::BadInput)?;
             if !complete {
@@ -367,6 +403,7 @@ fn main() -> ExitCode {
             "controller" => nrb_nodes::controller::run(args),
             "planner" => nrb_nodes::planner::run(args),
             "recorder" => nrb_nodes::recorder::run(args),
+            "bridge" => nrb_nodes::bridge::run(args),
             other => Err(anyhow::anyhow!("unknown process role {other:?}")),
         };
         return nrb_nodes::exit_code(role, result);

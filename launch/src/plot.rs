@@ -1,6 +1,7 @@
-//! `nrb plot FILE.json`: draws a plan — world, inflated obstacles (at t = 0), goal region, tree,
-//! reference path and the 2σ position ellipses along it — as PNG or SVG (by the output's
-//! extension). Reads only the plan JSON, so it also draws plans made elsewhere.
+//! `nrb plot FILE.json|FILE.mcap`: draws a plan — world, inflated obstacles (at t = 0), goal
+//! region, tree, reference path and the 2σ position ellipses along it — as PNG or SVG (by the
+//! output's extension). For a recording it adds the true path (black) and the estimated path with
+//! its 2σ ellipses (green). Reads only the file, so it also draws plans and runs made elsewhere.
 
 use std::path::Path;
 
@@ -95,7 +96,11 @@ where
             continue;
         };
         let mut line = vec![(f(&p[0]), f(&p[1]))];
-        line.extend(node["edge"].as_array().into_iter().flatten().map(point));
+        match node["edge"].as_array() {
+            Some(edge) if !edge.is_empty() => line.extend(edge.iter().map(point)),
+            // A recorded tree carries node states only: straight segments.
+            _ => line.push(point(&node["mean"])),
+        }
         chart
             .draw_series(std::iter::once(PathElement::new(line, orange)))
             .map_err(err)?;
@@ -119,6 +124,43 @@ where
             .draw_series(std::iter::once(PathElement::new(e, RED)))
             .map_err(err)?;
     }
+    // A recorded run: what happened (truth) and what the robot believed (estimate, 2σ).
+    let truth: Vec<(f64, f64)> = plan["truth"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(point)
+        .collect();
+    if truth.len() > 1 {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                truth,
+                BLACK.stroke_width(2),
+            )))
+            .map_err(err)?;
+    }
+    let estimates = plan["estimates"].as_array().cloned().unwrap_or_default();
+    let green = RGBColor(20, 150, 60);
+    let est_path: Vec<(f64, f64)> = estimates.iter().map(|e| point(&e["mean"])).collect();
+    if est_path.len() > 1 {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                est_path,
+                green.stroke_width(1),
+            )))
+            .map_err(err)?;
+    }
+    let every = (estimates.len() / 40).max(1);
+    for e in estimates.iter().step_by(every) {
+        let c = &e["covariance"];
+        let cov = [[f(&c[0][0]), f(&c[0][1])], [f(&c[1][0]), f(&c[1][1])]];
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                ellipse(point(&e["mean"]), cov),
+                green,
+            )))
+            .map_err(err)?;
+    }
     if let Some(root) = tree.first() {
         let p = point(&root["mean"]);
         chart
@@ -129,11 +171,67 @@ where
     Ok(())
 }
 
+/// A recording as a plan-shaped document (world, goal, inflated obstacles, tree, trajectory)
+/// plus the run's `truth` positions and `estimates`.
+fn from_recording(input: &Path) -> anyhow::Result<Value> {
+    let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
+    let rec = nrb_nodes::playback::read(&bytes)?;
+    let scenario = rec
+        .on("/scenario")
+        .next()
+        .with_context(|| format!("{}: no /scenario message", input.display()))?;
+    let s = &scenario.json["scenario"];
+    let obstacles: Vec<Value> = s["obstacles"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|o| serde_json::json!({"vertices": o["inflated"]["vertices"]}))
+        .collect();
+    let tree: Vec<Value> = rec
+        .on("/planner/tree")
+        .last()
+        .and_then(|m| m.json["nodes"].as_array().cloned())
+        .unwrap_or_default()
+        .into_iter()
+        .map(|n| {
+            let parent = n["parent"].as_i64().filter(|p| *p >= 0);
+            serde_json::json!({"parent": parent, "mean": n["x"]})
+        })
+        .collect();
+    let trajectory: Vec<Value> = rec
+        .on("/planner/trajectory")
+        .last()
+        .and_then(|m| m.json["points"].as_array().cloned())
+        .unwrap_or_default()
+        .into_iter()
+        .map(|p| {
+            let c = &p["p_xy"];
+            serde_json::json!({"mean": p["x"], "covariance": [[c[0], c[1]], [c[2], c[3]]]})
+        })
+        .collect();
+    let truth: Vec<Value> = rec
+        .on("/sim/truth")
+        .map(|m| serde_json::json!([m.json["z"][0], m.json["z"][1]]))
+        .collect();
+    let estimates: Vec<Value> = rec
+        .on("/perception/estimate")
+        .filter(|m| m.json["mean"].as_array().is_some_and(|a| !a.is_empty()))
+        .map(|m| m.json.clone())
+        .collect();
+    Ok(serde_json::json!({
+        "world": s["world"], "goal": s["goal"], "obstacles": obstacles, "tree": tree,
+        "trajectory": trajectory, "truth": truth, "estimates": estimates
+    }))
+}
+
 pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(input)
-        .with_context(|| format!("cannot read {}", input.display()))?;
-    let plan: Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", input.display()))?;
+    let plan: Value = if input.extension().and_then(|e| e.to_str()) == Some("mcap") {
+        from_recording(input)?
+    } else {
+        let text = std::fs::read_to_string(input)
+            .with_context(|| format!("cannot read {}", input.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", input.display()))?
+    };
     if plan.get("tree").is_none() || plan.get("world").is_none() {
         bail!(
             "{} is not a plan from `nrb plan` (no `tree` or `world`)",

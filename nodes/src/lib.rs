@@ -11,6 +11,7 @@
 //! A process waits for a message only while the processes that publish it are alive
 //! (`Receiver::recv`), so a killed peer is noticed within a fraction of a second.
 
+pub mod bridge;
 pub mod controller;
 pub mod perception;
 pub mod planner;
@@ -78,6 +79,9 @@ pub struct Args {
     /// For the recorder: the directory of `run.mcap`.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// For the bridge: the zenoh endpoint to listen on (default tcp/127.0.0.1:7447).
+    #[arg(long)]
+    pub zenoh: Option<String>,
 }
 
 impl Args {

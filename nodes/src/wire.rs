@@ -80,8 +80,9 @@ pub fn event(m: &SimEvent) -> Value {
 
 pub fn estimate(m: &StateEstimate) -> Value {
     let n = m.len as usize;
+    let trace: f64 = (0..n).map(|i| m.covariance[i * n + i]).sum();
     json!({"t": m.t, "status": m.status, "mean": nums(&m.mean[..n]),
-           "covariance": rows(&m.covariance[..n * n], n)})
+           "covariance": rows(&m.covariance[..n * n], n), "covariance_trace": num(trace)})
 }
 
 pub fn input(m: &ControlInput) -> Value {
@@ -147,7 +148,8 @@ pub fn schema_of(topic: &str) -> (String, String) {
         ),
         "/perception/estimate" => (
             "nrb.StateEstimate",
-            json!({"t": int, "status": int, "mean": vector, "covariance": matrix}),
+            json!({"t": int, "status": int, "mean": vector, "covariance": matrix,
+                   "covariance_trace": number}),
         ),
         "/controller/input" => (
             "nrb.ControlInput",

@@ -2,7 +2,8 @@
 //! recording holds every message of every topic (counts agree with the lockstep protocol and
 //! with the recorder's own tally), in JSON that satisfies each channel's JSON schema; a broken
 //! scenario exits 2 before any process starts; SIGKILL of each process in turn makes `nrb` exit 3
-//! naming it, with a readable recording and nothing left in shared memory.
+//! naming it, with a readable recording and nothing left in shared memory; the zenoh bridge
+//! streams estimates to a subscriber (and to `nrb monitor`) while the run goes.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -168,6 +169,41 @@ fn a_run_reaches_the_goal_and_records_every_message() {
     let doc: Value = serde_json::from_slice(&inspect.stdout).unwrap();
     assert_eq!(doc["truncated"], false);
     assert_eq!(doc["messages"], rec.messages.len());
+    // The shipped Foxglove layout plots fields that the recording has.
+    let layout: Value = serde_json::from_str(
+        &std::fs::read_to_string(repo_root().join("docs/foxglove-layout.json")).unwrap(),
+    )
+    .unwrap();
+    let mut plotted = 0;
+    for panel in layout["configById"].as_object().unwrap().values() {
+        for path in panel["paths"].as_array().into_iter().flatten() {
+            let value = path["value"].as_str().unwrap();
+            let (topic, field) = value.split_once('.').unwrap();
+            let name = field.split('[').next().unwrap();
+            let m = rec
+                .on(topic)
+                .next()
+                .unwrap_or_else(|| panic!("layout: no {topic}"));
+            assert!(m.json.get(name).is_some(), "layout: {topic} has no {name}");
+            plotted += 1;
+        }
+    }
+    assert!(plotted >= 6);
+    // And `nrb plot` draws it.
+    let png = dir.join("run.png");
+    let plot = nrb(&[
+        "plot",
+        dir.join("run.mcap").to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        plot.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&plot.stderr)
+    );
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -214,14 +250,116 @@ fn child_pid(parent: u32, role: &str) -> Option<i32> {
     None
 }
 
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn the_zenoh_bridge_streams_estimates_while_the_run_goes() {
+    use std::io::BufRead;
+    use zenoh::Wait;
+    let dir = out_dir("zenoh");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut child = Command::new(nrb_binary())
+        .args([
+            "run",
+            FIXTURE,
+            "--realtime",
+            "--quiet",
+            "--zenoh",
+            &endpoint,
+            "--out",
+        ])
+        .arg(&dir)
+        .current_dir(repo_root())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let session = zenoh::open(nrb_nodes::bridge::config(None, Some(&endpoint)).unwrap())
+        .wait()
+        .unwrap();
+    let estimates = session
+        .declare_subscriber("nrb/latest/perception/estimate")
+        .wait()
+        .unwrap();
+    let mut steps = Vec::new();
+    let started = Instant::now();
+    while steps.len() < 5 && started.elapsed() < Duration::from_secs(90) {
+        if let Ok(Some(sample)) = estimates.recv_timeout(Duration::from_millis(500)) {
+            let v: Value =
+                serde_json::from_str(&sample.payload().try_to_string().unwrap()).unwrap();
+            assert_eq!(v["mean"].as_array().unwrap().len(), 5, "{v}");
+            steps.push(v["t"].as_u64().unwrap());
+        }
+    }
+    assert!(steps.len() >= 5, "estimates over zenoh: {steps:?}");
+    assert!(
+        steps.windows(2).all(|w| w[1] == w[0] + 1),
+        "in order: {steps:?}"
+    );
+    let replies = session.get("nrb/latest/status").wait().unwrap();
+    let reply = replies
+        .recv_timeout(Duration::from_secs(5))
+        .unwrap()
+        .unwrap();
+    let status: Value =
+        serde_json::from_str(&reply.result().unwrap().payload().try_to_string().unwrap()).unwrap();
+    assert_eq!(status["state"], "running", "{status}");
+    assert_eq!(status["drops"], 0, "{status}");
+    let run_id = status["run_id"].as_str().unwrap().to_string();
+    // The run's own key carries the same stream.
+    let own = session
+        .declare_subscriber(format!("nrb/{run_id}/perception/estimate"))
+        .wait()
+        .unwrap();
+    assert!(own.recv_timeout(Duration::from_secs(10)).unwrap().is_some());
+    // `nrb monitor` sees it from another process.
+    let mut monitor = Command::new(nrb_binary())
+        .args([
+            "monitor",
+            "--json",
+            "--idle-timeout",
+            "10",
+            "--connect",
+            &endpoint,
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(monitor.stdout.take().unwrap()).lines();
+    let seen = lines
+        .by_ref()
+        .take(200)
+        .map_while(Result::ok)
+        .any(|l| l.contains("nrb/latest/perception/estimate"));
+    let _ = monitor.kill();
+    let _ = monitor.wait();
+    assert!(seen, "nrb monitor received no estimate");
+    rustix::process::kill_process(
+        rustix::process::Pid::from_raw(child.id() as i32).unwrap(),
+        rustix::process::Signal::TERM,
+    )
+    .unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let rec = read(&dir);
+    assert_eq!(rec.metadata["run"]["run_id"], run_id);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Starts a paced run (the fixture's mission then lasts ~50 s, long enough to act mid-run)
 /// and returns once the loop is stepping: estimates in the (flushed) recording.
 // The caller waits for the returned child; the lint cannot see through the return.
 #[allow(clippy::zombie_processes)]
-fn start_paced(dir: &Path) -> std::process::Child {
+fn start_paced(dir: &Path, extra: &[&str]) -> std::process::Child {
     let mut child = Command::new(nrb_binary())
         .args(["run", FIXTURE, "--realtime", "--quiet", "--out"])
         .arg(dir)
+        .args(extra)
         .current_dir(repo_root())
         .stderr(Stdio::piped())
         .spawn()
@@ -246,7 +384,7 @@ fn start_paced(dir: &Path) -> std::process::Child {
 #[test]
 fn sigterm_stops_everything_with_the_recording_finished() {
     let dir = out_dir("term");
-    let child = start_paced(&dir);
+    let child = start_paced(&dir, &[]);
     let nrb_pid = child.id();
     rustix::process::kill_process(
         rustix::process::Pid::from_raw(nrb_pid as i32).unwrap(),
@@ -269,7 +407,8 @@ fn sigterm_stops_everything_with_the_recording_finished() {
 
 fn kill_during_run(role: &str) {
     let dir = out_dir(&format!("kill-{role}"));
-    let child = start_paced(&dir);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let child = start_paced(&dir, &["--zenoh", &endpoint]);
     let pid = child_pid(child.id(), role).unwrap_or_else(|| panic!("no {role} process"));
     rustix::process::kill_process(
         rustix::process::Pid::from_raw(pid).unwrap(),
@@ -290,7 +429,14 @@ fn kill_during_run(role: &str) {
         stderr.contains(&format!("process {role} failed: killed by SIGKILL")),
         "{stderr}"
     );
-    for r in ["sim", "perception", "controller", "planner", "recorder"] {
+    for r in [
+        "sim",
+        "perception",
+        "controller",
+        "planner",
+        "recorder",
+        "bridge",
+    ] {
         assert!(child_pid(nrb_pid, r).is_none(), "{r} left running");
     }
     let rec = read(&dir);
@@ -315,7 +461,14 @@ fn kill_during_run(role: &str) {
 
 #[test]
 fn sigkill_of_each_process_exits_3_naming_it() {
-    for role in ["sim", "perception", "controller", "planner", "recorder"] {
+    for role in [
+        "sim",
+        "perception",
+        "controller",
+        "planner",
+        "recorder",
+        "bridge",
+    ] {
         kill_during_run(role);
     }
 }

@@ -1,0 +1,161 @@
+//! `nrb monitor [--connect ENDPOINT]`: the live state of a run from another process or machine,
+//! through the zenoh bridge only (read-only: it subscribes and queries, never publishes).
+
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+use anyhow::anyhow;
+use serde_json::Value;
+use zenoh::Wait;
+
+#[derive(Debug, Clone)]
+pub struct MonitorOptions {
+    pub connect: String,
+    pub run: Option<String>,
+    pub json: bool,
+    /// Give up when nothing arrives for this long.
+    pub idle_timeout: Duration,
+}
+
+/// Returns whether the run was seen to finish (a terminal sim event).
+pub fn monitor(o: &MonitorOptions) -> anyhow::Result<bool> {
+    let session = zenoh::open(nrb_nodes::bridge::config(None, Some(&o.connect))?)
+        .wait()
+        .map_err(|e| anyhow!("zenoh: cannot connect to {}: {e}", o.connect))?;
+    let scope = o.run.clone().unwrap_or("latest".to_string());
+    let subscriber = session
+        .declare_subscriber(format!("nrb/{scope}/**"))
+        .wait()
+        .map_err(|e| anyhow!("zenoh subscribe: {e}"))?;
+    let status_key = format!("nrb/{scope}/status");
+    let mut last_msg = Instant::now();
+    let mut last_status = Instant::now() - Duration::from_secs(10);
+    let mut last_print = Instant::now();
+    let mut line = Line::default();
+    loop {
+        if last_status.elapsed() >= Duration::from_secs(1) {
+            last_status = Instant::now();
+            if let Ok(replies) = session.get(&status_key).wait() {
+                while let Ok(Some(r)) = replies.recv_timeout(Duration::from_millis(200)) {
+                    if let Ok(sample) = r.result()
+                        && let Ok(text) = sample.payload().try_to_string()
+                        && let Ok(v) = serde_json::from_str::<Value>(&text)
+                    {
+                        line.drops = v["drops"].as_u64();
+                        line.run_id = v["run_id"].as_str().map(str::to_string);
+                        if o.json {
+                            println!("{}", serde_json::json!({"key": status_key, "value": v}));
+                        }
+                    }
+                }
+            }
+        }
+        let sample = subscriber
+            .recv_timeout(Duration::from_millis(200))
+            .map_err(|e| anyhow!("zenoh receive: {e}"))?;
+        let Some(sample) = sample else {
+            if last_msg.elapsed() > o.idle_timeout {
+                eprintln!();
+                return Err(anyhow!(
+                    "no message from a run at {} for {:?}",
+                    o.connect,
+                    o.idle_timeout
+                ));
+            }
+            continue;
+        };
+        last_msg = Instant::now();
+        let key = sample.key_expr().as_str().to_string();
+        let Ok(text) = sample.payload().try_to_string() else {
+            continue;
+        };
+        let Ok(v) = serde_json::from_str::<Value>(&text) else {
+            continue;
+        };
+        if o.json {
+            println!("{}", serde_json::json!({"key": key, "value": v}));
+        }
+        let topic = key.splitn(3, '/').nth(2).unwrap_or("");
+        let finished = line.update(topic, &v);
+        if !o.json && (finished || last_print.elapsed() >= Duration::from_millis(200)) {
+            last_print = Instant::now();
+            let mut err = std::io::stderr().lock();
+            let _ = write!(err, "\r\x1b[2K{}", line.render());
+            let _ = err.flush();
+        }
+        if finished {
+            if !o.json {
+                eprintln!();
+            }
+            return Ok(true);
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Line {
+    run_id: Option<String>,
+    step: Option<u64>,
+    pos: Option<(f64, f64)>,
+    trace: Option<f64>,
+    planning: Option<String>,
+    event: Option<String>,
+    drops: Option<u64>,
+}
+
+impl Line {
+    /// Returns true on a terminal sim event.
+    fn update(&mut self, topic: &str, v: &Value) -> bool {
+        match topic {
+            "perception/estimate" => {
+                if let (Some(t), Some(mean)) = (v["t"].as_u64(), v["mean"].as_array())
+                    && !mean.is_empty()
+                {
+                    self.step = Some(t);
+                    self.pos = Some((
+                        mean[0].as_f64().unwrap_or(f64::NAN),
+                        mean[1].as_f64().unwrap_or(f64::NAN),
+                    ));
+                    let cov = v["covariance"].as_array().cloned().unwrap_or_default();
+                    self.trace = Some(
+                        cov.iter()
+                            .enumerate()
+                            .filter_map(|(i, row)| row.get(i).and_then(Value::as_f64))
+                            .sum(),
+                    );
+                }
+            }
+            "planner/progress" => {
+                self.planning = Some(format!(
+                    "{} iterations, {} nodes, {} in the goal{}",
+                    v["iterations"],
+                    v["nodes"],
+                    v["goal_nodes"],
+                    if v["done"] == true { " (done)" } else { "" }
+                ));
+            }
+            "sim/event" => {
+                let kind = v["kind"].as_str().unwrap_or("?").to_string();
+                let terminal = kind != "running";
+                self.event = Some(kind);
+                return terminal;
+            }
+            _ => {}
+        }
+        false
+    }
+
+    fn render(&self) -> String {
+        let opt = |v: Option<String>| v.unwrap_or("-".to_string());
+        format!(
+            "run {} | step {} | position {} | tr(P) {} | planning: {} | {} | drops {}",
+            opt(self.run_id.clone()),
+            opt(self.step.map(|s| s.to_string())),
+            opt(self.pos.map(|(x, y)| format!("({x:.2}, {y:.2})"))),
+            opt(self.trace.map(|t| format!("{t:.3e}"))),
+            opt(self.planning.clone()),
+            opt(self.event.clone()),
+            opt(self.drops.map(|d| d.to_string()))
+        )
+    }
+}

@@ -1,0 +1,232 @@
+//! The zenoh bridge process: republishes every topic of the run as JSON under
+//! `nrb/<run id>/<topic>` and `nrb/latest/<topic>`, answers `nrb/<run id>/status` (and
+//! `nrb/latest/status`) with the run's state, and accepts no commands (it declares publishers and
+//! that read-only queryable, nothing else). It listens on one TCP endpoint with multicast scouting
+//! off. Zenoh never slows the control loop: the bus side hands messages to the publishing thread
+//! through a bounded queue and counts what it has to drop when the network side falls behind.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, anyhow};
+use nrb_bus::msg::{
+    ControlInput, Heartbeat, Measurement, PlanProgress, SimEvent, StateEstimate, Trajectory, Tree,
+    Truth,
+};
+use nrb_bus::{Bus, BusError, Wakeable};
+use serde_json::{Value, json};
+use zenoh::Wait;
+
+use crate::{Args, CORE, END, announce_until_go, load_scenario, role, wire};
+
+/// The default endpoint (design.md §4).
+pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// Messages waiting for the network side before the bridge starts dropping.
+const QUEUE: usize = 4096;
+
+/// A zenoh configuration that listens on `endpoint` only, with multicast scouting off.
+pub fn config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow!("zenoh configuration {k} = {v}: {e}"))
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    let list = |e: Option<&str>| e.map_or("[]".to_string(), |e| format!("[\"{e}\"]"));
+    set(&mut c, "listen/endpoints", list(listen))?;
+    set(&mut c, "connect/endpoints", list(connect))?;
+    Ok(c)
+}
+
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let s = load_scenario(&args.scenario)?;
+    let endpoint = args.zenoh.clone().unwrap_or(DEFAULT_ENDPOINT.to_string());
+    let session = zenoh::open(config(Some(&endpoint), None)?)
+        .wait()
+        .map_err(|e| anyhow!("zenoh: cannot listen on {endpoint}: {e}"))?;
+    let bus = Bus::join(&args.run, "bridge")?;
+    let truth = bus.receiver::<Truth>("sim/truth")?;
+    let measurement = bus.receiver::<Measurement>("sim/measurement")?;
+    let event = bus.receiver::<SimEvent>("sim/event")?;
+    let estimate = bus.receiver::<StateEstimate>("perception/estimate")?;
+    let input = bus.receiver::<ControlInput>("controller/input")?;
+    let trajectory = bus.receiver::<Trajectory>("planner/trajectory")?;
+    let tree = bus.receiver::<Tree>("planner/tree")?;
+    let progress = bus.receiver::<PlanProgress>("planner/progress")?;
+    let heartbeat = bus.receiver::<Heartbeat>("heartbeat")?;
+
+    let run_id = args.run.clone();
+    let drops = Arc::new(AtomicU64::new(0));
+    let status = Arc::new(Mutex::new(json!({
+        "run_id": run_id, "scenario": s.name, "seed": args.seed(&s), "state": "starting",
+        "step": null, "last_event": null, "planning": null, "drops": 0, "published": {}
+    })));
+    let mut queryables = Vec::new();
+    for key in [
+        format!("nrb/{run_id}/status"),
+        "nrb/latest/status".to_string(),
+    ] {
+        let status = Arc::clone(&status);
+        let q = session
+            .declare_queryable(&key)
+            .callback(move |query| {
+                let body = status.lock().map(|v| v.to_string()).unwrap_or_default();
+                let _ = query.reply(query.key_expr().clone(), body).wait();
+            })
+            .wait()
+            .map_err(|e| anyhow!("zenoh: cannot declare {key}: {e}"))?;
+        queryables.push(q);
+    }
+
+    let (tx, rx) = crossbeam::channel::bounded::<(&'static str, Vec<u8>)>(QUEUE);
+    let publisher_session = session.clone();
+    let publish_run = run_id.clone();
+    let network = std::thread::spawn(move || -> anyhow::Result<()> {
+        let mut publishers = BTreeMap::new();
+        for (topic, bytes) in rx {
+            if !publishers.contains_key(topic) {
+                let mut pair = Vec::new();
+                for key in [
+                    format!("nrb/{publish_run}/{topic}"),
+                    format!("nrb/latest/{topic}"),
+                ] {
+                    pair.push(
+                        publisher_session
+                            .declare_publisher(key.clone())
+                            .congestion_control(zenoh::qos::CongestionControl::Block)
+                            .wait()
+                            .map_err(|e| anyhow!("zenoh: cannot declare {key}: {e}"))?,
+                    );
+                }
+                publishers.insert(topic, pair);
+            }
+            for p in &publishers[topic] {
+                p.put(bytes.clone())
+                    .wait()
+                    .map_err(|e| anyhow!("zenoh put on {topic}: {e}"))?;
+            }
+        }
+        Ok(())
+    });
+
+    announce_until_go(&bus, role::BRIDGE)?;
+    let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
+    let (mut ended_estimates, mut ended_events) = (false, false);
+    let mut last_check = Instant::now();
+    let receivers: [&dyn Wakeable; 9] = [
+        &truth,
+        &measurement,
+        &event,
+        &estimate,
+        &input,
+        &trajectory,
+        &tree,
+        &progress,
+        &heartbeat,
+    ];
+    bus.wait_loop(
+        &receivers,
+        Duration::from_millis(100),
+        || -> anyhow::Result<bool> {
+            let mut forward = |topic: &'static str, v: &Value| {
+                *published.entry(topic).or_insert(0) += 1;
+                if tx.try_send((topic, v.to_string().into_bytes())).is_err() {
+                    drops.fetch_add(1, Ordering::Relaxed);
+                }
+            };
+            let mut st = json!({});
+            loop {
+                let mut n = 0u64;
+                while let Some(m) = truth.try_recv()? {
+                    n += 1;
+                    forward("sim/truth", &wire::truth(&m));
+                }
+                while let Some(m) = measurement.try_recv()? {
+                    n += 1;
+                    forward("sim/measurement", &wire::measurement(&m));
+                }
+                while let Some(m) = estimate.try_recv()? {
+                    n += 1;
+                    forward("perception/estimate", &wire::estimate(&m));
+                    if m.t == END {
+                        ended_estimates = true;
+                    } else {
+                        st["step"] = json!(m.t);
+                    }
+                }
+                while let Some(m) = input.try_recv()? {
+                    n += 1;
+                    forward("controller/input", &wire::input(&m));
+                }
+                while let Some(m) = event.try_recv()? {
+                    n += 1;
+                    let v = wire::event(&m);
+                    forward("sim/event", &v);
+                    ended_events |= m.kind != 0;
+                    st["last_event"] = v;
+                }
+                while let Some(m) = progress.try_recv()? {
+                    n += 1;
+                    let v = wire::progress(&m);
+                    forward("planner/progress", &v);
+                    st["planning"] = v;
+                }
+                while let Some(m) = tree.try_recv()? {
+                    n += 1;
+                    forward("planner/tree", &wire::tree(&m));
+                }
+                while let Some(m) = trajectory.try_recv()? {
+                    n += 1;
+                    forward("planner/trajectory", &wire::trajectory(&m));
+                }
+                while let Some(m) = heartbeat.try_recv()? {
+                    forward("heartbeat", &wire::heartbeat(&m));
+                }
+                if n == 0 {
+                    break;
+                }
+            }
+            if let Ok(mut s) = status.lock() {
+                for key in ["step", "last_event", "planning"] {
+                    if let Some(v) = st.get(key) {
+                        s[key] = v.clone();
+                    }
+                }
+                s["state"] = json!(if ended_events { "finished" } else { "running" });
+                s["drops"] = json!(drops.load(Ordering::Relaxed));
+                s["published"] = json!(published);
+            }
+            match bus.beat() {
+                Ok(()) | Err(BusError::Terminated { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+            if (ended_estimates && ended_events) || bus.termination_requested() {
+                return Ok(false);
+            }
+            if last_check.elapsed() >= Duration::from_millis(100) {
+                last_check = Instant::now();
+                if bus.missing(&CORE)?.len() == CORE.len() {
+                    return Ok(false);
+                }
+            }
+            Ok(true)
+        },
+    )?;
+    drop(tx);
+    network
+        .join()
+        .map_err(|_| anyhow!("the zenoh publishing thread panicked"))?
+        .context("zenoh bridge")?;
+    let dropped = drops.load(Ordering::Relaxed);
+    eprintln!("bridge: done, {dropped} messages dropped for slow zenoh subscribers");
+    drop(queryables);
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("zenoh close: {e}"))?;
+    Ok(())
+}
