@@ -114,7 +114,7 @@ where
         )))
         .map_err(err)?;
     for (k, t) in traj.iter().enumerate() {
-        if k % 5 != 0 && k + 1 != traj.len() {
+        if (k % 5 != 0 && k + 1 != traj.len()) || t["covariance"].is_null() {
             continue;
         }
         let c = &t["covariance"];
@@ -122,6 +122,23 @@ where
         let e = ellipse(point(&t["mean"]), cov);
         chart
             .draw_series(std::iter::once(PathElement::new(e, RED)))
+            .map_err(err)?;
+    }
+    // Monte Carlo trials: true paths, red where the trial ended in a collision.
+    for run in plan["runs"].as_array().into_iter().flatten() {
+        let path: Vec<(f64, f64)> = run["path"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(point)
+            .collect();
+        let color = if run["collided"] == true {
+            RGBColor(220, 30, 30).mix(0.5)
+        } else {
+            RGBColor(20, 150, 60).mix(0.35)
+        };
+        chart
+            .draw_series(std::iter::once(PathElement::new(path, color)))
             .map_err(err)?;
     }
     // A recorded run: what happened (truth) and what the robot believed (estimate, 2σ).
@@ -181,12 +198,7 @@ fn from_recording(input: &Path) -> anyhow::Result<Value> {
         .next()
         .with_context(|| format!("{}: no /scenario message", input.display()))?;
     let s = &scenario.json["scenario"];
-    let obstacles: Vec<Value> = s["obstacles"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .map(|o| serde_json::json!({"vertices": o["inflated"]["vertices"]}))
-        .collect();
+    let mut doc = scenario_doc(s);
     let tree: Vec<Value> = rec
         .on("/planner/tree")
         .last()
@@ -218,10 +230,41 @@ fn from_recording(input: &Path) -> anyhow::Result<Value> {
         .filter(|m| m.json["mean"].as_array().is_some_and(|a| !a.is_empty()))
         .map(|m| m.json.clone())
         .collect();
-    Ok(serde_json::json!({
-        "world": s["world"], "goal": s["goal"], "obstacles": obstacles, "tree": tree,
-        "trajectory": trajectory, "truth": truth, "estimates": estimates
-    }))
+    doc["tree"] = tree.into();
+    doc["trajectory"] = trajectory.into();
+    doc["truth"] = truth.into();
+    doc["estimates"] = estimates.into();
+    Ok(doc)
+}
+
+/// World, goal and inflated obstacles of a serialized scenario, as a plan-shaped document.
+pub fn scenario_doc(s: &Value) -> Value {
+    let obstacles: Vec<Value> = s["obstacles"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|o| serde_json::json!({"vertices": o["inflated"]["vertices"]}))
+        .collect();
+    serde_json::json!({"world": s["world"], "goal": s["goal"], "obstacles": obstacles})
+}
+
+/// Draws Monte Carlo trials over the reference.
+pub fn plot_runs(
+    scenario: &nrb_core::Scenario,
+    reference: &[Vec<f64>],
+    runs: &[(Vec<[f64; 2]>, bool)],
+    output: &Path,
+) -> anyhow::Result<()> {
+    let mut doc = scenario_doc(&serde_json::to_value(scenario)?);
+    doc["trajectory"] = reference
+        .iter()
+        .map(|x| serde_json::json!({"mean": [x[0], x[1]], "covariance": null}))
+        .collect();
+    doc["runs"] = runs
+        .iter()
+        .map(|(p, c)| serde_json::json!({"path": p, "collided": c}))
+        .collect();
+    render(&doc, output)
 }
 
 pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
@@ -238,27 +281,28 @@ pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
             input.display()
         );
     }
+    render(&plan, output).with_context(|| format!("drawing {}", input.display()))
+}
+
+fn render(plan: &Value, output: &Path) -> anyhow::Result<()> {
     let world = &plan["world"];
     let (w, h) = (
         f(&world["x"][1]) - f(&world["x"][0]),
         f(&world["y"][1]) - f(&world["y"][0]),
     );
     if !(w > 0.0 && h > 0.0) {
-        bail!(
-            "{}: `world` must have x and y ranges of positive width",
-            input.display()
-        );
+        bail!("`world` must have x and y ranges of positive width");
     }
     let height = 900u32;
     let width = ((height as f64) * (w / h)).clamp(200.0, 2400.0) as u32;
     match output.extension().and_then(|e| e.to_str()) {
         Some("png") => draw(
             BitMapBackend::new(output, (width, height)).into_drawing_area(),
-            &plan,
+            plan,
         ),
         Some("svg") => draw(
             SVGBackend::new(output, (width, height)).into_drawing_area(),
-            &plan,
+            plan,
         ),
         _ => bail!("--out must end in .png or .svg: {}", output.display()),
     }

@@ -13,6 +13,7 @@
 
 pub mod bridge;
 pub mod controller;
+pub mod mission;
 pub mod perception;
 pub mod planner;
 pub mod playback;
