@@ -41,6 +41,9 @@ fn buffer_for<T>() -> usize {
 /// is noticed within about this long.
 const SLICE: Duration = Duration::from_millis(100);
 
+/// How long a receiver polls before it sleeps in the kernel.
+const SPIN: Duration = Duration::from_micros(20);
+
 /// How often a process says it is alive on `heartbeat`.
 const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 
@@ -433,7 +436,21 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Receiver<T> {
 
     /// The next message, sleeping until one is announced or `timeout` passes (`None` then).
     pub fn recv_timeout(&self, timeout: Duration) -> Result<Option<T>, BusError> {
-        let deadline = std::time::Instant::now() + timeout;
+        let start = std::time::Instant::now();
+        let deadline = start + timeout;
+        // A peer in lockstep usually answers within tens of microseconds, while a kernel wake-up
+        // through the event socket costs about 30 µs on this VM: look for the sample for a
+        // moment before going to sleep.
+        let spin_until = start + SPIN.min(timeout);
+        loop {
+            if let Some(m) = self.try_recv()? {
+                return Ok(Some(m));
+            }
+            if std::time::Instant::now() >= spin_until {
+                break;
+            }
+            std::thread::yield_now();
+        }
         loop {
             if let Some(m) = self.try_recv()? {
                 return Ok(Some(m));

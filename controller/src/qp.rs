@@ -626,6 +626,56 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
+    /// The equality-constrained minimizer (boxes ignored), by one Riccati solve. When every
+    /// pivot is positive definite it is the unique minimizer of a strictly convex problem, and
+    /// if it also lies within every box it is the QP's solution with all bound multipliers zero:
+    /// then the interior point is not needed at all. Tracking QPs are mostly like this.
+    fn try_unconstrained(&mut self) -> bool {
+        let n = self.horizon;
+        for k in 0..=n {
+            let st = &self.stages[k];
+            self.dx[k] = SVector::zeros();
+            self.gx[k] = st.qv;
+            if k < n {
+                self.du[k] = SVector::zeros();
+                self.gu[k] = st.rv;
+                self.defect[k] = st.c;
+            }
+        }
+        let strict = self.strict;
+        self.strict = true;
+        let ok = self.factorize() && self.terminal_sensitivity();
+        self.strict = strict;
+        if !ok {
+            return false;
+        }
+        let nu = self.solve_newton();
+        if !self.newton_is_finite() {
+            return false;
+        }
+        for k in 0..=n {
+            let st = &self.stages[k];
+            if k > 0 && (0..NX).any(|i| !(self.tx[k][i] >= st.xl[i] && self.tx[k][i] <= st.xu[i])) {
+                return false;
+            }
+            if k < n && (0..NU).any(|i| !(self.tu[k][i] >= st.ul[i] && self.tu[k][i] <= st.uu[i])) {
+                return false;
+            }
+        }
+        for k in 0..=n {
+            self.sol.x[k] = self.tx[k];
+            self.sol.pi[k] = self.tpi[k];
+            self.sol.bound_x[k] = SVector::zeros();
+            if k < n {
+                self.sol.u[k] = self.tu[k];
+                self.sol.bound_u[k] = SVector::zeros();
+            }
+        }
+        self.sol.nu = nu;
+        self.sol.iterations = 0;
+        true
+    }
+
     /// Solves the QP. The solution and multipliers are in `self.sol`.
     pub fn solve(&mut self) -> QpStatus {
         let n = self.horizon;
@@ -639,6 +689,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.sol.nu = SVector::zeros();
+        if self.try_unconstrained() {
+            // The sides keep the last interior-point multipliers, which no longer describe this
+            // solution.
+            self.warm_valid = false;
+            return QpStatus::Solved;
+        }
+        self.regularized = 0;
         // z = 0 is the SQP iterate, inside its bounds: slacks at the distance to each bound, kept
         // off zero. Multipliers start at 1, or (warm start) at the previous QP's, so that bounds
         // that were active start with a large barrier term and the first Newton systems already

@@ -14,6 +14,7 @@ mod monitor;
 mod montecarlo;
 mod plan;
 mod plot;
+mod replay;
 mod run;
 mod steer;
 
@@ -60,6 +61,18 @@ enum Command {
         /// No progress line and no summary.
         #[arg(long)]
         quiet: bool,
+    },
+    /// Feed a recording back into fresh perception and controller processes and compare every
+    /// output bit for bit; reports the first divergence (exit 1) or that all are identical.
+    Replay {
+        /// A recording written by `nrb run`.
+        file: PathBuf,
+        /// The processes to replay.
+        #[arg(long, value_delimiter = ',', default_value = "perception,controller")]
+        nodes: Vec<String>,
+        /// Where the replayed processes' logs go (default: a temporary directory).
+        #[arg(long)]
+        logs: Option<PathBuf>,
     },
     /// Show a recording: topics, counts, schemas, time range, scenario; says if it is truncated.
     Inspect {
@@ -498,6 +511,42 @@ fn run(cli: Cli) -> Result<(), Failure> {
             };
             monitor::monitor(&options).map_err(Failure::Internal)?;
             Ok(())
+        }
+        Command::Replay { file, nodes, logs } => {
+            let logs = logs.unwrap_or_else(|| {
+                std::env::temp_dir().join(format!("nrb-replay-{}", std::process::id()))
+            });
+            if !file.exists() {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "{} does not exist",
+                    file.display()
+                )));
+            }
+            if let Some(n) = nodes
+                .iter()
+                .find(|n| n.as_str() != "perception" && n.as_str() != "controller")
+            {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "--nodes: {n} cannot be replayed (perception and controller can)"
+                )));
+            }
+            let rec = replay::load(&file).map_err(Failure::BadInput)?;
+            match replay::replay(&file, &rec, &nodes, &logs).map_err(Failure::Internal)? {
+                Ok(n) => {
+                    println!(
+                        "replay of {}: {n} messages compared, all identical",
+                        nodes.join(",")
+                    );
+                    Ok(())
+                }
+                Err(d) => {
+                    println!(
+                        "divergence on {} at step {}, field {}: recorded {}, replayed {}",
+                        d.topic, d.step, d.field, d.recorded, d.replayed
+                    );
+                    Err(Failure::Mission)
+                }
+            }
         }
         Command::Inspect { file, json } => {
             let complete = inspect::inspect(&file, json).map_err(Failure::BadInput)?;

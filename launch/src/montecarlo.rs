@@ -74,11 +74,7 @@ pub struct Config {
 
 /// Runs the trials of one configuration. Returns the row and the kept paths (with whether the
 /// trial collided).
-pub fn run(
-    s: &Scenario,
-    reference: &Reference,
-    c: &Config,
-) -> anyhow::Result<(Row, Vec<Run>)> {
+pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(Row, Vec<Run>)> {
     let noisy = mission::with_noise(s, c.distribution, c.cov)?;
     let started = Instant::now();
     let next = AtomicUsize::new(0);
@@ -227,8 +223,12 @@ pub fn paper_markdown(rows: &[Row]) -> String {
     let mut out = String::from(
         "| Σw = Σv (× I) | Laplace: collisions | Laplace: goal | Laplace: mean run (s) | Gaussian: collisions | Gaussian: goal | Gaussian: mean run (s) |\n|---|---|---|---|---|---|---|\n",
     );
-    let mut levels: Vec<f64> = rows.iter().map(|r| r.cov).collect();
-    levels.dedup();
+    let mut levels: Vec<f64> = Vec::new();
+    for r in rows {
+        if !levels.contains(&r.cov) {
+            levels.push(r.cov);
+        }
+    }
     for cov in levels {
         let cell = |noise: &str| {
             rows.iter()

@@ -51,6 +51,17 @@ struct Proc {
     child: Child,
     status: Option<ExitStatus>,
     log: PathBuf,
+    /// Peak resident memory seen so far (kB, from /proc).
+    peak_rss_kb: u64,
+}
+
+/// `VmHWM` (peak resident set) of a live process, in kB.
+fn peak_rss_kb(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -90,6 +101,10 @@ struct Live {
     min_clearance: f64,
     path_length: f64,
     last_pos: Option<[f64; 2]>,
+    /// Wall clock of the first and the latest estimate (the loop after planning).
+    loop_started: Option<Instant>,
+    loop_last: Option<Instant>,
+    peak_rss: Vec<(&'static str, u64)>,
 }
 
 fn dist_to_rect(r: &nrb_core::Rect, p: [f64; 2]) -> f64 {
@@ -191,6 +206,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             child,
             status: None,
             log,
+            peak_rss_kb: 0,
         });
     }
 
@@ -227,6 +243,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             }
         }
         let mut last_print = Instant::now();
+        let mut last_rss = Instant::now() - Duration::from_secs(1);
         let stderr = std::io::stderr();
         let receivers: [&dyn nrb_bus::Wakeable; 4] = [&estimates, &events, &truth, &progress];
         bus.wait_loop(
@@ -251,6 +268,11 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                     if e.t != END {
                         let n = e.len as usize;
                         live.step = e.t;
+                        // Estimate 0 comes before planning ends; the loop starts with estimate 1.
+                        if e.t == 1 {
+                            live.loop_started = Some(Instant::now());
+                        }
+                        live.loop_last = Some(Instant::now());
                         live.dist_to_goal = dist_to_rect(&s.goal, [e.mean[0], e.mean[1]]);
                         live.cov_trace = (0..n).map(|i| e.covariance[i * n + i]).sum();
                     }
@@ -270,6 +292,14 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                     return Ok(false);
                 }
                 bus.beat()?;
+                if last_rss.elapsed() >= Duration::from_millis(250) {
+                    last_rss = Instant::now();
+                    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                        if let Some(kb) = peak_rss_kb(p.child.id()) {
+                            p.peak_rss_kb = p.peak_rss_kb.max(kb);
+                        }
+                    }
+                }
                 let mut all_done = true;
                 // Of the processes found failed in the same look, the one that failed first is the
                 // one killed by a signal, else one that did not just lose a peer.
@@ -337,6 +367,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             }
         }
     }
+    live.peak_rss = procs.iter().map(|p| (p.name, p.peak_rss_kb)).collect();
     drop((estimates, events, truth, progress));
     bus.cleanup_dead();
     result?;
@@ -376,6 +407,22 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
         ),
         None => eprintln!("planning:         not finished"),
     }
+    if let (Some(a), Some(b)) = (live.loop_started, live.loop_last)
+        && live.step > 1
+    {
+        let secs = (b - a).as_secs_f64();
+        eprintln!(
+            "loop:             {:.0} steps/s over {secs:.2} s (after planning{})",
+            (live.step - 1) as f64 / secs,
+            if o.realtime { ", paced at dt" } else { "" }
+        );
+    }
+    let rss: Vec<String> = live
+        .peak_rss
+        .iter()
+        .map(|(n, kb)| format!("{n} {:.1}", *kb as f64 / 1024.0))
+        .collect();
+    eprintln!("peak memory (MB): {}", rss.join(", "));
     eprintln!("recording:        {}", o.out.join("run.mcap").display());
     if let RunEnd::ProcessFailed { log_tail, name, .. } = end {
         eprintln!("last lines of {name}'s log:\n{log_tail}");

@@ -169,6 +169,17 @@ fn a_run_reaches_the_goal_and_records_every_message() {
     let doc: Value = serde_json::from_slice(&inspect.stdout).unwrap();
     assert_eq!(doc["truncated"], false);
     assert_eq!(doc["messages"], rec.messages.len());
+    // A copy cut in the middle reads up to its last complete chunk and says it is truncated.
+    let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let inspect = nrb(&["inspect", cut.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&inspect.stdout);
+    assert_eq!(inspect.status.code(), Some(0));
+    assert!(text.contains("TRUNCATED"), "{text}");
+    let partial = playback::read(&std::fs::read(&cut).unwrap()).unwrap();
+    assert!(partial.truncated.is_some());
+    assert!(partial.messages.len() < rec.messages.len());
     // The shipped Foxglove layout plots fields that the recording has.
     let layout: Value = serde_json::from_str(
         &std::fs::read_to_string(repo_root().join("docs/foxglove-layout.json")).unwrap(),
@@ -441,7 +452,13 @@ fn kill_during_run(role: &str) {
     }
     let rec = read(&dir);
     assert!(rec.on("/perception/estimate").count() >= 3);
-    if role != "recorder" {
+    if role == "recorder" {
+        let inspect = nrb(&["inspect", dir.join("run.mcap").to_str().unwrap(), "--json"]);
+        assert_eq!(inspect.status.code(), Some(0));
+        let doc: Value = serde_json::from_slice(&inspect.stdout).unwrap();
+        assert_eq!(doc["truncated"], true, "a killed recorder leaves no footer");
+        assert!(doc["messages"].as_u64().unwrap() > 0);
+    } else {
         let log = std::fs::read_to_string(dir.join("logs/recorder.log")).unwrap_or_default();
         assert!(rec.truncated.is_none(), "{role}: {:?} {log}", rec.truncated);
         let counts = rec

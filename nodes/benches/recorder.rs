@@ -1,0 +1,73 @@
+//! Recorder write throughput: one control input (the most frequent small message) converted to
+//! JSON and written to MCAP (zstd chunks), and the MCAP writer alone on the same bytes.
+
+use std::collections::BTreeMap;
+use std::hint::black_box;
+use std::io::BufWriter;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nrb_bus::msg::ControlInput;
+use nrb_nodes::recorder::Recording;
+use nrb_nodes::wire;
+
+fn benches(c: &mut Criterion) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/unicycle.toml");
+    let text = std::fs::read_to_string(path).unwrap();
+    let s = nrb_core::Scenario::from_toml_str(&text, path).unwrap();
+    let dir = std::env::temp_dir().join(format!("nrb-bench-recorder-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rec = Recording::create(&dir.join("bench.mcap"), &s, &text, 1, "bench").unwrap();
+    let mut t = 0u64;
+    c.bench_function("recorder write control input (JSON + MCAP)", |b| {
+        b.iter(|| {
+            t += 1;
+            let m = ControlInput {
+                t,
+                u: [0.1 + t as f64 * 1e-6, -0.2],
+                status: 0,
+                iterations: 2,
+                solve_ns: 12_000,
+            };
+            rec.write("/controller/input", black_box(&wire::input(&m)))
+                .unwrap();
+        })
+    });
+    let bytes = serde_json::to_vec(&wire::input(&ControlInput {
+        t: 1,
+        u: [0.1, -0.2],
+        status: 0,
+        iterations: 2,
+        solve_ns: 12_000,
+    }))
+    .unwrap();
+    let file = std::fs::File::create(dir.join("raw.mcap")).unwrap();
+    let mut w = mcap::Writer::new(BufWriter::new(file)).unwrap();
+    let schema = w
+        .add_schema("nrb.ControlInput", "jsonschema", b"{}")
+        .unwrap();
+    let ch = w
+        .add_channel(schema, "/controller/input", "json", &BTreeMap::new())
+        .unwrap();
+    let mut seq = 0u32;
+    c.bench_function("mcap writer alone, same message", |b| {
+        b.iter(|| {
+            seq += 1;
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: seq,
+                    log_time: u64::from(seq),
+                    publish_time: u64::from(seq),
+                },
+                black_box(&bytes),
+            )
+            .unwrap();
+        })
+    });
+    w.finish().unwrap();
+    drop(rec);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+criterion_group!(recorder, benches);
+criterion_main!(recorder);

@@ -1,0 +1,112 @@
+//! `nrb replay` through the real binary: a recorded run replayed into fresh perception and
+//! controller processes is identical bit for bit (both together and each alone); a copy of the
+//! recording with one number changed is reported at exactly that topic, step and field.
+
+use std::borrow::Cow;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use nrb_tests::nrb;
+use serde_json::Value;
+
+fn recorded_run(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("nrb-replay-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = nrb(&[
+        "run",
+        "tests/fixtures/plan_small.toml",
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir
+}
+
+/// A copy of `src` where `field[index]` of the `topic` message at step `t` is increased by
+/// `delta`.
+fn modified_copy(
+    src: &Path,
+    dst: &Path,
+    topic: &str,
+    t: u64,
+    field: &str,
+    index: usize,
+    delta: f64,
+) {
+    let bytes = std::fs::read(src).unwrap();
+    let mut w = mcap::Writer::new(BufWriter::new(std::fs::File::create(dst).unwrap())).unwrap();
+    for record in mcap::read::LinearReader::new(&bytes).unwrap() {
+        if let mcap::records::Record::Metadata(m) = record.unwrap() {
+            w.write_metadata(&m).unwrap();
+        }
+    }
+    let mut changed = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        if m.channel.topic == topic {
+            let mut v: Value = serde_json::from_slice(&m.data).unwrap();
+            if v["t"] == t {
+                let x = v[field][index].as_f64().unwrap();
+                v[field][index] = serde_json::json!(x + delta);
+                m.data = Cow::Owned(serde_json::to_vec(&v).unwrap());
+                changed += 1;
+            }
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    assert_eq!(changed, 1);
+}
+
+fn replay(file: &Path, nodes: &str) -> (Option<i32>, String) {
+    let out = nrb(&["replay", file.to_str().unwrap(), "--nodes", nodes]);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.code(), text)
+}
+
+#[test]
+fn a_replayed_run_is_identical_and_a_changed_number_is_found() {
+    let dir = recorded_run("a");
+    let file = dir.join("run.mcap");
+    for nodes in ["perception,controller", "perception", "controller"] {
+        let (code, text) = replay(&file, nodes);
+        assert_eq!(code, Some(0), "{nodes}: {text}");
+        assert!(text.contains("all identical"), "{nodes}: {text}");
+    }
+    let changed = dir.join("changed.mcap");
+    modified_copy(&file, &changed, "/perception/estimate", 10, "mean", 0, 1e-6);
+    let (code, text) = replay(&changed, "perception,controller");
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("divergence on /perception/estimate at step 10, field mean[0]"),
+        "{text}"
+    );
+    // The controller alone is fed the changed estimate: its input at that step differs.
+    let (code, text) = replay(&changed, "controller");
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("divergence on /controller/input at step 10"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn replay_refuses_bad_input() {
+    let (code, text) = replay(Path::new("Cargo.toml"), "perception");
+    assert_eq!(code, Some(2), "{text}");
+    let (code, text) = replay(Path::new("no/such/file.mcap"), "perception");
+    assert_eq!(code, Some(2), "{text}");
+    let (code, text) = replay(Path::new("no/such/file.mcap"), "planner");
+    assert_eq!(code, Some(2), "{text}");
+}
