@@ -35,6 +35,10 @@ pub struct Row {
     /// Mean of Σ uᵀRu (applied inputs) over Σ uᵀRu of the planned inputs, tracking R.
     pub mean_cost_ratio: f64,
     pub min_clearance: f64,
+    /// Tracking NMPC: mean SQP iterations per step, and the share of steps whose solve did not
+    /// converge (or that stopped safely).
+    pub mean_nmpc_iterations: f64,
+    pub unconverged_share: f64,
     pub seed: u64,
     pub wall_seconds: f64,
 }
@@ -154,10 +158,13 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         mean_sim_seconds: 0.0,
         mean_cost_ratio: 0.0,
         min_clearance: f64::INFINITY,
+        mean_nmpc_iterations: 0.0,
+        unconverged_share: 0.0,
         seed: c.seed,
         wall_seconds: started.elapsed().as_secs_f64(),
     };
     let mut paths = Vec::new();
+    let (mut steps, mut iterations, mut unconverged) = (0usize, 0usize, 0usize);
     // Sums in trial order, so the figures do not depend on which worker ran what.
     for (k, r) in results.into_iter().enumerate() {
         let (trial, secs) = r.with_context(|| format!("trial {k} did not run"))?;
@@ -171,6 +178,9 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         row.mean_sim_seconds += trial.steps as f64 * s.model.dt_s;
         row.mean_cost_ratio += trial.input_cost / ref_cost;
         row.min_clearance = row.min_clearance.min(trial.min_clearance);
+        steps += trial.steps;
+        iterations += trial.nmpc_iterations;
+        unconverged += trial.nmpc_unconverged;
         if !trial.path.is_empty() {
             let collided = matches!(trial.outcome, Outcome::Collision { .. });
             paths.push((trial.path, collided));
@@ -180,6 +190,8 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
     row.mean_run_seconds /= n;
     row.mean_sim_seconds /= n;
     row.mean_cost_ratio /= n;
+    row.mean_nmpc_iterations = iterations as f64 / steps.max(1) as f64;
+    row.unconverged_share = unconverged as f64 / steps.max(1) as f64;
     Ok((row, paths))
 }
 
@@ -251,7 +263,7 @@ pub fn paper_markdown(rows: &[Row]) -> String {
 
 pub fn csv(rows: &[Row]) -> String {
     let mut out = String::from(
-        "noise,cov,estimator,trials,collisions,goal_reached,left_world,timeouts,mean_run_seconds,mean_sim_seconds,mean_cost_ratio,min_clearance,seed,wall_seconds\n",
+        "noise,cov,estimator,trials,collisions,goal_reached,left_world,timeouts,mean_run_seconds,mean_sim_seconds,mean_cost_ratio,min_clearance,mean_nmpc_iterations,unconverged_share,seed,wall_seconds\n",
     );
     for r in rows {
         out.push_str(&format!(

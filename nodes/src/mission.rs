@@ -139,6 +139,10 @@ pub struct Trial {
     pub input_cost: f64,
     /// True positions, when asked for.
     pub path: Vec<[f64; 2]>,
+    /// SQP iterations summed over the steps, and the steps whose solve did not converge (or
+    /// that commanded a safe stop).
+    pub nmpc_iterations: usize,
+    pub nmpc_unconverged: usize,
 }
 
 /// Runs one mission with the plant seeded by `seed`.
@@ -187,6 +191,8 @@ fn run_sized<const NX: usize>(
         min_clearance: plant.clearance(),
         input_cost: 0.0,
         path: Vec::new(),
+        nmpc_iterations: 0,
+        nmpc_unconverged: 0,
     };
     let mut outcome = plant.outcome();
     while !outcome.is_terminal() {
@@ -207,6 +213,14 @@ fn run_sized<const NX: usize>(
         };
         tracker.mark_fresh(t);
         let cmd = tracker.control(t, &x_hat, &mut || false);
+        match (&cmd.stop, &cmd.report) {
+            (None, Some(r)) => {
+                trial.nmpc_iterations += r.iterations;
+                trial.nmpc_unconverged +=
+                    usize::from(r.status != nrb_controller::SolveStatus::Converged);
+            }
+            _ => trial.nmpc_unconverged += 1,
+        }
         u_prev = [cmd.u[0], cmd.u[1]];
         trial.input_cost += input_cost(s, &u_prev);
         y_prev.copy_from_slice(&y);
