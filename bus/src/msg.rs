@@ -144,6 +144,19 @@ pub struct PlanProgress {
     pub elapsed_ns: u64,
 }
 
+/// The controller asks the planner for a new reference from the estimate at step `t` (and waits
+/// for it, so the loop stays deterministic).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nrb::PlanRequest")]
+pub struct PlanRequest {
+    pub t: u64,
+    pub len: u32,
+    pub _reserved: u32,
+    pub mean: [f64; MAX_STATE],
+    pub covariance: [f64; MAX_STATE * MAX_STATE],
+}
+
 /// The code a process puts in `Heartbeat::process`.
 pub fn role_code(process: &str) -> u32 {
     match process {
@@ -229,6 +242,11 @@ mod tests {
             (size_of::<PlanProgress>(), align_of::<PlanProgress>()),
             (32, 8)
         );
+        assert_eq!(
+            (size_of::<PlanRequest>(), align_of::<PlanRequest>()),
+            (896, 8)
+        );
+        assert_eq!(offset_of!(PlanRequest, mean), 16);
         for code in 0..10 {
             let name = role_name(code);
             assert!(name == "other" || role_code(name) == code);

@@ -58,6 +58,10 @@ enum Command {
         /// Planner iterations (default: the scenario's).
         #[arg(long)]
         iterations: Option<usize>,
+        /// Replan from the current estimate when it is farther than this (metres) from the
+        /// reference (at most every 20 steps; the loop waits for the new plan). Default: never.
+        #[arg(long)]
+        replan_deviation: Option<f64>,
         /// No progress line and no summary.
         #[arg(long)]
         quiet: bool,
@@ -301,11 +305,19 @@ fn run(cli: Cli) -> Result<(), Failure> {
             realtime,
             zenoh,
             iterations,
+            replan_deviation,
             quiet,
         } => {
             let s = load_scenario(&scenario)?;
             if !plan::supported(&s) {
                 return Err(unsupported(&scenario, &s));
+            }
+            if let Some(d) = replan_deviation
+                && !(d.is_finite() && d > 0.0)
+            {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "--replan-deviation must be a positive distance in metres, got {d}"
+                )));
             }
             let options = run::RunOptions {
                 scenario,
@@ -314,6 +326,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 realtime,
                 zenoh,
                 iterations,
+                replan_deviation,
                 quiet,
             };
             match run::run(&s, &options).map_err(Failure::Internal)? {

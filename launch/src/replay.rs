@@ -11,7 +11,7 @@ use std::process::{Child, Command, Stdio};
 use anyhow::{Context, bail};
 use nrb_bus::Bus;
 use nrb_bus::msg::{
-    ControlInput, MAX_OUTPUTS, MAX_REFERENCE, MAX_STATE, Measurement, ReferencePoint,
+    ControlInput, MAX_OUTPUTS, MAX_REFERENCE, MAX_STATE, Measurement, PlanRequest, ReferencePoint,
     StateEstimate, Trajectory,
 };
 use nrb_nodes::playback::Recorded;
@@ -278,7 +278,8 @@ pub fn replay(
     let measurements: Vec<&Value> = rec.on("/sim/measurement").map(|m| &m.json).collect();
     let estimates: Vec<&Value> = rec.on("/perception/estimate").map(|m| &m.json).collect();
     let inputs: Vec<&Value> = rec.on("/controller/input").map(|m| &m.json).collect();
-    let reference = rec.on("/planner/trajectory").next().map(|m| &m.json);
+    let trajectories: Vec<&Value> = rec.on("/planner/trajectory").map(|m| &m.json).collect();
+    let reference = trajectories.first().copied();
     if controller && reference.is_none() {
         bail!(
             "{}: no /planner/trajectory to give the controller",
@@ -318,6 +319,10 @@ pub fn replay(
         Some(p) => Some(p.sender::<Trajectory>("planner/trajectory")?),
         None => None,
     };
+    let req_rx = match &planner {
+        Some(p) => Some(p.receiver::<PlanRequest>("planner/request")?),
+        None => None,
+    };
     let est_tx = match &fake_perception {
         Some(p) => Some(p.sender::<StateEstimate>("perception/estimate")?),
         None => None,
@@ -335,9 +340,19 @@ pub fn replay(
             continue;
         }
         expect.push(nrb_bus::msg::role_code(name));
-        let child = Command::new(&exe)
-            .args(["node", name, "--run", &run_id, "--scenario"])
-            .arg(&scenario_path)
+        let mut cmd = Command::new(&exe);
+        cmd.args(["node", name, "--run", &run_id, "--scenario"])
+            .arg(&scenario_path);
+        // Run as recorded: the controller's replanning threshold changes what it computes.
+        if name == "controller"
+            && let Some(d) = rec
+                .metadata
+                .get("run")
+                .and_then(|m| m.get("replan_deviation"))
+        {
+            cmd.args(["--replan-deviation", d]);
+        }
+        let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(File::create(log_dir.join(format!("{name}.log")))?)
@@ -351,6 +366,7 @@ pub fn replay(
     }
     let live: Vec<&str> = children.0.iter().map(|(n, _)| n.as_str()).collect();
     let mut compared = 0;
+    let mut next_reference = 1;
     let steps = inputs.len();
     for t in 0..steps {
         if perception {
@@ -367,7 +383,47 @@ pub fn replay(
             )?)?;
         }
         if controller {
-            let u = u_rx.recv(&sim, &live)?;
+            // The controller may ask for a new plan before it answers: it gets the next recorded
+            // reference, as the planner gave it then.
+            let mut got: Option<ControlInput> = None;
+            let mut failure: Option<anyhow::Error> = None;
+            let (Some(req), Some(tx)) = (&req_rx, &traj_tx) else {
+                bail!("internal: the planner part is missing");
+            };
+            let receivers: [&dyn nrb_bus::Wakeable; 2] = [&u_rx, req];
+            sim.wait_loop(&receivers, std::time::Duration::from_millis(100), || {
+                while let Some(_r) = req.try_recv()? {
+                    match trajectories.get(next_reference) {
+                        Some(v) => tx.send(&*trajectory_msg(v)?)?,
+                        None => {
+                            failure = Some(anyhow::anyhow!(
+                                "the controller asked for plan {} but the recording has {}",
+                                next_reference + 1,
+                                trajectories.len()
+                            ));
+                            return Ok(false);
+                        }
+                    };
+                    next_reference += 1;
+                }
+                if let Some(u) = u_rx.try_recv()? {
+                    got = Some(u);
+                    return Ok(false);
+                }
+                let missing = sim.missing(&live)?;
+                if !missing.is_empty() {
+                    failure = Some(anyhow::anyhow!(
+                        "lost {} during the replay",
+                        missing.join(", ")
+                    ));
+                    return Ok(false);
+                }
+                Ok::<bool, anyhow::Error>(true)
+            })?;
+            if let Some(e) = failure {
+                return Err(e);
+            }
+            let u = got.context("no input")?;
             if let Some(d) = compare_input(inputs[t], &u)? {
                 return Ok(Err(d));
             }

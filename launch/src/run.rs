@@ -28,6 +28,7 @@ pub struct RunOptions {
     pub realtime: bool,
     pub zenoh: Option<String>,
     pub iterations: Option<usize>,
+    pub replan_deviation: Option<f64>,
     pub quiet: bool,
 }
 
@@ -190,8 +191,19 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                     cmd.args(["--iterations", &n.to_string()]);
                 }
             }
+            "controller" => {
+                if let Some(d) = o.replan_deviation {
+                    cmd.args(["--replan-deviation", &d.to_string()]);
+                }
+            }
             "recorder" => {
                 cmd.arg("--out").arg(&o.out);
+                if let Some(d) = o.replan_deviation {
+                    cmd.args(["--replan-deviation", &d.to_string()]);
+                }
+                if let Some(n) = o.iterations {
+                    cmd.args(["--iterations", &n.to_string()]);
+                }
             }
             "bridge" => {
                 cmd.args(["--zenoh", o.zenoh.as_deref().unwrap_or_default()]);

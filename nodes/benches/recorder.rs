@@ -16,7 +16,15 @@ fn benches(c: &mut Criterion) {
     let s = nrb_core::Scenario::from_toml_str(&text, path).unwrap();
     let dir = std::env::temp_dir().join(format!("nrb-bench-recorder-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let mut rec = Recording::create(&dir.join("bench.mcap"), &s, &text, 1, "bench").unwrap();
+    let mut rec = Recording::create(
+        &dir.join("bench.mcap"),
+        &s,
+        &text,
+        1,
+        "bench",
+        &BTreeMap::new(),
+    )
+    .unwrap();
     let mut t = 0u64;
     c.bench_function("recorder write control input (JSON + MCAP)", |b| {
         b.iter(|| {

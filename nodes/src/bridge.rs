@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
 use nrb_bus::msg::{
-    ControlInput, Heartbeat, Measurement, PlanProgress, SimEvent, StateEstimate, Trajectory, Tree,
-    Truth,
+    ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
+    Trajectory, Tree, Truth,
 };
 use nrb_bus::{Bus, BusError, Wakeable};
 use serde_json::{Value, json};
@@ -58,6 +58,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let tree = bus.receiver::<Tree>("planner/tree")?;
     let progress = bus.receiver::<PlanProgress>("planner/progress")?;
     let heartbeat = bus.receiver::<Heartbeat>("heartbeat")?;
+    let request = bus.receiver::<PlanRequest>("planner/request")?;
 
     let run_id = args.run.clone();
     let drops = Arc::new(AtomicU64::new(0));
@@ -117,7 +118,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();
-    let receivers: [&dyn Wakeable; 9] = [
+    let receivers: [&dyn Wakeable; 10] = [
         &truth,
         &measurement,
         &event,
@@ -127,6 +128,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         &tree,
         &progress,
         &heartbeat,
+        &request,
     ];
     bus.wait_loop(
         &receivers,
@@ -174,6 +176,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                     let v = wire::progress(&m);
                     forward("planner/progress", &v);
                     st["planning"] = v;
+                }
+                while let Some(m) = request.try_recv()? {
+                    n += 1;
+                    forward("planner/request", &wire::request(&m));
                 }
                 while let Some(m) = tree.try_recv()? {
                     n += 1;

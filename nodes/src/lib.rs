@@ -80,6 +80,10 @@ pub struct Args {
     /// For the recorder: the directory of `run.mcap`.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// For the controller: ask the planner for a new reference when the estimated position is
+    /// farther than this (metres) from the reference (at most every 20 steps). Default: never.
+    #[arg(long)]
+    pub replan_deviation: Option<f64>,
     /// For the bridge: the zenoh endpoint to listen on (default tcp/127.0.0.1:7447).
     #[arg(long)]
     pub zenoh: Option<String>,

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use nrb_bus::msg::{
-    ControlInput, Heartbeat, Measurement, PlanProgress, SimEvent, StateEstimate, Trajectory, Tree,
-    Truth,
+    ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
+    Trajectory, Tree, Truth,
 };
 use nrb_bus::{Bus, BusError, Wakeable};
 use nrb_core::Scenario;
@@ -56,6 +56,7 @@ impl Recording {
         toml: &str,
         seed: u64,
         run_id: &str,
+        options: &BTreeMap<String, String>,
     ) -> anyhow::Result<Self> {
         let file = File::create(path)
             .with_context(|| format!("cannot create the recording {}", path.display()))?;
@@ -73,18 +74,20 @@ impl Recording {
         let ch = writer.add_channel(id, scene::TOPIC, "json", &BTreeMap::new())?;
         channels.insert(scene::TOPIC.to_string(), ch);
         let resolved = serde_json::to_string(s)?;
+        let mut run = options.clone();
+        run.extend(BTreeMap::from([
+            ("run_id".to_string(), run_id.to_string()),
+            ("seed".to_string(), seed.to_string()),
+            ("scenario_name".to_string(), s.name.clone()),
+            (
+                "program".to_string(),
+                format!("nrb {}", env!("CARGO_PKG_VERSION")),
+            ),
+            ("started_unix_ns".to_string(), now_ns().to_string()),
+        ]));
         writer.write_metadata(&mcap::records::Metadata {
             name: "run".into(),
-            metadata: BTreeMap::from([
-                ("run_id".to_string(), run_id.to_string()),
-                ("seed".to_string(), seed.to_string()),
-                ("scenario_name".to_string(), s.name.clone()),
-                (
-                    "program".to_string(),
-                    format!("nrb {}", env!("CARGO_PKG_VERSION")),
-                ),
-                ("started_unix_ns".to_string(), now_ns().to_string()),
-            ]),
+            metadata: run,
         })?;
         writer.write_metadata(&mcap::records::Metadata {
             name: "scenario".into(),
@@ -173,8 +176,17 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let tree = bus.receiver::<Tree>("planner/tree")?;
     let progress = bus.receiver::<PlanProgress>("planner/progress")?;
     let heartbeat = bus.receiver::<Heartbeat>("heartbeat")?;
+    let request = bus.receiver::<PlanRequest>("planner/request")?;
     let seed = args.seed(&s);
-    let mut rec = Recording::create(&path, &s, &toml, seed, &args.run)?;
+    // The options the processes ran with that change what they compute (replay needs them).
+    let mut options = BTreeMap::new();
+    if let Some(d) = args.replan_deviation {
+        options.insert("replan_deviation".to_string(), d.to_string());
+    }
+    if let Some(n) = args.iterations {
+        options.insert("iterations".to_string(), n.to_string());
+    }
+    let mut rec = Recording::create(&path, &s, &toml, seed, &args.run, &options)?;
     announce_until_go(&bus, role::RECORDER)?;
 
     let moving = s
@@ -188,7 +200,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut ended = "complete";
     let mut last_check = Instant::now();
-    let receivers: [&dyn Wakeable; 9] = [
+    let receivers: [&dyn Wakeable; 10] = [
         &truth,
         &measurement,
         &event,
@@ -198,6 +210,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         &tree,
         &progress,
         &heartbeat,
+        &request,
     ];
     bus.wait_loop(
         &receivers,
@@ -242,6 +255,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 while let Some(m) = progress.try_recv()? {
                     n += 1;
                     rec.write("/planner/progress", &wire::progress(&m))?;
+                }
+                while let Some(m) = request.try_recv()? {
+                    n += 1;
+                    rec.write("/planner/request", &wire::request(&m))?;
                 }
                 while let Some(m) = tree.try_recv()? {
                     n += 1;

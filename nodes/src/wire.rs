@@ -3,13 +3,13 @@
 //! `f64` (serde_json), so a recording carries the run bit for bit; NaN (not in JSON) is `null`.
 
 use nrb_bus::msg::{
-    ControlInput, Heartbeat, Measurement, PlanProgress, SimEvent, StateEstimate, Trajectory, Tree,
-    Truth, role_name,
+    ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
+    Trajectory, Tree, Truth, role_name,
 };
 use serde_json::{Value, json};
 
 /// Every topic of a run, as (bus topic, MCAP / zenoh topic, JSON schema).
-pub const TOPICS: [(&str, &str); 9] = [
+pub const TOPICS: [(&str, &str); 10] = [
     ("sim/truth", "/sim/truth"),
     ("sim/measurement", "/sim/measurement"),
     ("sim/event", "/sim/event"),
@@ -18,6 +18,7 @@ pub const TOPICS: [(&str, &str); 9] = [
     ("planner/trajectory", "/planner/trajectory"),
     ("planner/tree", "/planner/tree"),
     ("planner/progress", "/planner/progress"),
+    ("planner/request", "/planner/request"),
     ("heartbeat", "/heartbeat"),
 ];
 
@@ -96,7 +97,9 @@ pub fn trajectory(m: &Trajectory) -> Value {
         .iter()
         .map(|p| json!({"step": p.step, "x": nums(&p.x), "u": nums(&p.u), "p_xy": nums(&p.p_xy)}))
         .collect();
-    json!({"found": m.found == 1, "cost": num(m.cost), "points": points})
+    // The step the reference starts at (none for a plan that found no path).
+    let start = m.points.first().filter(|_| m.len > 0).map(|p| p.step);
+    json!({"found": m.found == 1, "cost": num(m.cost), "start_step": start, "points": points})
 }
 
 pub fn tree(m: &Tree) -> Value {
@@ -115,6 +118,11 @@ pub fn progress(m: &PlanProgress) -> Value {
     json!({"iterations": m.iterations, "nodes": m.nodes, "goal_nodes": m.goal_nodes,
            "done": m.done == 1, "best_cost": num(m.best_cost),
            "elapsed_seconds": m.elapsed_ns as f64 * 1e-9})
+}
+
+pub fn request(m: &PlanRequest) -> Value {
+    let n = m.len as usize;
+    json!({"t": m.t, "mean": nums(&m.mean[..n]), "covariance": rows(&m.covariance[..n * n], n)})
 }
 
 pub fn heartbeat(m: &Heartbeat) -> Value {
@@ -158,7 +166,8 @@ pub fn schema_of(topic: &str) -> (String, String) {
         ),
         "/planner/trajectory" => (
             "nrb.Trajectory",
-            json!({"found": boolean, "cost": number, "points": {"type": "array", "items": {
+            json!({"found": boolean, "cost": number, "start_step": {"type": ["integer", "null"]},
+                   "points": {"type": "array", "items": {
                 "type": "object", "properties": {"step": int, "x": vector, "u": vector,
                 "p_xy": vector}}}}),
         ),
@@ -174,6 +183,10 @@ pub fn schema_of(topic: &str) -> (String, String) {
                    "best_cost": number, "elapsed_seconds": number}),
         ),
         "/heartbeat" => ("nrb.Heartbeat", json!({"process": string, "seq": int})),
+        "/planner/request" => (
+            "nrb.PlanRequest",
+            json!({"t": int, "mean": vector, "covariance": matrix}),
+        ),
         "/scenario" => (
             "nrb.Scenario",
             json!({"scenario": {"type": "object"},

@@ -26,19 +26,19 @@ fn spawn(bin: &str, run: &str, extra: &[&str]) -> Child {
         .expect("process starts")
 }
 
-/// sim, perception, controller, planner, in that order.
-fn spawn_stack(run: &str, seed: &str) -> Processes {
+/// sim, perception, controller, planner, in that order (`paced`: the sim at dt per step).
+fn spawn_stack(run: &str, seed: &str, paced: bool) -> Processes {
+    let mut sim_args = vec![
+        "--seed",
+        seed,
+        "--expect",
+        "perception,controller,planner,observer",
+    ];
+    if paced {
+        sim_args.push("--realtime");
+    }
     Processes(vec![
-        spawn(
-            env!("CARGO_BIN_EXE_nrb-sim"),
-            run,
-            &[
-                "--seed",
-                seed,
-                "--expect",
-                "perception,controller,planner,observer",
-            ],
-        ),
+        spawn(env!("CARGO_BIN_EXE_nrb-sim"), run, &sim_args),
         spawn(env!("CARGO_BIN_EXE_nrb-perception"), run, &[]),
         spawn(env!("CARGO_BIN_EXE_nrb-controller"), run, &[]),
         spawn(env!("CARGO_BIN_EXE_nrb-planner"), run, &[]),
@@ -85,7 +85,7 @@ fn run_stack_on(run: &str, seed: &str) -> Streams {
         .unwrap();
     let inputs = bus.receiver::<ControlInput>("controller/input").unwrap();
     let events = bus.receiver::<SimEvent>("sim/event").unwrap();
-    let mut children = spawn_stack(run, seed);
+    let mut children = spawn_stack(run, seed, false);
     announce_until_go(&bus, role::OBSERVER).unwrap();
     let mut out = Streams {
         estimates: Vec::new(),
@@ -230,7 +230,7 @@ fn the_stack_reaches_the_goal_and_matches_the_single_process_run() {
     );
 }
 
-/// SIGKILL of `victim` (an index into sim, perception, controller, planner) after 20 steps: every
+/// SIGKILL of `victim` (an index into sim, perception, controller, planner) after 3 steps: every
 /// other process exits with an error that names a lost peer; the same run id then works again.
 fn kill_mid_run(victim: usize) {
     let names = ["sim", "perception", "controller", "planner"];
@@ -240,10 +240,11 @@ fn kill_mid_run(victim: usize) {
         let estimates = bus
             .receiver::<StateEstimate>("perception/estimate")
             .unwrap();
-        let mut children = spawn_stack(&run, "7");
+        // Paced, so that the mission cannot end before the kill lands.
+        let mut children = spawn_stack(&run, "7", true);
         announce_until_go(&bus, role::OBSERVER).unwrap();
         let mut seen = 0;
-        while seen < 20 {
+        while seen < 3 {
             let e = estimates.recv_timeout(Duration::from_secs(120)).unwrap();
             seen += usize::from(e.is_some());
         }
