@@ -75,6 +75,12 @@ fn describe(status: ExitStatus) -> String {
     }
 }
 
+/// The `ExitStatus` of a raw wait status.
+fn wait_status(st: rustix::process::WaitStatus) -> ExitStatus {
+    use std::os::unix::process::ExitStatusExt;
+    ExitStatus::from_raw(st.as_raw())
+}
+
 fn tail(path: &Path, lines: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let all: Vec<&str> = text.lines().collect();
@@ -365,18 +371,51 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
     for p in &procs {
         terminate(p);
     }
+    // One thread blocks in wait() per remaining child; SIGKILL for whoever misses the deadline.
     let deadline = Instant::now() + GRACE;
-    for p in procs.iter_mut() {
-        while p.status.is_none() {
+    let (done_tx, done_rx) = crossbeam::channel::unbounded();
+    let mut waiting = 0;
+    for (k, p) in procs.iter_mut().enumerate() {
+        if p.status.is_none() {
             p.status = p.child.try_wait()?;
-            if p.status.is_none() {
-                if Instant::now() >= deadline {
-                    let _ = p.child.kill();
-                    p.status = Some(p.child.wait()?);
-                } else {
-                    std::thread::sleep(Duration::from_millis(10));
+        }
+        if p.status.is_none() {
+            waiting += 1;
+            let pid = p.child.id();
+            let tx = done_tx.clone();
+            std::thread::spawn(move || {
+                // Reaps through the pid: the `Child` stays here for the SIGKILL below.
+                let status = rustix::process::Pid::from_raw(pid as i32).and_then(|pid| {
+                    rustix::process::waitpid(Some(pid), rustix::process::WaitOptions::empty())
+                        .ok()
+                        .flatten()
+                });
+                let _ = tx.send((k, status.map(|(_, st)| st)));
+            });
+        }
+    }
+    drop(done_tx);
+    let mut killed = false;
+    while waiting > 0 {
+        let got = if killed {
+            done_rx.recv().ok()
+        } else {
+            done_rx.recv_deadline(deadline).ok()
+        };
+        match got {
+            Some((k, st)) => {
+                waiting -= 1;
+                procs[k].status = Some(st.map_or_else(ExitStatus::default, wait_status));
+            }
+            None if !killed => {
+                killed = true;
+                for p in procs.iter().filter(|p| p.status.is_none()) {
+                    if let Some(pid) = rustix::process::Pid::from_raw(p.child.id() as i32) {
+                        let _ = rustix::process::kill_process(pid, rustix::process::Signal::KILL);
+                    }
                 }
             }
+            None => break,
         }
     }
     live.peak_rss = procs.iter().map(|p| (p.name, p.peak_rss_kb)).collect();
