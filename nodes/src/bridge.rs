@@ -11,15 +11,12 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
-use nrb_bus::msg::{
-    ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
-    Trajectory, Tree, Truth,
-};
-use nrb_bus::{Bus, BusError, Wakeable};
-use serde_json::{Value, json};
+use nrb_bus::{Bus, BusError};
+use serde_json::json;
 use zenoh::Wait;
 
-use crate::{Args, CORE, END, announce_until_go, load_scenario, role, wire};
+use crate::observe::{Message, Observer};
+use crate::{Args, CORE, END, announce_until_go, load_scenario, role};
 
 /// The default endpoint (design.md §4).
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
@@ -49,16 +46,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow!("zenoh: cannot listen on {endpoint}: {e}"))?;
     let bus = Bus::join(&args.run, "bridge")?;
-    let truth = bus.receiver::<Truth>("sim/truth")?;
-    let measurement = bus.receiver::<Measurement>("sim/measurement")?;
-    let event = bus.receiver::<SimEvent>("sim/event")?;
-    let estimate = bus.receiver::<StateEstimate>("perception/estimate")?;
-    let input = bus.receiver::<ControlInput>("controller/input")?;
-    let trajectory = bus.receiver::<Trajectory>("planner/trajectory")?;
-    let tree = bus.receiver::<Tree>("planner/tree")?;
-    let progress = bus.receiver::<PlanProgress>("planner/progress")?;
-    let heartbeat = bus.receiver::<Heartbeat>("heartbeat")?;
-    let request = bus.receiver::<PlanRequest>("planner/request")?;
+    let observer = Observer::subscribe(&bus)?;
 
     let run_id = args.run.clone();
     let drops = Arc::new(AtomicU64::new(0));
@@ -118,84 +106,33 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();
-    let receivers: [&dyn Wakeable; 10] = [
-        &truth,
-        &measurement,
-        &event,
-        &estimate,
-        &input,
-        &trajectory,
-        &tree,
-        &progress,
-        &heartbeat,
-        &request,
-    ];
+    let receivers = observer.receivers();
     bus.wait_loop(
         &receivers,
         Duration::from_millis(100),
         || -> anyhow::Result<bool> {
-            let mut forward = |topic: &'static str, v: &Value| {
-                *published.entry(topic).or_insert(0) += 1;
-                if tx.try_send((topic, v.to_string().into_bytes())).is_err() {
+            let mut st = json!({});
+            observer.drain(|m| {
+                let v = m.json();
+                match &m {
+                    Message::Estimate(e) if e.t == END => ended_estimates = true,
+                    Message::Estimate(e) => st["step"] = json!(e.t),
+                    Message::Event(e) => {
+                        ended_events |= e.kind != 0;
+                        st["last_event"] = v.clone();
+                    }
+                    Message::Progress(_) => st["planning"] = v.clone(),
+                    _ => {}
+                }
+                *published.entry(m.topic()).or_insert(0) += 1;
+                if tx
+                    .try_send((m.topic(), v.to_string().into_bytes()))
+                    .is_err()
+                {
                     drops.fetch_add(1, Ordering::Relaxed);
                 }
-            };
-            let mut st = json!({});
-            loop {
-                let mut n = 0u64;
-                while let Some(m) = truth.try_recv()? {
-                    n += 1;
-                    forward("sim/truth", &wire::truth(&m));
-                }
-                while let Some(m) = measurement.try_recv()? {
-                    n += 1;
-                    forward("sim/measurement", &wire::measurement(&m));
-                }
-                while let Some(m) = estimate.try_recv()? {
-                    n += 1;
-                    forward("perception/estimate", &wire::estimate(&m));
-                    if m.t == END {
-                        ended_estimates = true;
-                    } else {
-                        st["step"] = json!(m.t);
-                    }
-                }
-                while let Some(m) = input.try_recv()? {
-                    n += 1;
-                    forward("controller/input", &wire::input(&m));
-                }
-                while let Some(m) = event.try_recv()? {
-                    n += 1;
-                    let v = wire::event(&m);
-                    forward("sim/event", &v);
-                    ended_events |= m.kind != 0;
-                    st["last_event"] = v;
-                }
-                while let Some(m) = progress.try_recv()? {
-                    n += 1;
-                    let v = wire::progress(&m);
-                    forward("planner/progress", &v);
-                    st["planning"] = v;
-                }
-                while let Some(m) = request.try_recv()? {
-                    n += 1;
-                    forward("planner/request", &wire::request(&m));
-                }
-                while let Some(m) = tree.try_recv()? {
-                    n += 1;
-                    forward("planner/tree", &wire::tree(&m));
-                }
-                while let Some(m) = trajectory.try_recv()? {
-                    n += 1;
-                    forward("planner/trajectory", &wire::trajectory(&m));
-                }
-                while let Some(m) = heartbeat.try_recv()? {
-                    forward("heartbeat", &wire::heartbeat(&m));
-                }
-                if n == 0 {
-                    break;
-                }
-            }
+                Ok(())
+            })?;
             if let Ok(mut s) = status.lock() {
                 for key in ["step", "last_event", "planning"] {
                     if let Some(v) = st.get(key) {

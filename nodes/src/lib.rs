@@ -14,6 +14,7 @@
 pub mod bridge;
 pub mod controller;
 pub mod mission;
+pub mod observe;
 pub mod perception;
 pub mod planner;
 pub mod playback;

@@ -11,14 +11,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use nrb_bus::msg::{
-    ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
-    Trajectory, Tree, Truth,
-};
-use nrb_bus::{Bus, BusError, Wakeable};
+use nrb_bus::msg::{StateEstimate, Tree, Truth};
+use nrb_bus::{Bus, BusError};
 use nrb_core::Scenario;
 use serde_json::{Value, json};
 
+use crate::observe::{Message, Observer};
 use crate::{Args, CORE, END, announce_until_go, load_scenario, role, scene, wire};
 
 /// How often chunks are closed (what a SIGKILL of the recorder can lose at most).
@@ -167,16 +165,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
     let path = dir.join("run.mcap");
     let bus = Bus::join(&args.run, "recorder")?;
-    let truth = bus.receiver::<Truth>("sim/truth")?;
-    let measurement = bus.receiver::<Measurement>("sim/measurement")?;
-    let event = bus.receiver::<SimEvent>("sim/event")?;
-    let estimate = bus.receiver::<StateEstimate>("perception/estimate")?;
-    let input = bus.receiver::<ControlInput>("controller/input")?;
-    let trajectory = bus.receiver::<Trajectory>("planner/trajectory")?;
-    let tree = bus.receiver::<Tree>("planner/tree")?;
-    let progress = bus.receiver::<PlanProgress>("planner/progress")?;
-    let heartbeat = bus.receiver::<Heartbeat>("heartbeat")?;
-    let request = bus.receiver::<PlanRequest>("planner/request")?;
+    let observer = Observer::subscribe(&bus)?;
     let seed = args.seed(&s);
     // The options the processes ran with that change what they compute (replay needs them).
     let mut options = BTreeMap::new();
@@ -200,85 +189,34 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut ended = "complete";
     let mut last_check = Instant::now();
-    let receivers: [&dyn Wakeable; 10] = [
-        &truth,
-        &measurement,
-        &event,
-        &estimate,
-        &input,
-        &trajectory,
-        &tree,
-        &progress,
-        &heartbeat,
-        &request,
-    ];
+    let receivers = observer.receivers();
     bus.wait_loop(
         &receivers,
         Duration::from_millis(100),
         || -> anyhow::Result<bool> {
-            // Until a pass finds nothing: the end markers arrive on other topics than the
-            // last truths and measurements, which may still be queued behind them.
-            loop {
-                let mut n = 0u64;
-                // Drained in the loop's causal order, so the file reads step by step.
-                while let Some(m) = truth.try_recv()? {
-                    n += 1;
-                    rec.write("/sim/truth", &wire::truth(&m))?;
-                    if moving {
-                        let z = &m.z[..m.len as usize];
-                        rec.write(scene::TOPIC, &scene::world(&s, now_ns(), m.t, Some(z)))?;
+            observer.drain(|m| {
+                rec.write(m.mcap_topic(), &m.json())?;
+                match m {
+                    Message::Truth(m) => {
+                        if moving {
+                            let z = &m.z[..m.len as usize];
+                            rec.write(scene::TOPIC, &scene::world(&s, now_ns(), m.t, Some(z)))?;
+                        }
+                        truths.insert(m.t, m);
                     }
-                    truths.insert(m.t, m);
-                }
-                while let Some(m) = measurement.try_recv()? {
-                    n += 1;
-                    rec.write("/sim/measurement", &wire::measurement(&m))?;
-                }
-                while let Some(m) = estimate.try_recv()? {
-                    n += 1;
-                    rec.write("/perception/estimate", &wire::estimate(&m))?;
-                    if m.t == END {
-                        ended_estimates = true;
-                    } else {
-                        to_draw.push(m);
+                    Message::Estimate(m) if m.t == END => ended_estimates = true,
+                    Message::Estimate(m) => to_draw.push(m),
+                    Message::Event(m) => ended_events |= m.kind != 0,
+                    Message::Tree(m) => last_tree = Some(m),
+                    Message::Trajectory(m) => {
+                        if let Some(t) = &last_tree {
+                            rec.write(scene::TOPIC, &scene::plan(now_ns(), t, Some(&m)))?;
+                        }
                     }
+                    _ => {}
                 }
-                while let Some(m) = input.try_recv()? {
-                    n += 1;
-                    rec.write("/controller/input", &wire::input(&m))?;
-                }
-                while let Some(m) = event.try_recv()? {
-                    n += 1;
-                    rec.write("/sim/event", &wire::event(&m))?;
-                    ended_events |= m.kind != 0;
-                }
-                while let Some(m) = progress.try_recv()? {
-                    n += 1;
-                    rec.write("/planner/progress", &wire::progress(&m))?;
-                }
-                while let Some(m) = request.try_recv()? {
-                    n += 1;
-                    rec.write("/planner/request", &wire::request(&m))?;
-                }
-                while let Some(m) = tree.try_recv()? {
-                    n += 1;
-                    rec.write("/planner/tree", &wire::tree(&m))?;
-                    last_tree = Some(Box::new(m));
-                }
-                while let Some(m) = trajectory.try_recv()? {
-                    n += 1;
-                    rec.write("/planner/trajectory", &wire::trajectory(&m))?;
-                    if let Some(t) = &last_tree {
-                        rec.write(scene::TOPIC, &scene::plan(now_ns(), t, Some(&m)))?;
-                    }
-                }
-                while let Some(m) = heartbeat.try_recv()? {
-                    rec.write("/heartbeat", &wire::heartbeat(&m))?;
-                }
-                if n == 0 {
-                    break;
-                }
-            }
+                Ok(())
+            })?;
             // The robot is drawn once the truth of the estimate's step is in.
             let mut k = 0;
             while k < to_draw.len() {

@@ -37,3 +37,25 @@ pub fn nrb(args: &[&str]) -> Output {
         .output()
         .expect("nrb starts")
 }
+
+/// Runs `nrb run` on the small fixture world with `extra` arguments into a fresh temporary
+/// directory named after `tag`, requires exit 0, and returns the directory (with `run.mcap`).
+pub fn recorded_run(tag: &str, extra: &[&str]) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("nrb-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut args = vec!["run", "tests/fixtures/plan_small.toml", "--quiet", "--out"];
+    let out_dir = dir
+        .to_str()
+        .expect("a UTF-8 temporary directory")
+        .to_string();
+    args.push(&out_dir);
+    args.extend_from_slice(extra);
+    let out = nrb(&args);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "nrb run {extra:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir
+}

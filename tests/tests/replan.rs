@@ -6,28 +6,11 @@
 use std::path::PathBuf;
 
 use nrb_nodes::playback;
-use nrb_tests::nrb;
+use nrb_tests::{nrb, recorded_run};
 use serde_json::Value;
 
 fn run(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("nrb-replan-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let out = nrb(&[
-        "run",
-        "tests/fixtures/plan_small.toml",
-        "--quiet",
-        "--replan-deviation",
-        "0.002",
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    dir
+    recorded_run(&format!("replan-{tag}"), &["--replan-deviation", "0.002"])
 }
 
 fn inputs(rec: &playback::Recorded) -> Vec<Value> {

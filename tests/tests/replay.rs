@@ -4,29 +4,10 @@
 
 use std::borrow::Cow;
 use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use nrb_tests::nrb;
+use nrb_tests::{nrb, recorded_run};
 use serde_json::Value;
-
-fn recorded_run(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("nrb-replay-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let out = nrb(&[
-        "run",
-        "tests/fixtures/plan_small.toml",
-        "--quiet",
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    dir
-}
 
 /// A copy of `src` where `field[index]` of the `topic` message at step `t` is increased by
 /// `delta`.
@@ -76,7 +57,7 @@ fn replay(file: &Path, nodes: &str) -> (Option<i32>, String) {
 
 #[test]
 fn a_replayed_run_is_identical_and_a_changed_number_is_found() {
-    let dir = recorded_run("a");
+    let dir = recorded_run("replay-a", &[]);
     let file = dir.join("run.mcap");
     for nodes in ["perception,controller", "perception", "controller"] {
         let (code, text) = replay(&file, nodes);
