@@ -106,6 +106,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();
+    // Set once every peer is gone: one more pass forwards what they sent before leaving.
+    let mut last_pass = false;
     let receivers = observer.receivers();
     bus.wait_loop(
         &receivers,
@@ -147,14 +149,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 Ok(()) | Err(BusError::Terminated { .. }) => {}
                 Err(e) => return Err(e.into()),
             }
-            if (ended_estimates && ended_events) || bus.termination_requested() {
+            if (ended_estimates && ended_events) || bus.termination_requested() || last_pass {
                 return Ok(false);
             }
             if last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
-                if bus.missing(&CORE)?.len() == CORE.len() {
-                    return Ok(false);
-                }
+                last_pass = bus.missing(&CORE)?.len() == CORE.len();
             }
             Ok(true)
         },

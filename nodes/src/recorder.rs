@@ -189,57 +189,61 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut ended = "complete";
     let mut last_check = Instant::now();
+    // One pass over what is queued: written, and the robot drawn once the truth of the
+    // estimate's step is in. Returns whether both end markers have been seen.
+    let mut pass = || -> anyhow::Result<bool> {
+        observer.drain(|m| {
+            rec.write(m.mcap_topic(), &m.json())?;
+            match m {
+                Message::Truth(m) => {
+                    if moving {
+                        let z = &m.z[..m.len as usize];
+                        rec.write(scene::TOPIC, &scene::world(&s, now_ns(), m.t, Some(z)))?;
+                    }
+                    truths.insert(m.t, m);
+                }
+                Message::Estimate(m) if m.t == END => ended_estimates = true,
+                Message::Estimate(m) => to_draw.push(m),
+                Message::Event(m) => ended_events |= m.kind != 0,
+                Message::Tree(m) => last_tree = Some(m),
+                Message::Trajectory(m) => {
+                    if let Some(t) = &last_tree {
+                        rec.write(scene::TOPIC, &scene::plan(now_ns(), t, Some(&m)))?;
+                    }
+                }
+                _ => {}
+            }
+            Ok(())
+        })?;
+        let mut k = 0;
+        while k < to_draw.len() {
+            let m = &to_draw[k];
+            if let Some(tr) = truths.get(&m.t) {
+                let n = m.len as usize;
+                let est = (&m.mean[..n], &m.covariance[..n * n]);
+                let v = scene::robot(&s, now_ns(), &tr.z[..tr.len as usize], Some(est));
+                rec.write(scene::TOPIC, &v)?;
+                truths = truths.split_off(&m.t);
+                to_draw.remove(k);
+            } else {
+                k += 1;
+            }
+        }
+        rec.maybe_flush()?;
+        Ok(ended_estimates && ended_events)
+    };
     let receivers = observer.receivers();
     bus.wait_loop(
         &receivers,
         Duration::from_millis(100),
         || -> anyhow::Result<bool> {
-            observer.drain(|m| {
-                rec.write(m.mcap_topic(), &m.json())?;
-                match m {
-                    Message::Truth(m) => {
-                        if moving {
-                            let z = &m.z[..m.len as usize];
-                            rec.write(scene::TOPIC, &scene::world(&s, now_ns(), m.t, Some(z)))?;
-                        }
-                        truths.insert(m.t, m);
-                    }
-                    Message::Estimate(m) if m.t == END => ended_estimates = true,
-                    Message::Estimate(m) => to_draw.push(m),
-                    Message::Event(m) => ended_events |= m.kind != 0,
-                    Message::Tree(m) => last_tree = Some(m),
-                    Message::Trajectory(m) => {
-                        if let Some(t) = &last_tree {
-                            rec.write(scene::TOPIC, &scene::plan(now_ns(), t, Some(&m)))?;
-                        }
-                    }
-                    _ => {}
-                }
-                Ok(())
-            })?;
-            // The robot is drawn once the truth of the estimate's step is in.
-            let mut k = 0;
-            while k < to_draw.len() {
-                let m = &to_draw[k];
-                if let Some(tr) = truths.get(&m.t) {
-                    let n = m.len as usize;
-                    let est = (&m.mean[..n], &m.covariance[..n * n]);
-                    let v = scene::robot(&s, now_ns(), &tr.z[..tr.len as usize], Some(est));
-                    rec.write(scene::TOPIC, &v)?;
-                    truths = truths.split_off(&m.t);
-                    to_draw.remove(k);
-                } else {
-                    k += 1;
-                }
+            if pass()? {
+                return Ok(false);
             }
-            rec.maybe_flush()?;
             match bus.beat() {
                 // A stop request finishes the file (below) rather than abandoning it.
                 Ok(()) | Err(BusError::Terminated { .. }) => {}
                 Err(e) => return Err(e.into()),
-            }
-            if ended_estimates && ended_events {
-                return Ok(false);
             }
             if bus.termination_requested() {
                 ended = "stopped";
@@ -248,13 +252,19 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             if last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
                 if bus.missing(&CORE)?.len() == CORE.len() {
-                    ended = "peers_gone";
+                    // The last messages may have arrived between the pass above and this check:
+                    // the peers are gone, but what they sent is still in the queues.
+                    ended = if pass()? { "complete" } else { "peers_gone" };
                     return Ok(false);
                 }
             }
             Ok(true)
         },
     )?;
+    if ended == "stopped" {
+        // What was queued when the stop came is kept.
+        pass()?;
+    }
     let counts = rec.finish(ended)?;
     let total: u64 = counts.values().sum();
     eprintln!("recorder: {total} messages in {} ({ended})", path.display());
