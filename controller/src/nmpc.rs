@@ -136,6 +136,8 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     trial_u: Vec<SVector<f64, NU>>,
     /// Dynamics multipliers of the last QP, for the next Hessian.
     multipliers: Vec<SVector<f64, NX>>,
+    /// `multipliers` hold the shifted ones of the last solve (`shift_warm_start`).
+    warm_multipliers: bool,
     /// The QP's solution and offsets, kept across a second-order correction.
     saved_solution: crate::qp::QpSolution<NX, NU>,
     saved_offsets: Vec<SVector<f64, NX>>,
@@ -181,11 +183,7 @@ fn convexify<const NX: usize, const NU: usize>(
     }
     let scale = h.amax().max(1.0);
     let floor = 1e-8 * scale;
-    let mut eig = SymmetricEigen::new(h);
-    for l in eig.eigenvalues.iter_mut() {
-        *l = l.abs().max(floor);
-    }
-    let h = eig.recompose();
+    mirror_by_components(&mut h, NX + NU, floor);
     for i in 0..NX {
         for j in 0..NX {
             q[(i, j)] = h[(i, j)];
@@ -197,6 +195,82 @@ fn convexify<const NX: usize, const NU: usize>(
     for i in 0..NU {
         for j in 0..NU {
             r[(i, j)] = h[(NX + i, NX + j)];
+        }
+    }
+}
+
+/// Replaces the leading `n × n` block of `h` by `V |Λ| Vᵀ` (eigenvalues at least `floor`), one
+/// connected component of its nonzero pattern at a time: the curvature of the dynamics couples
+/// only a few variables (the unicycle's heading and speed), so the blocks are mostly 1 × 1 and
+/// 2 × 2, solved in closed form, instead of one eigendecomposition of the whole stage.
+fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, floor: f64) {
+    let mut component = [usize::MAX; MAX_STAGE];
+    let mut members = [0usize; MAX_STAGE];
+    for seed in 0..n {
+        if component[seed] != usize::MAX {
+            continue;
+        }
+        component[seed] = seed;
+        members[0] = seed;
+        let mut m = 1;
+        let mut next = 0;
+        while next < m {
+            let i = members[next];
+            next += 1;
+            for j in 0..n {
+                if component[j] == usize::MAX && h[(i, j)] != 0.0 {
+                    component[j] = seed;
+                    members[m] = j;
+                    m += 1;
+                }
+            }
+        }
+        let idx = &mut members[..m];
+        idx.sort_unstable();
+        match m {
+            1 => {
+                let i = idx[0];
+                h[(i, i)] = h[(i, i)].abs().max(floor);
+            }
+            2 => {
+                let (i, j) = (idx[0], idx[1]);
+                let (a, b, d) = (h[(i, i)], h[(i, j)], h[(j, j)]);
+                let mean = 0.5 * (a + d);
+                let radius = (0.25 * (a - d) * (a - d) + b * b).sqrt();
+                let (l1, l2) = (mean + radius, mean - radius);
+                // The eigenvector of l1 from whichever row of (H − l1 I) is better conditioned.
+                let (v0, v1) = if (l1 - d).abs() >= (l1 - a).abs() {
+                    (l1 - d, b)
+                } else {
+                    (b, l1 - a)
+                };
+                let norm = (v0 * v0 + v1 * v1).sqrt();
+                let (c, sn) = (v0 / norm, v1 / norm);
+                let (m1, m2) = (l1.abs().max(floor), l2.abs().max(floor));
+                h[(i, i)] = m1 * c * c + m2 * sn * sn;
+                h[(j, j)] = m1 * sn * sn + m2 * c * c;
+                let off = (m1 - m2) * c * sn;
+                h[(i, j)] = off;
+                h[(j, i)] = off;
+            }
+            _ => {
+                let mut sub = SMatrix::<f64, MAX_STAGE, MAX_STAGE>::identity();
+                for (a, &i) in idx.iter().enumerate() {
+                    for (b, &j) in idx.iter().enumerate() {
+                        sub[(a, b)] = h[(i, j)];
+                    }
+                }
+                let mut eig = SymmetricEigen::new(sub);
+                for l in eig.eigenvalues.iter_mut() {
+                    *l = l.abs().max(floor);
+                }
+                let sub = eig.recompose();
+                for (a, &i) in idx.iter().enumerate() {
+                    for (b, &j) in idx.iter().enumerate() {
+                        h[(i, j)] = sub[(a, b)];
+                    }
+                }
+            }
         }
     }
 }
@@ -270,6 +344,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             trial_x: vec![SVector::zeros(); horizon + 1],
             trial_u: vec![SVector::zeros(); horizon],
             multipliers: vec![SVector::zeros(); horizon + 1],
+            warm_multipliers: false,
             saved_solution: RiccatiQp::<NX, NU>::new(horizon).sol,
             saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
@@ -316,6 +391,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     /// Initial guess: states on the straight line from `x0` to the final reference, zero inputs
     /// (clamped into their bounds).
     pub fn initialize_straight_line(&mut self, x0: &SVector<f64, NX>) {
+        self.warm_multipliers = false;
         let target = self.reference[self.horizon];
         let n = self.horizon as f64;
         for k in 0..=self.horizon {
@@ -329,6 +405,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
 
     /// Receding-horizon warm start: drops the first stage and repeats the last.
     pub fn shift_warm_start(&mut self) {
+        self.multipliers.rotate_left(1);
+        self.multipliers[self.horizon] = self.multipliers[self.horizon - 1];
+        self.warm_multipliers = true;
         self.x.rotate_left(1);
         self.x[self.horizon] = self.x[self.horizon - 1];
         self.u.rotate_left(1);
@@ -339,6 +418,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
 
     /// Sets the initial guess directly (e.g. a previous solution).
     pub fn set_guess(&mut self, states: &[SVector<f64, NX>], inputs: &[SVector<f64, NU>]) {
+        self.warm_multipliers = false;
         self.x.copy_from_slice(&states[..=self.horizon]);
         self.u.copy_from_slice(&inputs[..self.horizon]);
     }
@@ -411,8 +491,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     }
 
     /// Linearizes at the current iterate and fills the QP with the exact Hessian of the
-    /// Lagrangian (`convex`: each stage block convexified where it is indefinite).
-    fn build_qp(&mut self, convex: bool) {
+    /// Lagrangian.
+    fn build_qp(&mut self) {
         let c = &self.config;
         let n = self.horizon;
         let mut ja = [0.0; 16];
@@ -442,9 +522,6 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 st.q = c.q * 2.0 + SMatrix::<f64, NX, NX>::from_column_slice(&h.xx[..NX * NX]);
                 st.s = SMatrix::from_column_slice(&h.ux[..NU * NX]);
                 st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&h.uu[..NU * NU]);
-                if convex {
-                    convexify(&mut st.q, &mut st.s, &mut st.r);
-                }
                 st.qv = c.q * (x - self.reference[k]) * 2.0;
                 st.rv = c.r * (u - self.input_reference[k]) * 2.0;
                 st.ul = c.u_min - u;
@@ -499,8 +576,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         self.x[0] = *x0;
         self.clamp_iterate();
         self.rho = 0.0;
-        // The first QP has no multipliers yet: Gauss–Newton, and a cold interior point.
-        self.multipliers.fill(SVector::zeros());
+        // The first QP has no multipliers yet (Gauss–Newton) unless the warm start shifted the
+        // last solve's; a cold interior point.
+        if !std::mem::take(&mut self.warm_multipliers) {
+            self.multipliers.fill(SVector::zeros());
+        }
         self.qp.warm_start = false;
         let scale = 1.0 + self.x.iter().fold(0.0_f64, |m, v| m.max(v.amax()));
         let tol = self.config.tolerance;
@@ -520,12 +600,15 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             // is convex again, which restores Newton's fast local convergence.
             let mut soft_gradient: Option<SVector<f64, NX>> = None;
             self.qp.strict = true;
-            self.build_qp(false);
+            self.build_qp();
             let mut qp_status = self.qp.solve();
             qp_iterations += self.qp.sol.iterations;
             self.qp.strict = false;
             if qp_status != QpStatus::Solved {
-                self.build_qp(true);
+                // The same linearization, its indefinite stage blocks convexified.
+                for st in &mut self.qp.stages[..self.horizon] {
+                    convexify(&mut st.q, &mut st.s, &mut st.r);
+                }
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
             }
@@ -533,7 +616,6 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 // The terminal constraint is not reachable in this linearization (e.g. a
                 // straight-line guess at rest, where the heading cannot move the position
                 // sideways): this once, a stiff penalty stands in for it.
-                self.build_qp(true);
                 soft_gradient = Some(self.soften_terminal(1e4 * hessian_scale));
                 qp_status = self.qp.solve();
                 qp_iterations += self.qp.sol.iterations;
@@ -790,5 +872,46 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             }
         }
         worst.max(gn.amax())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Component-wise mirroring equals mirroring the whole matrix's eigenvalues (the matrix is
+    /// block diagonal up to a permutation), on random sparse symmetric matrices.
+    #[test]
+    fn mirroring_by_components_matches_the_full_eigendecomposition() {
+        let mut rng = nrb_core::rng::Rng::seed_from_u64(7);
+        for trial in 0..500 {
+            let n = 3 + trial % 6;
+            let mut h = SMatrix::<f64, MAX_STAGE, MAX_STAGE>::identity();
+            for i in 0..n {
+                h[(i, i)] = rng.standard_normal() * 3.0;
+                for j in 0..i {
+                    let v = if rng.uniform() < 0.3 {
+                        rng.standard_normal()
+                    } else {
+                        0.0
+                    };
+                    h[(i, j)] = v;
+                    h[(j, i)] = v;
+                }
+            }
+            let floor = 1e-3;
+            let mut eig = SymmetricEigen::new(h);
+            for l in eig.eigenvalues.iter_mut() {
+                *l = l.abs().max(floor);
+            }
+            let full = eig.recompose();
+            let mut ours = h;
+            mirror_by_components(&mut ours, n, floor);
+            let err = (ours - full).amax();
+            assert!(
+                err < 1e-10 * full.amax().max(1.0),
+                "trial {trial}: {err:e}\n{h}"
+            );
+        }
     }
 }

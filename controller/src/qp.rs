@@ -1,7 +1,9 @@
 //! `RiccatiQp`: the structured QP inside each SQP iteration — a stage-wise linear-quadratic problem
-//! with box constraints on states and inputs and an optional terminal equality — solved by a
-//! primal-dual interior point (Mehrotra predictor-corrector) whose Newton systems are solved by a
-//! Riccati recursion, so an iteration costs O(N (n + m)³) rather than a sparse factorization.
+//! with box constraints on states and inputs and an optional terminal equality — solved first by
+//! a primal-dual active-set method on the input boxes (a few Riccati solves with the saturated
+//! inputs fixed; most tracking and steering QPs end there), and otherwise by a primal-dual
+//! interior point (Mehrotra predictor-corrector) whose Newton systems are solved by a Riccati
+//! recursion, so an iteration costs O(N (n + m)³) rather than a sparse factorization.
 //!
 //! The problem, for stages k = 0 … N (x_0 is fixed at 0: it is a deviation from the SQP iterate):
 //!
@@ -70,6 +72,13 @@ pub enum QpStatus {
     NonFinite,
 }
 
+/// Riccati solves the active-set phase may spend before it hands a QP to the interior point.
+const ACTIVE_SET_ROUNDS: usize = 8;
+
+fn has_fixed<const NU: usize>(fixed: &SVector<f64, NU>) -> bool {
+    fixed.iter().any(|f| *f != 0.0)
+}
+
 /// Solution and multipliers of the last solve.
 #[derive(Debug, Clone)]
 pub struct QpSolution<const NX: usize, const NU: usize> {
@@ -102,6 +111,8 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pub strict: bool,
     /// Start the interior point from the last solved QP's multipliers (same bound pattern).
     pub warm_start: bool,
+    /// Try the active-set phase before the interior point (on by default; off to compare).
+    pub active_set: bool,
     warm_valid: bool,
     // Factorization of the current Newton matrix.
     p: Vec<SMatrix<f64, NX, NX>>,
@@ -130,6 +141,14 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     tx: Vec<SVector<f64, NX>>,
     tu: Vec<SVector<f64, NU>>,
     tpi: Vec<SVector<f64, NX>>,
+    /// Active-set phase: per stage and input, −1 fixed at its lower bound, +1 at its upper, 0
+    /// free. Kept between solves as the next solve's first guess.
+    fixed: Vec<SVector<f64, NU>>,
+    /// `Quu[:, F] u_F` of the fixed inputs, per stage (their coupling into the free ones).
+    coupling: Vec<SVector<f64, NU>>,
+    fixing: bool,
+    /// Solves that the active-set phase finished without the interior point (statistics).
+    pub active_set_solves: usize,
     pub sol: QpSolution<NX, NU>,
 }
 
@@ -146,6 +165,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             regularized: 0,
             strict: false,
             warm_start: false,
+            active_set: true,
             warm_valid: false,
             p: vec![SMatrix::zeros(); n1],
             gain: vec![SMatrix::zeros(); horizon],
@@ -167,6 +187,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             tx: vec![SVector::zeros(); n1],
             tu: vec![SVector::zeros(); horizon],
             tpi: vec![SVector::zeros(); n1],
+            fixed: vec![SVector::zeros(); horizon],
+            coupling: vec![SVector::zeros(); horizon],
+            fixing: false,
+            active_set_solves: 0,
             sol: QpSolution {
                 x: vec![SVector::zeros(); n1],
                 u: vec![SVector::zeros(); horizon],
@@ -235,6 +259,34 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for i in 0..NX {
                 qxx[(i, i)] += self.dx[k][i];
             }
+            // Inputs fixed at a bound leave the stage problem: their rows and columns of Quu
+            // become the identity and their rows of Qux vanish, so the gain leaves them at zero
+            // and the linear pass sets them to their bound (`solve_linear`).
+            let mut qux_free = qux;
+            if self.fixing && has_fixed(&self.fixed[k]) {
+                let fix = self.fixed[k];
+                let mut value = SVector::<f64, NU>::zeros();
+                for i in 0..NU {
+                    if fix[i] < 0.0 {
+                        value[i] = st.ul[i];
+                    } else if fix[i] > 0.0 {
+                        value[i] = st.uu[i];
+                    }
+                }
+                self.coupling[k] = quu * value;
+                for i in 0..NU {
+                    if fix[i] != 0.0 {
+                        for j in 0..NU {
+                            quu[(i, j)] = 0.0;
+                            quu[(j, i)] = 0.0;
+                        }
+                        quu[(i, i)] = 1.0;
+                        for j in 0..NX {
+                            qux_free[(i, j)] = 0.0;
+                        }
+                    }
+                }
+            }
             let chol = match quu.cholesky() {
                 Some(c) => c,
                 None if self.strict => return false,
@@ -266,7 +318,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                 }
             };
-            let gain = -chol.solve(&qux);
+            let gain = -chol.solve(&qux_free);
             let mut pk = qxx + qux.transpose() * gain;
             for i in 0..NX {
                 for j in (i + 1)..NX {
@@ -308,7 +360,25 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             } else {
                 (self.gx[k], self.gu[k])
             };
-            let kk = -self.quu_solve(k, &(gu + st.b.transpose() * pc));
+            let mut hu = gu + st.b.transpose() * pc;
+            if self.fixing && has_fixed(&self.fixed[k]) {
+                // Free inputs see the fixed ones through Quu; a fixed one solves `u_i = bound`
+                // (zero in the homogeneous pass). With the full Qux below, `pv` is the exact
+                // linear term of the cost-to-go.
+                let fix = self.fixed[k];
+                for i in 0..NU {
+                    if fix[i] == 0.0 {
+                        if !homogeneous {
+                            hu[i] += self.coupling[k][i];
+                        }
+                    } else if homogeneous {
+                        hu[i] = 0.0;
+                    } else {
+                        hu[i] = -if fix[i] < 0.0 { st.ul[i] } else { st.uu[i] };
+                    }
+                }
+            }
+            let kk = -self.quu_solve(k, &hu);
             self.pv[k] = gx + st.a.transpose() * pc + self.qux[k].transpose() * kk;
             self.kv[k] = kk;
         }
@@ -626,11 +696,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    /// The equality-constrained minimizer (boxes ignored), by one Riccati solve. When every
-    /// pivot is positive definite it is the unique minimizer of a strictly convex problem, and
-    /// if it also lies within every box it is the QP's solution with all bound multipliers zero:
-    /// then the interior point is not needed at all. Tracking QPs are mostly like this.
-    fn try_unconstrained(&mut self) -> bool {
+    /// The active-set phase: a primal-dual active-set method (Hintermüller, Ito & Kunisch) on
+    /// the input boxes, each round one Riccati solve with the inputs of the working set fixed at
+    /// their bounds. The first round has an empty working set (or, when the bound pattern is
+    /// unchanged, the last solve's) and is the equality-constrained minimizer. A round whose free
+    /// inputs and states keep their boxes and whose fixed inputs have multipliers of the right
+    /// sign is a KKT point of a problem that is strictly convex on the free inputs (every pivot
+    /// positive definite), so it is the QP's solution and the interior point is not needed.
+    /// Otherwise the working set is updated (violated bounds in, wrong-signed multipliers out).
+    /// A state box that the solution would cross, a pivot that is not positive definite, or no
+    /// agreement within a few rounds hands the QP to the interior point.
+    fn try_active_set(&mut self, warm: bool) -> bool {
         let n = self.horizon;
         for k in 0..=n {
             let st = &self.stages[k];
@@ -642,38 +718,81 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 self.defect[k] = st.c;
             }
         }
+        if !warm {
+            self.fixed.fill(SVector::zeros());
+        }
         let strict = self.strict;
         self.strict = true;
-        let ok = self.factorize() && self.terminal_sensitivity();
+        let primal_tol = self.tolerance;
+        let dual_tol = self.tolerance * self.scale();
+        let mut solved = false;
+        for round in 0..ACTIVE_SET_ROUNDS {
+            self.fixing = self.fixed.iter().any(has_fixed);
+            if !(self.factorize() && self.terminal_sensitivity()) {
+                break;
+            }
+            let nu = self.solve_newton();
+            if !self.newton_is_finite() {
+                break;
+            }
+            let states_inside = (1..=n).all(|k| {
+                let (st, x) = (&self.stages[k], &self.tx[k]);
+                (0..NX).all(|i| x[i] >= st.xl[i] - primal_tol && x[i] <= st.xu[i] + primal_tol)
+            });
+            if !states_inside {
+                break;
+            }
+            let mut changed = false;
+            for k in 0..n {
+                let st = &self.stages[k];
+                let u = self.tu[k];
+                // The Lagrangian's gradient in u_k without the bounds: at a fixed lower bound
+                // its multiplier is `g`, at an upper one `−g`.
+                let g = st.r * u + st.s * self.tx[k] + st.rv + st.b.transpose() * self.tpi[k + 1];
+                let mut bound = SVector::<f64, NU>::zeros();
+                for i in 0..NU {
+                    let f = self.fixed[k][i];
+                    let next = if f < 0.0 {
+                        if g[i] >= -dual_tol { -1.0 } else { 0.0 }
+                    } else if f > 0.0 {
+                        if g[i] <= dual_tol { 1.0 } else { 0.0 }
+                    } else if u[i] < st.ul[i] - primal_tol {
+                        -1.0
+                    } else if u[i] > st.uu[i] + primal_tol {
+                        1.0
+                    } else {
+                        0.0
+                    };
+                    if f != 0.0 {
+                        bound[i] = -g[i];
+                    }
+                    changed |= next != f;
+                    self.fixed[k][i] = next;
+                }
+                self.sol.bound_u[k] = bound;
+            }
+            if !changed {
+                for k in 0..=n {
+                    self.sol.x[k] = self.tx[k];
+                    self.sol.pi[k] = self.tpi[k];
+                    self.sol.bound_x[k] = SVector::zeros();
+                    if k < n {
+                        self.sol.u[k] = self.tu[k];
+                    }
+                }
+                self.sol.nu = nu;
+                self.sol.iterations = round;
+                solved = true;
+                break;
+            }
+        }
+        self.fixing = false;
         self.strict = strict;
-        if !ok {
-            return false;
+        if !solved {
+            // Not a guess worth keeping for the next solve.
+            self.fixed.fill(SVector::zeros());
         }
-        let nu = self.solve_newton();
-        if !self.newton_is_finite() {
-            return false;
-        }
-        for k in 0..=n {
-            let st = &self.stages[k];
-            if k > 0 && (0..NX).any(|i| !(self.tx[k][i] >= st.xl[i] && self.tx[k][i] <= st.xu[i])) {
-                return false;
-            }
-            if k < n && (0..NU).any(|i| !(self.tu[k][i] >= st.ul[i] && self.tu[k][i] <= st.uu[i])) {
-                return false;
-            }
-        }
-        for k in 0..=n {
-            self.sol.x[k] = self.tx[k];
-            self.sol.pi[k] = self.tpi[k];
-            self.sol.bound_x[k] = SVector::zeros();
-            if k < n {
-                self.sol.u[k] = self.tu[k];
-                self.sol.bound_u[k] = SVector::zeros();
-            }
-        }
-        self.sol.nu = nu;
-        self.sol.iterations = 0;
-        true
+        solved
     }
 
     /// Solves the QP. The solution and multipliers are in `self.sol`.
@@ -689,7 +808,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.sol.nu = SVector::zeros();
-        if self.try_unconstrained() {
+        if self.active_set && self.try_active_set(same_pattern) {
+            self.active_set_solves += 1;
             // The sides keep the last interior-point multipliers, which no longer describe this
             // solution.
             self.warm_valid = false;
@@ -815,5 +935,133 @@ mod tests {
         assert_eq!(qp.solve(), QpStatus::Solved);
         let xn = qp.sol.x[n];
         assert!((xn[0] - 0.5).abs() < 1e-9 && xn[1].abs() < 1e-9, "{xn:?}");
+    }
+
+    /// A unicycle-like linearization (heading couples into the position through the speed) with
+    /// input boxes tight enough to be active at several stages: the active-set phase must find
+    /// the interior point's solution, with multipliers of the right sign, and reuse its working
+    /// set on a perturbed copy (the next SQP iteration).
+    #[test]
+    fn active_set_matches_the_interior_point() {
+        let n = 30;
+        let build = |qp: &mut RiccatiQp<3, 2>, shift: f64| {
+            for k in 0..=n {
+                let st = &mut qp.stages[k];
+                let th = 0.3 + 0.02 * k as f64;
+                st.a = SMatrix::<f64, 3, 3>::new(
+                    1.0,
+                    0.0,
+                    -0.2 * th.sin(),
+                    0.0,
+                    1.0,
+                    0.2 * th.cos(),
+                    0.0,
+                    0.0,
+                    1.0,
+                );
+                st.b =
+                    SMatrix::<f64, 3, 2>::new(0.2 * th.cos(), 0.0, 0.2 * th.sin(), 0.0, 0.0, 0.2);
+                st.c = SVector::<f64, 3>::new(0.01, -0.02, 0.0) * (k % 3) as f64;
+                st.q = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::<f64, 3>::new(2.0, 2.0, 0.2));
+                st.r = SMatrix::<f64, 2, 2>::identity() * 2.0;
+                st.qv = SVector::<f64, 3>::new(-4.0 - shift, 3.0, 0.5);
+                st.rv = SVector::<f64, 2>::new(0.1, -0.2);
+                st.ul = SVector::<f64, 2>::new(-0.3, -0.5);
+                st.uu = SVector::<f64, 2>::new(0.4 + shift, 0.5);
+            }
+        };
+        let mut ipm = RiccatiQp::<3, 2>::new(n);
+        ipm.active_set = false;
+        let mut ours = RiccatiQp::<3, 2>::new(n);
+        for (round, shift) in [0.0, 0.05].into_iter().enumerate() {
+            build(&mut ipm, shift);
+            build(&mut ours, shift);
+            assert_eq!(ipm.solve(), QpStatus::Solved);
+            assert_eq!(ours.solve(), QpStatus::Solved);
+            assert_eq!(
+                ours.active_set_solves,
+                round + 1,
+                "the active set finished it"
+            );
+            // Our solution is an exact KKT point: dynamics, stationarity with its multipliers.
+            let sol = &ours.sol;
+            for k in 0..=n {
+                let st = &ours.stages[k];
+                let x = sol.x[k];
+                if k < n {
+                    let u = sol.u[k];
+                    let defect = st.a * x + st.b * u + st.c - sol.x[k + 1];
+                    assert!(defect.amax() < 1e-12, "stage {k}: defect {defect}");
+                    let gu = st.r * u
+                        + st.s * x
+                        + st.rv
+                        + st.b.transpose() * sol.pi[k + 1]
+                        + sol.bound_u[k];
+                    assert!(gu.amax() < 1e-10, "stage {k}: ∇u {gu}");
+                }
+                if k > 0 {
+                    let mut gx = st.q * x + st.qv - sol.pi[k];
+                    if k < n {
+                        gx += st.s.transpose() * sol.u[k] + st.a.transpose() * sol.pi[k + 1];
+                    }
+                    assert!(gx.amax() < 1e-10, "stage {k}: ∇x {gx}");
+                }
+            }
+            let objective = |qp: &RiccatiQp<3, 2>| {
+                (0..=n)
+                    .map(|k| {
+                        let (st, x) = (&qp.stages[k], qp.sol.x[k]);
+                        let mut j = 0.5 * x.dot(&(st.q * x)) + st.qv.dot(&x);
+                        if k < n {
+                            let u = qp.sol.u[k];
+                            j += 0.5 * u.dot(&(st.r * u)) + st.rv.dot(&u) + u.dot(&(st.s * x));
+                        }
+                        j
+                    })
+                    .sum::<f64>()
+            };
+            let (jo, ji) = (objective(&ours), objective(&ipm));
+            assert!((jo - ji).abs() <= 1e-8 * ji.abs(), "objective {jo} vs {ji}");
+            let mut active = 0;
+            for k in 0..n {
+                let d = (ours.sol.u[k] - ipm.sol.u[k]).amax();
+                assert!(d < 1e-6, "round {round} stage {k}: inputs differ by {d:e}");
+                let m = ours.sol.bound_u[k];
+                let st = &ours.stages[k];
+                for i in 0..2 {
+                    let u = ours.sol.u[k][i];
+                    assert!(u >= st.ul[i] - 1e-12 && u <= st.uu[i] + 1e-12);
+                    if m[i] != 0.0 {
+                        active += 1;
+                        // λ_upper − λ_lower: positive at the upper bound, negative at the lower.
+                        assert!(if u == st.uu[i] {
+                            m[i] > 0.0
+                        } else {
+                            u == st.ul[i] && m[i] < 0.0
+                        });
+                    }
+                }
+                let dm = (m - ipm.sol.bound_u[k]).amax();
+                assert!(
+                    dm < 1e-5,
+                    "round {round} stage {k}: multipliers differ by {dm:e}"
+                );
+            }
+            assert!(
+                active >= 3,
+                "only {active} active bounds: not a test of the active set"
+            );
+            for k in 0..=n {
+                assert!((ours.sol.x[k] - ipm.sol.x[k]).amax() < 1e-6);
+                assert!((ours.sol.pi[k] - ipm.sol.pi[k]).amax() < 1e-5);
+            }
+            if round == 1 {
+                assert!(
+                    ours.sol.iterations <= 1,
+                    "{} rounds from the kept working set",
+                    ours.sol.iterations
+                );
+            }
+        }
     }
 }
