@@ -190,6 +190,12 @@ impl<const D: usize> Side<D> {
         if self.lower { -m } else { m }
     }
 
+    /// Whether component `i` is a finite bound that the interior point holds active (its
+    /// multiplier has overtaken its slack).
+    pub fn is_active(&self, i: usize) -> bool {
+        self.mask[i] != 0.0 && self.mult[i] > self.slack[i]
+    }
+
     /// Number of finite bounds currently loaded.
     pub fn mask_count(&self) -> usize {
         self.mask.iter().filter(|m| **m != 0.0).count()

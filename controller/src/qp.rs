@@ -75,6 +75,16 @@ pub enum QpStatus {
 /// Riccati solves the active-set phase may spend before it hands a QP to the interior point.
 const ACTIVE_SET_ROUNDS: usize = 8;
 
+/// How the active-set phase ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ActiveSet {
+    Solved,
+    /// A Riccati pivot was not positive definite.
+    NotConvex,
+    /// A state box, an unreachable terminal constraint, non-finite numbers or too many rounds.
+    Undecided,
+}
+
 fn has_fixed<const NU: usize>(fixed: &SVector<f64, NU>) -> bool {
     fixed.iter().any(|f| *f != 0.0)
 }
@@ -706,7 +716,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Otherwise the working set is updated (violated bounds in, wrong-signed multipliers out).
     /// A state box that the solution would cross, a pivot that is not positive definite, or no
     /// agreement within a few rounds hands the QP to the interior point.
-    fn try_active_set(&mut self, warm: bool) -> bool {
+    fn try_active_set(&mut self, warm: bool) -> ActiveSet {
         let n = self.horizon;
         for k in 0..=n {
             let st = &self.stages[k];
@@ -725,10 +735,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.strict = true;
         let primal_tol = self.tolerance;
         let dual_tol = self.tolerance * self.scale();
-        let mut solved = false;
+        let mut outcome = ActiveSet::Undecided;
         for round in 0..ACTIVE_SET_ROUNDS {
             self.fixing = self.fixed.iter().any(has_fixed);
-            if !(self.factorize() && self.terminal_sensitivity()) {
+            if !self.factorize() {
+                outcome = ActiveSet::NotConvex;
+                break;
+            }
+            if !self.terminal_sensitivity() {
                 break;
             }
             let nu = self.solve_newton();
@@ -782,17 +796,36 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
                 self.sol.nu = nu;
                 self.sol.iterations = round;
-                solved = true;
+                outcome = ActiveSet::Solved;
                 break;
             }
         }
         self.fixing = false;
         self.strict = strict;
-        if !solved {
+        if outcome != ActiveSet::Solved {
             // Not a guess worth keeping for the next solve.
             self.fixed.fill(SVector::zeros());
         }
-        solved
+        outcome
+    }
+
+    /// The interior point's active input bounds (multiplier above slack) become the working set
+    /// the next solve's active-set phase starts from: the next QP of an SQP (or its second-order
+    /// correction) is usually solved by it in one round, where the bare Hessian of the first
+    /// round would not even be positive definite without the saturated inputs fixed.
+    fn keep_active_set(&mut self) {
+        for k in 0..self.horizon {
+            let (lo, up) = (&self.ul[k], &self.uu[k]);
+            for i in 0..NU {
+                self.fixed[k][i] = if lo.is_active(i) {
+                    -1.0
+                } else if up.is_active(i) {
+                    1.0
+                } else {
+                    0.0
+                };
+            }
+        }
     }
 
     /// Solves the QP. The solution and multipliers are in `self.sol`.
@@ -808,12 +841,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.sol.nu = SVector::zeros();
-        if self.active_set && self.try_active_set(same_pattern) {
-            self.active_set_solves += 1;
-            // The sides keep the last interior-point multipliers, which no longer describe this
-            // solution.
-            self.warm_valid = false;
-            return QpStatus::Solved;
+        if self.active_set {
+            match self.try_active_set(same_pattern) {
+                ActiveSet::Solved => {
+                    self.active_set_solves += 1;
+                    // The sides keep the last interior-point multipliers, which no longer
+                    // describe this solution.
+                    self.warm_valid = false;
+                    return QpStatus::Solved;
+                }
+                // A strict solve refuses a Hessian that is not positive definite on the free
+                // inputs; the interior point's barrier terms could hide that for a while, but
+                // the caller convexifies instead.
+                ActiveSet::NotConvex if self.strict => return QpStatus::Singular,
+                _ => {}
+            }
         }
         self.regularized = 0;
         // z = 0 is the SQP iterate, inside its bounds: slacks at the distance to each bound, kept
@@ -842,6 +884,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             if primal <= self.tolerance.max(1e-14) * 10.0 && dual <= tol && mu <= tol {
                 self.warm_valid = true;
+                self.keep_active_set();
                 return QpStatus::Solved;
             }
             // Predictor (σ = 0).
