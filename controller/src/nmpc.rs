@@ -408,6 +408,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         self.multipliers.rotate_left(1);
         self.multipliers[self.horizon] = self.multipliers[self.horizon - 1];
         self.warm_multipliers = true;
+        self.qp.shift_active_set();
         self.x.rotate_left(1);
         self.x[self.horizon] = self.x[self.horizon - 1];
         self.u.rotate_left(1);
@@ -580,6 +581,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         // last solve's; a cold interior point.
         if !std::mem::take(&mut self.warm_multipliers) {
             self.multipliers.fill(SVector::zeros());
+            self.qp.forget_active_set();
         }
         self.qp.warm_start = false;
         let scale = 1.0 + self.x.iter().fold(0.0_f64, |m, v| m.max(v.amax()));
@@ -642,7 +644,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 .chain(self.qp.sol.u.iter().map(|v| v.amax()))
                 .fold(0.0, f64::max);
             let (defect_l1, defect_max) = self.defects(&self.x, &self.u);
-            let kkt = self.kkt_residual();
+            let kkt = self.kkt_residual(false);
             let gradient = self.gradient_scale();
             let stationary = qp_status == QpStatus::Solved
                 && (step <= tol * scale || kkt <= self.config.stationarity_tolerance * gradient);
@@ -741,7 +743,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             constraint_violation: defect_max
                 .max(self.bound_violation())
                 .max(self.terminal_violation(&self.x)),
-            kkt_residual: self.kkt_residual(),
+            kkt_residual: self.kkt_residual(true),
             qp_iterations,
             gradient_scale: self.gradient_scale(),
         }
@@ -835,9 +837,10 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         v.max(0.0)
     }
 
-    /// Stationarity of the NLP Lagrangian at the final iterate with the last QP's multipliers
-    /// (dynamics π, bounds, terminal ν), re-linearized here.
-    fn kkt_residual(&self) -> f64 {
+    /// Stationarity of the NLP Lagrangian at the current iterate with the last QP's multipliers
+    /// (dynamics π, bounds, terminal ν). `relinearize`: the iterate moved since the QP was built
+    /// (otherwise the QP's Jacobians are the iterate's).
+    fn kkt_residual(&self, relinearize: bool) -> f64 {
         let c = &self.config;
         let n = self.horizon;
         let sol = &self.qp.sol;
@@ -846,12 +849,18 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         let mut worst = 0.0_f64;
         for k in 0..n {
             let (x, u) = (self.x[k], self.u[k]);
-            self.model
-                .jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
-            self.model
-                .jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
-            let a = SMatrix::<f64, NX, NX>::from_column_slice(&ja[..NX * NX]);
-            let b = SMatrix::<f64, NX, NU>::from_column_slice(&jb[..NX * NU]);
+            let (a, b) = if relinearize {
+                self.model
+                    .jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
+                self.model
+                    .jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
+                (
+                    SMatrix::<f64, NX, NX>::from_column_slice(&ja[..NX * NX]),
+                    SMatrix::<f64, NX, NU>::from_column_slice(&jb[..NX * NU]),
+                )
+            } else {
+                (self.qp.stages[k].a, self.qp.stages[k].b)
+            };
             let gu = c.r * (u - self.input_reference[k]) * 2.0
                 + b.transpose() * sol.pi[k + 1]
                 + sol.bound_u[k];

@@ -301,19 +301,26 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             }
             return results;
         }
-        // Job i goes to worker i mod W: a fixed assignment, so the results do not depend on timing.
+        // Workers take the next job as they finish one (solves take from 2 to 100 SQP
+        // iterations). Which worker solves a job does not change its result: a steering solve
+        // starts from scratch (straight-line guess, no multipliers, empty working set), so the
+        // results do not depend on timing or on the thread count (tested).
+        let next = std::sync::atomic::AtomicUsize::new(0);
         let mut chunks: Vec<Vec<(usize, Option<Edge<NX, NZ>>)>> = Vec::new();
         crossbeam::scope(|scope| {
             let handles: Vec<_> = self
                 .workers
                 .iter_mut()
                 .take(workers)
-                .enumerate()
-                .map(|(w, worker)| {
-                    let starts = &starts;
+                .map(|worker| {
+                    let (starts, next) = (&starts, &next);
                     scope.spawn(move |_| {
                         let mut out = Vec::new();
-                        for (i, (_, target)) in jobs.iter().enumerate().skip(w).step_by(workers) {
+                        loop {
+                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some((_, target)) = jobs.get(i) else {
+                                break;
+                            };
                             out.push((i, worker.steer(&starts[i], target)));
                         }
                         out
