@@ -322,7 +322,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             pn[(i, i)] += self.dx[n][i];
         }
         self.p[n] = pn;
-        for k in (0..n).rev() {
+        self.factorize_below(n)
+    }
+
+    /// Stages `top − 1` down to 0 of the factorization, `p[top]` given: the cost-to-go above a
+    /// stage does not depend on it, so a change of stages below `top` keeps the rest.
+    fn factorize_below(&mut self, top: usize) -> bool {
+        for k in (0..top).rev() {
             let st = &self.stages[k];
             let pa = self.p[k + 1] * st.a;
             let pb = self.p[k + 1] * st.b;
@@ -798,9 +804,16 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let primal_tol = self.tolerance;
         let dual_tol = self.tolerance * self.scale();
         let mut outcome = ActiveSet::Undecided;
+        // Stages at and above `top` are factorized already for the current working set.
+        let mut top = n + 1;
         for round in 0..ACTIVE_SET_ROUNDS {
             self.fixing = self.fixed.iter().any(has_fixed);
-            if !self.factorize() {
+            let factorized = if top > n {
+                self.factorize()
+            } else {
+                self.factorize_below(top)
+            };
+            if !factorized {
                 outcome = ActiveSet::NotConvex;
                 break;
             }
@@ -819,6 +832,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 break;
             }
             let mut changed = false;
+            top = 0;
             for k in 0..n {
                 let st = &self.stages[k];
                 let u = self.tu[k];
@@ -842,7 +856,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     if f != 0.0 {
                         bound[i] = -g[i];
                     }
-                    changed |= next != f;
+                    if next != f {
+                        changed = true;
+                        top = k + 1;
+                    }
                     self.fixed[k][i] = next;
                 }
                 self.sol.bound_u[k] = bound;

@@ -306,27 +306,29 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // starts from scratch (straight-line guess, no multipliers, empty working set), so the
         // results do not depend on timing or on the thread count (tested).
         let next = std::sync::atomic::AtomicUsize::new(0);
+        let take = |worker: &mut Steerer<NX, NZ, P>| {
+            let mut out = Vec::new();
+            loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((_, target)) = jobs.get(i) else { break };
+                out.push((i, worker.steer(&starts[i], target)));
+            }
+            out
+        };
         let mut chunks: Vec<Vec<(usize, Option<Edge<NX, NZ>>)>> = Vec::new();
+        // The calling thread is one of the workers: one spawn fewer per batch, and no idle join.
+        let (own, others) = self.workers[..workers]
+            .split_first_mut()
+            .expect("at least one worker");
         crossbeam::scope(|scope| {
-            let handles: Vec<_> = self
-                .workers
+            let handles: Vec<_> = others
                 .iter_mut()
-                .take(workers)
                 .map(|worker| {
-                    let (starts, next) = (&starts, &next);
-                    scope.spawn(move |_| {
-                        let mut out = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            let Some((_, target)) = jobs.get(i) else {
-                                break;
-                            };
-                            out.push((i, worker.steer(&starts[i], target)));
-                        }
-                        out
-                    })
+                    let take = &take;
+                    scope.spawn(move |_| take(worker))
                 })
                 .collect();
+            chunks.push(take(own));
             for h in handles {
                 chunks.push(h.join().expect("a steering worker panicked"));
             }
