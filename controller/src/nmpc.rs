@@ -12,7 +12,7 @@
 //! Gauss–Newton alone (dropping the curvature) stalls when the multipliers are large, as with the
 //! bicycle's weights. The exact Hessian is tried first: the Riccati recursion only needs
 //! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks.
-//! When that QP is not convex, the stage blocks get their negative eigenvalues mirrored (small
+//! When that QP is not convex, the stage blocks get their negative eigenvalues mirrored at a tenth of their size (small
 //! multiples of the identity, IPOPT's inertia correction, were tried too: they rarely rescued a QP
 //! and cost a third of the time). Convergence is judged on the KKT conditions (stationarity with the QP's
 //! multipliers relative to the gradient, feasibility absolute), and the line search is
@@ -155,8 +155,8 @@ const FINAL_POLISH_DEFECT: f64 = 1e-3;
 const MAX_STAGE: usize = 8;
 
 /// Makes the stage Hessian `[[Q, Sᵀ], [S, R]]` positive definite: unchanged when it already is
-/// (a Cholesky factorization succeeds), otherwise negative eigenvalues are mirrored (|λ|, which
-/// keeps the curvature's magnitude and so the step short) and tiny ones lifted to a floor.
+/// (a Cholesky factorization succeeds), otherwise negative eigenvalues are mirrored (at a share
+/// of their magnitude, [`MIRROR_SHARE`]) and tiny ones lifted to a floor.
 fn convexify<const NX: usize, const NU: usize>(
     q: &mut SMatrix<f64, NX, NX>,
     s: &mut SMatrix<f64, NU, NX>,
@@ -199,7 +199,24 @@ fn convexify<const NX: usize, const NU: usize>(
     }
 }
 
-/// Replaces the leading `n × n` block of `h` by `V |Λ| Vᵀ` (eigenvalues at least `floor`), one
+/// The share of a negative eigenvalue's magnitude that its mirror image keeps. The whole
+/// magnitude keeps steps short where the exact Hessian is indefinite (the steering problems'
+/// flat heading valleys) and the SQP crawls; a tenth of it cut the unicycle's mean SQP iterations
+/// from 11.3 to 9.1 and the bicycle's from 46 to 27 on the IPOPT comparison problems (a
+/// hundredth was too little: steps overshoot and some problems end at another optimum).
+const MIRROR_SHARE: f64 = 0.1;
+
+/// The convexified eigenvalue: positive ones kept, negative ones mirrored at `MIRROR_SHARE` of
+/// their magnitude, none below `floor`.
+fn lift(l: f64, floor: f64) -> f64 {
+    if l >= 0.0 {
+        l.max(floor)
+    } else {
+        (MIRROR_SHARE * -l).max(floor)
+    }
+}
+
+/// Replaces the leading `n × n` block of `h` by `V lift(Λ) Vᵀ` (see [`lift`]), one
 /// connected component of its nonzero pattern at a time: the curvature of the dynamics couples
 /// only a few variables (the unicycle's heading and speed), so the blocks are mostly 1 × 1 and
 /// 2 × 2, solved in closed form, instead of one eigendecomposition of the whole stage.
@@ -230,7 +247,7 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
         match m {
             1 => {
                 let i = idx[0];
-                h[(i, i)] = h[(i, i)].abs().max(floor);
+                h[(i, i)] = lift(h[(i, i)], floor);
             }
             2 => {
                 let (i, j) = (idx[0], idx[1]);
@@ -246,7 +263,7 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
                 };
                 let norm = (v0 * v0 + v1 * v1).sqrt();
                 let (c, sn) = (v0 / norm, v1 / norm);
-                let (m1, m2) = (l1.abs().max(floor), l2.abs().max(floor));
+                let (m1, m2) = (lift(l1, floor), lift(l2, floor));
                 h[(i, i)] = m1 * c * c + m2 * sn * sn;
                 h[(j, j)] = m1 * sn * sn + m2 * c * c;
                 let off = (m1 - m2) * c * sn;
@@ -262,7 +279,7 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
                 }
                 let mut eig = SymmetricEigen::new(sub);
                 for l in eig.eigenvalues.iter_mut() {
-                    *l = l.abs().max(floor);
+                    *l = lift(*l, floor);
                 }
                 let sub = eig.recompose();
                 for (a, &i) in idx.iter().enumerate() {
@@ -911,7 +928,7 @@ mod tests {
             let floor = 1e-3;
             let mut eig = SymmetricEigen::new(h);
             for l in eig.eigenvalues.iter_mut() {
-                *l = l.abs().max(floor);
+                *l = lift(*l, floor);
             }
             let full = eig.recompose();
             let mut ours = h;

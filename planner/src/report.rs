@@ -72,6 +72,9 @@ pub struct PlanReport {
     pub rejected_rewires: usize,
     /// Steered edges that failed the risk check.
     pub infeasible_edges: usize,
+    /// Candidate edges not steered: the parent's cost plus a lower bound of the edge's cost
+    /// could not win.
+    pub pruned_by_bound: usize,
     pub risk: RiskReport,
     pub obstacles: Vec<ObstacleReport>,
     pub world: nrb_core::Rect,
@@ -160,6 +163,7 @@ impl PlanReport {
             rewires: planner.stats.rewires,
             rejected_rewires: planner.stats.rejected_rewires,
             infeasible_edges: planner.stats.infeasible_edges,
+            pruned_by_bound: planner.stats.pruned_by_bound,
             risk: RiskReport {
                 beta: s.risk.beta,
                 alpha_step: s.risk.alpha_step,

@@ -71,6 +71,8 @@ pub struct PlanStats {
     pub infeasible_edges: usize,
     pub rewires: usize,
     pub rejected_rewires: usize,
+    /// Candidates not steered because their cost lower bound could not win.
+    pub pruned_by_bound: usize,
 }
 
 #[derive(Debug)]
@@ -285,6 +287,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .is_ok()
     }
 
+    /// Whether an edge from node `from` to `target` could give a cost below `than`: not when
+    /// the node's cost plus the edge's lower bound ([`Steerer::cost_lower_bound`]) already
+    /// reaches it. Skipping those leaves the tree exactly as steering them would.
+    fn may_improve(&mut self, from: usize, target: &SVector<f64, NX>, than: f64) -> bool {
+        let node = &self.nodes[from];
+        if node.cost >= than {
+            return false;
+        }
+        let bound = self.workers[0].cost_lower_bound(node.terminal.mean.as_slice(), target);
+        if node.cost + bound >= than {
+            self.stats.pruned_by_bound += 1;
+            return false;
+        }
+        true
+    }
+
     /// Steers each `(from node, target)` pair on the workers in parallel; results in input order.
     fn steer_many(&mut self, jobs: &[(usize, SVector<f64, NX>)]) -> Vec<Option<Edge<NX, NZ>>> {
         self.stats.steer_calls += jobs.len();
@@ -310,7 +328,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             let mut out = Vec::new();
             loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((_, target)) = jobs.get(i) else { break };
+                let Some((_, target)) = jobs.get(i) else {
+                    break;
+                };
                 out.push((i, worker.steer(&starts[i], target)));
             }
             out
@@ -385,7 +405,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // result is the same as steering every near node.
         let jobs: Vec<(usize, SVector<f64, NX>)> = near
             .iter()
-            .filter(|&&id| self.nodes[id].cost < best.2)
+            .filter(|&&id| self.may_improve(id, &target, best.2))
             .map(|&id| (id, target))
             .collect();
         let edges = self.steer_many(&jobs);
@@ -440,6 +460,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                     && self.alive(id)
                     && self.nodes[id].cost > new_cost
                     && !ancestors.contains(&id)
+                    && {
+                        let m = &self.nodes[id].terminal.mean;
+                        let target = SVector::<f64, NX>::from_fn(|i, _| m[i]);
+                        self.may_improve(new, &target, self.nodes[id].cost)
+                    }
             })
             .collect();
         if candidates.is_empty() {

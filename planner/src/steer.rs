@@ -53,6 +53,42 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         })
     }
 
+    /// A lower bound of the cost of any edge from robot state `from` to `target`: the robot
+    /// moves at most `dt |v|` per step (the unicycle's speed is an input, the bicycle's grows by
+    /// at most `dt |a|` per step), so stage k is at least `d₀ − D_k` from the target position,
+    /// and the objective is at least the position weights' smallest eigenvalue times the sum of
+    /// those squares. A candidate whose cost plus this bound cannot win needs no steering.
+    pub fn cost_lower_bound(&self, from: &[f64], target: &SVector<f64, NX>) -> f64 {
+        let c = &self.nmpc.config;
+        let d0 = ((target[0] - from[0]).powi(2) + (target[1] - from[1]).powi(2)).sqrt();
+        let weight = |m: &nalgebra::SMatrix<f64, NX, NX>| {
+            let (a, b, d) = (m[(0, 0)], 0.5 * (m[(0, 1)] + m[(1, 0)]), m[(1, 1)]);
+            (0.5 * (a + d) - (0.25 * (a - d).powi(2) + b * b).sqrt()).max(0.0)
+        };
+        let (wq, wt) = (weight(&c.q), weight(&c.q_terminal));
+        let dt = c.dt_s;
+        let input_max = |i: usize| c.u_min[i].abs().max(c.u_max[i].abs());
+        let (mut speed, accel) = match self.nmpc.model() {
+            nrb_core::RobotModel::Unicycle => (input_max(0), 0.0),
+            nrb_core::RobotModel::Bicycle { .. } => (from[3].abs(), input_max(0)),
+        };
+        let n = self.nmpc.horizon();
+        let (mut reach, mut bound) = (0.0_f64, 0.0);
+        for _ in 0..n {
+            let gap = (d0 - reach).max(0.0);
+            if gap == 0.0 {
+                break;
+            }
+            bound += wq * gap * gap;
+            reach += dt * speed;
+            speed += dt * accel;
+        }
+        let gap = (d0 - reach).max(0.0);
+        bound += wt * gap * gap;
+        // Rounding of the solver's own sums must not make the bound exceed a true cost.
+        (bound * (1.0 - 1e-9) - 1e-12).max(0.0)
+    }
+
     /// Steers from the distribution `from` to the robot state `target`. `None` when the solver
     /// gives no dynamically consistent trajectory or the propagation fails.
     pub fn steer(
