@@ -11,10 +11,13 @@
 //! curvature contracted with the multipliers of the previous QP (`RobotModel::hessian_contracted`).
 //! Gauss–Newton alone (dropping the curvature) stalls when the multipliers are large, as with the
 //! bicycle's weights. The exact Hessian is tried first: the Riccati recursion only needs
-//! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks.
-//! When that QP is not convex, the stage blocks get their negative eigenvalues mirrored at a tenth of their size (small
-//! multiples of the identity, IPOPT's inertia correction, were tried too: they rarely rescued a QP
-//! and cost a third of the time). Convergence is judged on the KKT conditions (stationarity with the QP's
+//! `R + Bᵀ P B ≻ 0` at every stage (a positive definite reduced Hessian), not convex stage blocks,
+//! and a pivot that is not positive definite is shifted just enough (a regularization of that
+//! stage's inputs alone), in the QP's active-set phase only. If that phase does not finish, the
+//! stage blocks get their negative eigenvalues mirrored at a tenth of their size and the QP is
+//! solved in full (active set, then interior point). Pivot shifts halved the bicycle's SQP
+//! iterations against convexifying at once; small multiples of the identity on the whole
+//! Hessian (IPOPT's inertia correction) rarely rescued a QP and cost a third of the time. Convergence is judged on the KKT conditions (stationarity with the QP's
 //! multipliers relative to the gradient, feasibility absolute), and the line search is
 //! non-monotone over the last four merit values, so that full steps are not refused near the
 //! solution for a transient increase of the defects (the Maratos effect). Bounds are linear, so every iterate satisfies them exactly; the dynamics
@@ -138,6 +141,8 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     multipliers: Vec<SVector<f64, NX>>,
     /// `multipliers` hold the shifted ones of the last solve (`shift_warm_start`).
     warm_multipliers: bool,
+    /// The current QP was solved with shifted pivots (exact Hessian).
+    shifted_qp: bool,
     /// The QP's solution and offsets, kept across a second-order correction.
     saved_solution: crate::qp::QpSolution<NX, NU>,
     saved_offsets: Vec<SVector<f64, NX>>,
@@ -362,6 +367,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             trial_u: vec![SVector::zeros(); horizon],
             multipliers: vec![SVector::zeros(); horizon + 1],
             warm_multipliers: false,
+            shifted_qp: false,
             saved_solution: RiccatiQp::<NX, NU>::new(horizon).sol,
             saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
@@ -614,15 +620,21 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 status = SolveStatus::TimeLimit;
                 break;
             }
-            // The exact Hessian whenever its QP is convex (a pivot that is not positive definite
-            // aborts it at once), convexified stage blocks otherwise. Near a minimum the exact QP
-            // is convex again, which restores Newton's fast local convergence.
+            // The exact Hessian, pivots shifted where the reduced Hessian is not positive
+            // definite, if the active-set phase solves that QP; convexified stage blocks and the
+            // full QP solver otherwise. Near a minimum no shift is needed, which restores
+            // Newton's fast local convergence.
             let mut soft_gradient: Option<SVector<f64, NX>> = None;
-            self.qp.strict = true;
+            self.qp.strict = false;
+            self.qp.shift_in_active_set = true;
+            self.qp.interior_point = false;
             self.build_qp();
             let mut qp_status = self.qp.solve();
             qp_iterations += self.qp.sol.iterations;
-            self.qp.strict = false;
+            // The second-order correction re-solves this QP the way it was solved.
+            self.shifted_qp = qp_status == QpStatus::Solved;
+            self.qp.shift_in_active_set = false;
+            self.qp.interior_point = true;
             if qp_status != QpStatus::Solved {
                 // The same linearization, its indefinite stage blocks convexified.
                 for st in &mut self.qp.stages[..self.horizon] {
@@ -778,7 +790,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let d = self.step_model(&self.trial_x[k], &self.trial_u[k]) - self.trial_x[k + 1];
             self.qp.stages[k].c += d;
         }
+        self.qp.shift_in_active_set = self.shifted_qp;
+        self.qp.interior_point = !self.shifted_qp;
         let ok = self.qp.solve() == QpStatus::Solved;
+        self.qp.shift_in_active_set = false;
+        self.qp.interior_point = true;
         let mut accepted = false;
         if ok {
             for k in 0..=n {

@@ -189,6 +189,12 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pub warm_start: bool,
     /// Try the active-set phase before the interior point (on by default; off to compare).
     pub active_set: bool,
+    /// Let the active-set phase shift pivots that are not positive definite (as a non-strict
+    /// interior point does) instead of giving up on them.
+    pub shift_in_active_set: bool,
+    /// Fall back to the interior point when the active-set phase does not finish (on by
+    /// default; off: such a solve ends `MaxIterations` at once).
+    pub interior_point: bool,
     warm_valid: bool,
     // Factorization of the current Newton matrix.
     p: Vec<SMatrix<f64, NX, NX>>,
@@ -242,6 +248,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             strict: false,
             warm_start: false,
             active_set: true,
+            shift_in_active_set: false,
+            interior_point: true,
             warm_valid: false,
             p: vec![SMatrix::zeros(); n1],
             gain: vec![SMatrix::zeros(); horizon],
@@ -800,7 +808,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.fixed.fill(SVector::zeros());
         }
         let strict = self.strict;
-        self.strict = true;
+        self.strict = !self.shift_in_active_set;
         let primal_tol = self.tolerance;
         let dual_tol = self.tolerance * self.scale();
         let mut outcome = ActiveSet::Undecided;
@@ -949,6 +957,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // inputs; the interior point's barrier terms could hide that for a while, but
                 // the caller convexifies instead.
                 ActiveSet::NotConvex if self.strict => return QpStatus::Singular,
+                _ if !self.interior_point => return QpStatus::MaxIterations,
                 _ => {}
             }
         }
