@@ -183,7 +183,7 @@ fn convexify<const NX: usize, const NU: usize>(
             h[(NX + i, NX + j)] = r[(i, j)];
         }
     }
-    if h.cholesky().is_some() {
+    if crate::qp::Chol::new(&h).is_some() {
         return;
     }
     let scale = h.amax().max(1.0);
@@ -275,27 +275,41 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
                 h[(i, j)] = off;
                 h[(j, i)] = off;
             }
-            _ => {
-                let mut sub = SMatrix::<f64, MAX_STAGE, MAX_STAGE>::identity();
-                for (a, &i) in idx.iter().enumerate() {
-                    for (b, &j) in idx.iter().enumerate() {
-                        sub[(a, b)] = h[(i, j)];
-                    }
-                }
-                let mut eig = SymmetricEigen::new(sub);
-                for l in eig.eigenvalues.iter_mut() {
-                    *l = lift(*l, floor);
-                }
-                let sub = eig.recompose();
-                for (a, &i) in idx.iter().enumerate() {
-                    for (b, &j) in idx.iter().enumerate() {
-                        h[(i, j)] = sub[(a, b)];
-                    }
-                }
-            }
+            3 => mirror_block_3(h, idx, floor),
+            4 => mirror_block_4(h, idx, floor),
+            _ => mirror_block_max(h, idx, floor),
         }
     }
 }
+
+/// `mirror_by_components` for one component `idx` (at most `$d` variables), by a `$d × $d`
+/// eigendecomposition padded with the identity (nalgebra's symmetric eigensolver is not generic
+/// over a const size, hence one function per size).
+macro_rules! mirror_block {
+    ($name:ident, $d:expr) => {
+        fn $name(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, idx: &[usize], floor: f64) {
+            let mut sub = SMatrix::<f64, $d, $d>::identity();
+            for (a, &i) in idx.iter().enumerate() {
+                for (b, &j) in idx.iter().enumerate() {
+                    sub[(a, b)] = h[(i, j)];
+                }
+            }
+            let mut eig = SymmetricEigen::new(sub);
+            for l in eig.eigenvalues.iter_mut() {
+                *l = lift(*l, floor);
+            }
+            let sub = eig.recompose();
+            for (a, &i) in idx.iter().enumerate() {
+                for (b, &j) in idx.iter().enumerate() {
+                    h[(i, j)] = sub[(a, b)];
+                }
+            }
+        }
+    };
+}
+mirror_block!(mirror_block_3, 3);
+mirror_block!(mirror_block_4, 4);
+mirror_block!(mirror_block_max, MAX_STAGE);
 
 impl<const NX: usize, const NU: usize> NmpcConfig<NX, NU> {
     /// The configuration of one NMPC role of a scenario: its weights, the input box, and the

@@ -79,14 +79,14 @@ const ACTIVE_SET_ROUNDS: usize = 8;
 /// `NU × NU` (2 × 2 here), where nalgebra's general factorization and triangular solves cost more
 /// in bookkeeping than in arithmetic. Only the lower triangle of `A` is read.
 #[derive(Debug, Clone, Copy)]
-struct Chol<const D: usize> {
+pub(crate) struct Chol<const D: usize> {
     l: SMatrix<f64, D, D>,
 }
 
 impl<const D: usize> Chol<D> {
     /// `None` unless every pivot is positive (and finite): not positive definite.
     #[inline]
-    fn new(a: &SMatrix<f64, D, D>) -> Option<Self> {
+    pub(crate) fn new(a: &SMatrix<f64, D, D>) -> Option<Self> {
         let mut l = SMatrix::<f64, D, D>::zeros();
         for j in 0..D {
             let mut d = a[(j, j)];
