@@ -533,30 +533,19 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     fn build_qp(&mut self) {
         let c = &self.config;
         let n = self.horizon;
-        let mut ja = [0.0; 16];
-        let mut jb = [0.0; 8];
         for k in 0..=n {
             let x = self.x[k];
             let st = &mut self.qp.stages[k];
             if k < n {
                 let u = self.u[k];
-                self.model
-                    .jacobian_x(c.dt_s, x.as_slice(), u.as_slice(), &mut ja);
-                self.model
-                    .jacobian_u(c.dt_s, x.as_slice(), u.as_slice(), &mut jb);
-                st.a = SMatrix::from_column_slice(&ja[..NX * NX]);
-                st.b = SMatrix::from_column_slice(&jb[..NX * NU]);
-                let mut fx = SVector::<f64, NX>::zeros();
-                self.model
-                    .step(c.dt_s, x.as_slice(), u.as_slice(), fx.as_mut_slice());
-                st.c = fx - self.x[k + 1];
                 let lambda = self.multipliers[k + 1];
-                let h = self.model.hessian_contracted(
-                    c.dt_s,
-                    x.as_slice(),
-                    u.as_slice(),
-                    lambda.as_slice(),
-                );
+                let l = self
+                    .model
+                    .linearize(c.dt_s, x.as_slice(), u.as_slice(), lambda.as_slice());
+                let h = l.hessian;
+                st.a = SMatrix::from_column_slice(&l.jx[..NX * NX]);
+                st.b = SMatrix::from_column_slice(&l.ju[..NX * NU]);
+                st.c = SVector::<f64, NX>::from_column_slice(&l.step[..NX]) - self.x[k + 1];
                 st.q = c.q * 2.0 + SMatrix::<f64, NX, NX>::from_column_slice(&h.xx[..NX * NX]);
                 st.s = SMatrix::from_column_slice(&h.ux[..NU * NX]);
                 st.r = c.r * 2.0 + SMatrix::<f64, NU, NU>::from_column_slice(&h.uu[..NU * NU]);

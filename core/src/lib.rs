@@ -21,7 +21,7 @@ pub mod scenario;
 pub mod sensor;
 
 pub use geometry::{ConvexPolygon, Point, PolygonError, Rect};
-pub use model::{ContractedHessian, JointModel, PreparedInput, RobotModel};
+pub use model::{ContractedHessian, JointModel, Linearization, PreparedInput, RobotModel};
 pub use noise::{Distribution, JointNoise, NoiseSampler};
 pub use risk::{CheckKind, RiskAllocation};
 pub use rng::Rng;

@@ -154,6 +154,63 @@ impl RobotModel {
         h
     }
 
+    /// Everything an SQP iteration needs of one stage at once — the step, both Jacobians and
+    /// the contracted Hessian — with each trigonometric function evaluated once (separately,
+    /// the four calls evaluate `sin`/`cos` of the heading four times).
+    pub fn linearize(&self, dt: f64, x: &[f64], u: &[f64], lambda: &[f64]) -> Linearization {
+        let n = self.state_dim();
+        let m = self.input_dim();
+        let mut out = Linearization::default();
+        for i in 0..n {
+            out.jx[i + i * n] = 1.0;
+        }
+        let Linearization {
+            step,
+            jx,
+            ju,
+            hessian: h,
+        } = &mut out;
+        let (s, c) = x[2].sin_cos();
+        match *self {
+            RobotModel::Unicycle => {
+                step[0] = x[0] + dt * u[0] * c;
+                step[1] = x[1] + dt * u[0] * s;
+                step[2] = x[2] + dt * u[1];
+                jx[2 * n] = -dt * u[0] * s;
+                jx[1 + 2 * n] = dt * u[0] * c;
+                ju[0] = dt * c;
+                ju[1] = dt * s;
+                ju[2 + n] = dt;
+                h.xx[2 + 2 * n] = -dt * u[0] * (lambda[0] * c + lambda[1] * s);
+                h.ux[2 * m] = dt * (-lambda[0] * s + lambda[1] * c);
+            }
+            RobotModel::Bicycle { wheelbase_m } => {
+                let v = x[3];
+                let cd = u[1].cos();
+                let tan = u[1].tan();
+                let sec2 = 1.0 / (cd * cd);
+                step[0] = x[0] + dt * v * c;
+                step[1] = x[1] + dt * v * s;
+                step[2] = x[2] + dt * v * tan / wheelbase_m;
+                step[3] = x[3] + dt * u[0];
+                jx[2 * n] = -dt * v * s;
+                jx[1 + 2 * n] = dt * v * c;
+                jx[3 * n] = dt * c;
+                jx[1 + 3 * n] = dt * s;
+                jx[2 + 3 * n] = dt * tan / wheelbase_m;
+                ju[3] = dt;
+                ju[2 + n] = dt * v * sec2 / wheelbase_m;
+                h.xx[2 + 2 * n] = -dt * v * (lambda[0] * c + lambda[1] * s);
+                let psi_v = dt * (-lambda[0] * s + lambda[1] * c);
+                h.xx[2 + 3 * n] = psi_v;
+                h.xx[3 + 2 * n] = psi_v;
+                h.ux[1 + 3 * m] = lambda[2] * dt * sec2 / wheelbase_m;
+                h.uu[1 + m] = lambda[2] * dt * v * 2.0 * sec2 * tan / wheelbase_m;
+            }
+        }
+        out
+    }
+
     /// `∂x⁺/∂u` (column-major, `n × 2`).
     #[inline]
     pub fn jacobian_u(&self, dt: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
@@ -182,6 +239,17 @@ pub struct ContractedHessian {
     pub xx: [f64; 16],
     pub ux: [f64; 8],
     pub uu: [f64; 4],
+}
+
+/// One stage of [`RobotModel::linearize`], column-major in the model's sizes.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Linearization {
+    pub step: [f64; 4],
+    /// `∂x⁺/∂x` (`n × n`).
+    pub jx: [f64; 16],
+    /// `∂x⁺/∂u` (`n × m`).
+    pub ju: [f64; 8],
+    pub hessian: ContractedHessian,
 }
 
 /// An input with its derived terms; see [`RobotModel::prepare`].
@@ -406,5 +474,34 @@ mod tests {
         assert_eq!(out[0], 0.1);
         assert!((out[3] - 1.02).abs() < 1e-15 && (out[4] - 0.96).abs() < 1e-15);
         assert_eq!(&out[5..], &[2.0, 2.0]);
+    }
+
+    proptest! {
+        /// `linearize` gives exactly what the four separate functions give.
+        #[test]
+        fn linearize_equals_the_separate_functions(
+            x in prop::array::uniform4(-3.0..3.0_f64),
+            u in prop::array::uniform2(-1.0..1.0_f64),
+            lambda in prop::array::uniform4(-50.0..50.0_f64),
+        ) {
+            for model in [RobotModel::Unicycle, RobotModel::Bicycle { wheelbase_m: 2.9 }] {
+                let n = model.state_dim();
+                let (dt, x, lambda) = (0.2, &x[..n], &lambda[..n]);
+                let l = model.linearize(dt, x, &u, lambda);
+                let (f, jx, ju, h) = (l.step, l.jx, l.ju, l.hessian);
+                let (mut f2, mut jx2, mut ju2) = ([0.0; 4], [0.0; 16], [0.0; 8]);
+                model.step(dt, x, &u, &mut f2);
+                model.jacobian_x(dt, x, &u, &mut jx2);
+                model.jacobian_u(dt, x, &u, &mut ju2);
+                let h2 = model.hessian_contracted(dt, x, &u, lambda);
+                let close = |a: &[f64], b: &[f64]| {
+                    a.iter().zip(b).all(|(p, q)| (p - q).abs() <= 1e-14 * (1.0 + q.abs()))
+                };
+                prop_assert!(close(&f[..n], &f2[..n]));
+                prop_assert!(close(&jx[..n * n], &jx2[..n * n]));
+                prop_assert!(close(&ju[..2 * n], &ju2[..2 * n]));
+                prop_assert!(close(&h.xx, &h2.xx) && close(&h.ux, &h2.ux) && close(&h.uu, &h2.uu));
+            }
+        }
     }
 }
