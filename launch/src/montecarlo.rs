@@ -267,7 +267,7 @@ pub fn csv(rows: &[Row]) -> String {
     );
     for r in rows {
         out.push_str(&format!(
-            "{},{:e},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{:e},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.noise,
             r.cov,
             r.estimator,
@@ -280,6 +280,8 @@ pub fn csv(rows: &[Row]) -> String {
             r.mean_sim_seconds,
             r.mean_cost_ratio,
             r.min_clearance,
+            r.mean_nmpc_iterations,
+            r.unconverged_share,
             r.seed,
             r.wall_seconds
         ));
@@ -290,4 +292,52 @@ pub fn csv(rows: &[Row]) -> String {
 /// Where `--paper` writes its files.
 pub fn paper_files(dir: &Path) -> (PathBuf, PathBuf) {
     (dir.join("table.md"), dir.join("table.csv"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every column of the CSV is a field of the row, with the row's value: a field added to
+    /// one but not the other shifts every later column.
+    #[test]
+    fn csv_columns_are_the_row_fields_with_their_values() {
+        let row = Row {
+            noise: "laplace",
+            cov: 1e-3,
+            estimator: "ukf",
+            trials: 10,
+            collisions: 1,
+            goal_reached: 8,
+            left_world: 1,
+            timeouts: 0,
+            mean_run_seconds: 0.25,
+            mean_sim_seconds: 70.5,
+            mean_cost_ratio: 2.5,
+            min_clearance: -0.125,
+            mean_nmpc_iterations: 3.75,
+            unconverged_share: 0.0625,
+            seed: 7,
+            wall_seconds: 1.5,
+        };
+        let text = csv(std::slice::from_ref(&row));
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let values: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(header.len(), values.len(), "{text}");
+        let json = serde_json::to_value(&row).unwrap();
+        let fields = json.as_object().unwrap();
+        assert_eq!(header.len(), fields.len(), "{text}");
+        for (name, value) in header.iter().zip(&values) {
+            let want = &fields[*name];
+            match want {
+                serde_json::Value::String(s) => assert_eq!(value, s, "{name}"),
+                _ => assert_eq!(
+                    value.parse::<f64>().unwrap(),
+                    want.as_f64().unwrap(),
+                    "{name}"
+                ),
+            }
+        }
+    }
 }
