@@ -90,6 +90,9 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     saturation: f64,
     gamma: f64,
     mu_max: f64,
+    /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
+    /// either way, which a test checks with it off).
+    pub prune_by_bound: bool,
     pub stats: PlanStats,
 }
 
@@ -153,6 +156,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             saturation: p.saturation_m,
             gamma: p.gamma,
             mu_max: p.mu_max,
+            prune_by_bound: true,
             stats: PlanStats::default(),
         })
     }
@@ -294,6 +298,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let node = &self.nodes[from];
         if node.cost >= than {
             return false;
+        }
+        if !self.prune_by_bound {
+            return true;
         }
         let bound = self.workers[0].cost_lower_bound(node.terminal.mean.as_slice(), target);
         if node.cost + bound >= than {
@@ -460,26 +467,53 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                     && self.alive(id)
                     && self.nodes[id].cost > new_cost
                     && !ancestors.contains(&id)
-                    && {
-                        let m = &self.nodes[id].terminal.mean;
-                        let target = SVector::<f64, NX>::from_fn(|i, _| m[i]);
-                        self.may_improve(new, &target, self.nodes[id].cost)
-                    }
             })
             .collect();
         if candidates.is_empty() {
             return;
         }
-        let jobs: Vec<(usize, SVector<f64, NX>)> = candidates
+        let targets: Vec<SVector<f64, NX>> = candidates
             .iter()
             .map(|&id| {
                 let m = &self.nodes[id].terminal.mean;
-                (new, SVector::<f64, NX>::from_fn(|i, _| m[i]))
+                SVector::<f64, NX>::from_fn(|i, _| m[i])
             })
             .collect();
-        let edges = self.steer_many(&jobs);
-        for (k, edge) in edges.into_iter().enumerate() {
+        // Candidates that cannot win by the edge cost's lower bound are not steered now. An
+        // earlier rewire in the loop below can raise a candidate's cost (its subtree is
+        // re-steered); such a candidate is checked again at its turn and steered then if it
+        // has become promising, so the tree is exactly the one steering every candidate gives.
+        let from = self.nodes[new].terminal.mean;
+        let bounds: Vec<f64> = targets
+            .iter()
+            .map(|t| {
+                if self.prune_by_bound {
+                    self.workers[0].cost_lower_bound(from.as_slice(), t)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let promising: Vec<bool> = candidates
+            .iter()
+            .zip(&bounds)
+            .map(|(&id, b)| new_cost + b < self.nodes[id].cost)
+            .collect();
+        let jobs: Vec<(usize, SVector<f64, NX>)> = (0..candidates.len())
+            .filter(|&k| promising[k])
+            .map(|k| (new, targets[k]))
+            .collect();
+        let mut batch = self.steer_many(&jobs).into_iter();
+        for k in 0..candidates.len() {
             let target_node = candidates[k];
+            let edge = if promising[k] {
+                batch.next().flatten()
+            } else if new_cost + bounds[k] < self.nodes[target_node].cost {
+                self.steer_many(&[(new, targets[k])]).pop().flatten()
+            } else {
+                self.stats.pruned_by_bound += 1;
+                continue;
+            };
             let Some(edge) = edge else { continue };
             // The tree may have changed since the jobs were made (an earlier rewire in this loop).
             if !self.alive(target_node) || self.ancestors(new).contains(&target_node) {

@@ -57,7 +57,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     /// moves at most `dt |v|` per step (the unicycle's speed is an input, the bicycle's grows by
     /// at most `dt |a|` per step), so stage k is at least `d₀ − D_k` from the target position,
     /// and the objective is at least the position weights' smallest eigenvalue times the sum of
-    /// those squares. A candidate whose cost plus this bound cannot win needs no steering.
+    /// those squares (plus, for the unicycle, the speed's input cost of covering the distance).
+    /// A candidate whose cost plus this bound cannot win needs no steering.
     pub fn cost_lower_bound(&self, from: &[f64], target: &SVector<f64, NX>) -> f64 {
         let c = &self.nmpc.config;
         let d0 = ((target[0] - from[0]).powi(2) + (target[1] - from[1]).powi(2)).sqrt();
@@ -68,23 +69,57 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         let (wq, wt) = (weight(&c.q), weight(&c.q_terminal));
         let dt = c.dt_s;
         let input_max = |i: usize| c.u_min[i].abs().max(c.u_max[i].abs());
-        let (mut speed, accel) = match self.nmpc.model() {
-            nrb_core::RobotModel::Unicycle => (input_max(0), 0.0),
-            nrb_core::RobotModel::Bicycle { .. } => (from[3].abs(), input_max(0)),
-        };
         let n = self.nmpc.horizon();
-        let (mut reach, mut bound) = (0.0_f64, 0.0);
-        for _ in 0..n {
-            let gap = (d0 - reach).max(0.0);
-            if gap == 0.0 {
-                break;
+        let bound = match self.nmpc.model() {
+            nrb_core::RobotModel::Unicycle => {
+                // The speed is an input, so moving costs too: a path of length D takes
+                // Σ v_k² ≥ (D/dt)²/N (Cauchy–Schwarz), weighted by the speed's share of R
+                // with the turn rate free (a Schur complement). Stage k is at least
+                // d₀ − min(k·step, D) from the target; minimise the sum over D, one convex
+                // quadratic per interval between the breakpoints k·step.
+                let r = &c.r;
+                let rv = if r[(1, 1)] > 0.0 {
+                    (r[(0, 0)] - r[(0, 1)] * r[(1, 0)] / r[(1, 1)]).max(0.0)
+                } else {
+                    0.0
+                };
+                let effort = rv / (dt * dt * n as f64);
+                let step = dt * input_max(0);
+                let longest = d0.min(step * n as f64);
+                let mut before = 0.0; // Σ over the stages already behind the interval
+                let mut best = f64::INFINITY;
+                for j in 0..n {
+                    let lo = step * j as f64;
+                    if lo > longest {
+                        break;
+                    }
+                    let gap = (d0 - lo).max(0.0);
+                    before += wq * gap * gap;
+                    let hi = (step * (j + 1) as f64).min(longest);
+                    let m = wq * (n - 1 - j) as f64 + wt;
+                    let d = (m * d0 / (m + effort)).clamp(lo, hi);
+                    let value = effort * d * d + before + m * (d0 - d) * (d0 - d);
+                    best = best.min(value);
+                }
+                if best.is_finite() { best } else { 0.0 }
             }
-            bound += wq * gap * gap;
-            reach += dt * speed;
-            speed += dt * accel;
-        }
-        let gap = (d0 - reach).max(0.0);
-        bound += wt * gap * gap;
+            nrb_core::RobotModel::Bicycle { .. } => {
+                // The speed is a state that grows by at most dt·|a| per step.
+                let (mut speed, accel) = (from[3].abs(), input_max(0));
+                let (mut reach, mut bound) = (0.0_f64, 0.0);
+                for _ in 0..n {
+                    let gap = (d0 - reach).max(0.0);
+                    if gap == 0.0 {
+                        break;
+                    }
+                    bound += wq * gap * gap;
+                    reach += dt * speed;
+                    speed += dt * accel;
+                }
+                let gap = (d0 - reach).max(0.0);
+                bound + wt * gap * gap
+            }
+        };
         // Rounding of the solver's own sums must not make the bound exceed a true cost.
         (bound * (1.0 - 1e-9) - 1e-12).max(0.0)
     }

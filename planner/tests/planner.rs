@@ -71,6 +71,31 @@ fn same_tree_for_any_thread_count() {
     assert_eq!(run(2), run(3));
 }
 
+/// Skipping candidates by the edge cost's lower bound leaves the tree exactly as steering every
+/// candidate does, and does skip some.
+#[test]
+fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
+    let s = fixture();
+    let run = |prune| {
+        let mut p = P::new(&s, CheckKind::Dr, 5, 2).unwrap();
+        p.prune_by_bound = prune;
+        p.run(150, None, &mut |_| false);
+        let tree: Vec<_> = p
+            .nodes
+            .iter()
+            .map(|n| (n.parent, n.cost.to_bits(), n.step))
+            .collect();
+        (tree, p.stats)
+    };
+    let (pruned, with) = run(true);
+    let (full, without) = run(false);
+    assert_eq!(pruned, full);
+    assert_eq!(with.rewires, without.rewires);
+    assert!(with.rewires > 0, "the run must exercise rewiring");
+    assert!(with.pruned_by_bound > 0 && without.pruned_by_bound == 0);
+    assert!(with.steer_calls < without.steer_calls);
+}
+
 #[test]
 fn best_cost_never_increases() {
     let s = fixture();
@@ -90,4 +115,53 @@ fn best_cost_never_increases() {
         }
     }
     assert!(found_at.is_some(), "no path in 150 iterations");
+}
+
+fn scenario(name: &str) -> Scenario {
+    let path = format!("{}/../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+    Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap()
+}
+
+/// The cost lower bound that lets the planner skip candidates is a lower bound: never above the
+/// cost steering actually gives, on random edges of both paper scenarios, and not trivially 0.
+fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s: &Scenario) {
+    let mut steerer = Steerer::<NX, NZ, NP>::new(s).unwrap();
+    let mut rng = nrb_core::Rng::seed_from_u64(11);
+    let start =
+        nrb_perception::Gaussian::<NZ>::from_dynamic(&s.start.mean, &s.start.covariance).unwrap();
+    let (mut tested, mut useful) = (0, 0);
+    for _ in 0..60 {
+        let mut from = start;
+        let region = s.planner.sample.region;
+        from.mean[0] = rng.uniform_in(region.x[0], region.x[1]);
+        from.mean[1] = rng.uniform_in(region.y[0], region.y[1]);
+        let mut target = nalgebra::SVector::<f64, NX>::from_fn(|i, _| from.mean[i]);
+        let reach = s.planner.saturation_m;
+        target[0] += rng.uniform_in(-reach, reach);
+        target[1] += rng.uniform_in(-reach, reach);
+        target[2] = rng.uniform_in(-3.0, 3.0);
+        let bound = steerer.cost_lower_bound(from.mean.as_slice(), &target);
+        let Some(edge) = steerer.steer(&from, &target) else {
+            continue;
+        };
+        tested += 1;
+        useful += usize::from(bound > 0.1 * edge.cost);
+        assert!(
+            bound <= edge.cost,
+            "bound {bound} above the steered cost {} ({:?} -> {target:?})",
+            edge.cost,
+            &from.mean.as_slice()[..NX]
+        );
+    }
+    assert!(tested >= 40, "only {tested} edges steered");
+    assert!(
+        useful >= tested / 4,
+        "the bound is rarely informative: {useful} of {tested}"
+    );
+}
+
+#[test]
+fn the_cost_lower_bound_never_exceeds_the_steered_cost() {
+    bound_below_steered_cost::<3, 5, 5>(&scenario("unicycle"));
+    bound_below_steered_cost::<4, 6, 4>(&scenario("bicycle"));
 }
