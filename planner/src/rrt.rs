@@ -291,6 +291,13 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .is_ok()
     }
 
+    /// `edge` (from node `from`) with its distributions: the propagation is done only for edges
+    /// whose cost can win. `None` when it fails.
+    fn propagated(&mut self, from: usize, mut edge: Edge<NX, NZ>) -> Option<Edge<NX, NZ>> {
+        let start = self.nodes[from].terminal;
+        self.workers[0].propagate(&start, &mut edge).then_some(edge)
+    }
+
     /// Whether an edge from node `from` to `target` could give a cost below `than`: not when
     /// the node's cost plus the edge's lower bound ([`Steerer::cost_lower_bound`]) already
     /// reaches it. Skipping those leaves the tree exactly as steering them would.
@@ -311,7 +318,13 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     }
 
     /// Steers each `(from node, target)` pair on the workers in parallel; results in input order.
-    fn steer_many(&mut self, jobs: &[(usize, SVector<f64, NX>)]) -> Vec<Option<Edge<NX, NZ>>> {
+    /// `propagate`: also the covariance propagation (otherwise the edges have their inputs and
+    /// cost only, see [`Planner::propagated`]).
+    fn steer_many(
+        &mut self,
+        jobs: &[(usize, SVector<f64, NX>)],
+        propagate: bool,
+    ) -> Vec<Option<Edge<NX, NZ>>> {
         self.stats.steer_calls += jobs.len();
         let starts: Vec<Gaussian<NZ>> = jobs
             .iter()
@@ -322,7 +335,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         if workers <= 1 {
             let w = &mut self.workers[0];
             for (i, (_, target)) in jobs.iter().enumerate() {
-                results[i] = w.steer(&starts[i], target);
+                results[i] = if propagate {
+                    w.steer(&starts[i], target)
+                } else {
+                    w.solve(&starts[i], target)
+                };
             }
             return results;
         }
@@ -338,7 +355,12 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 let Some((_, target)) = jobs.get(i) else {
                     break;
                 };
-                out.push((i, worker.steer(&starts[i], target)));
+                let edge = if propagate {
+                    worker.steer(&starts[i], target)
+                } else {
+                    worker.solve(&starts[i], target)
+                };
+                out.push((i, edge));
             }
             out
         };
@@ -398,7 +420,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .filter(|&id| id != nearest)
             .collect();
         // Lines 4–6: the nearest node's edge must be feasible for the iteration to go on.
-        let Some(edge) = self.steer_many(&[(nearest, target)]).pop().flatten() else {
+        let Some(edge) = self.steer_many(&[(nearest, target)], true).pop().flatten() else {
             return;
         };
         if !self.feasible(nearest, &edge) {
@@ -415,7 +437,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .filter(|&&id| self.may_improve(id, &target, best.2))
             .map(|&id| (id, target))
             .collect();
-        let edges = self.steer_many(&jobs);
+        let edges = self.steer_many(&jobs, false);
         for (k, edge) in edges.into_iter().enumerate() {
             let from = jobs[k].0;
             let Some(edge) = edge else { continue };
@@ -423,6 +445,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             if c >= best.2 {
                 continue;
             }
+            let Some(edge) = self.propagated(from, edge) else {
+                continue;
+            };
             if !self.feasible(from, &edge) {
                 self.stats.infeasible_edges += 1;
                 continue;
@@ -503,13 +528,13 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .filter(|&k| promising[k])
             .map(|k| (new, targets[k]))
             .collect();
-        let mut batch = self.steer_many(&jobs).into_iter();
+        let mut batch = self.steer_many(&jobs, false).into_iter();
         for k in 0..candidates.len() {
             let target_node = candidates[k];
             let edge = if promising[k] {
                 batch.next().flatten()
             } else if new_cost + bounds[k] < self.nodes[target_node].cost {
-                self.steer_many(&[(new, targets[k])]).pop().flatten()
+                self.steer_many(&[(new, targets[k])], false).pop().flatten()
             } else {
                 self.stats.pruned_by_bound += 1;
                 continue;
@@ -520,7 +545,13 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 continue;
             }
             let c = self.nodes[new].cost + edge.cost;
-            if c >= self.nodes[target_node].cost || !self.feasible(new, &edge) {
+            if c >= self.nodes[target_node].cost {
+                continue;
+            }
+            let Some(edge) = self.propagated(new, edge) else {
+                continue;
+            };
+            if !self.feasible(new, &edge) {
                 continue;
             }
             self.try_reparent(target_node, new, edge, c);
@@ -559,7 +590,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 })
                 .collect();
             self.stats.resteer_calls += jobs.len();
-            let edges = self.steer_many(&jobs);
+            let edges = self.steer_many(&jobs, true);
             let mut next = Vec::new();
             for (k, edge) in edges.into_iter().enumerate() {
                 let (id, p) = (level[k], jobs[k].0);

@@ -124,9 +124,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         (bound * (1.0 - 1e-9) - 1e-12).max(0.0)
     }
 
-    /// Steers from the distribution `from` to the robot state `target`. `None` when the solver
-    /// gives no dynamically consistent trajectory or the propagation fails.
+    /// Steers from the distribution `from` to the robot state `target`: the NMPC solve, then
+    /// the covariance propagation along its inputs. `None` when the solver gives no dynamically
+    /// consistent trajectory or the propagation fails.
     pub fn steer(
+        &mut self,
+        from: &Gaussian<NZ>,
+        target: &SVector<f64, NX>,
+    ) -> Option<Edge<NX, NZ>> {
+        let mut edge = self.solve(from, target)?;
+        self.propagate(from, &mut edge).then_some(edge)
+    }
+
+    /// The NMPC solve alone: the edge's inputs and cost, no distributions yet (a candidate whose
+    /// cost cannot win needs no propagation). `None` when the solver gives no dynamically
+    /// consistent trajectory.
+    pub fn solve(
         &mut self,
         from: &Gaussian<NZ>,
         target: &SVector<f64, NX>,
@@ -148,20 +161,34 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         if !usable {
             return None;
         }
-        self.inputs.clear();
-        for u in self.nmpc.inputs() {
-            self.inputs.extend_from_slice(u.as_slice());
-        }
-        let mut distributions = Vec::with_capacity(self.nmpc.horizon());
-        self.propagator
-            .run(from, &self.inputs, 2, &mut distributions)
-            .ok()?;
         Some(Edge {
             target: *target,
-            distributions,
+            distributions: Vec::new(),
             inputs: self.nmpc.inputs().iter().map(|u| [u[0], u[1]]).collect(),
             cost: report.cost,
             status: report.status,
         })
+    }
+
+    /// Fills `edge.distributions` by propagating `from` along the edge's inputs (the UKF's
+    /// prediction and update, design.md §2). False when the propagation fails.
+    pub fn propagate(&mut self, from: &Gaussian<NZ>, edge: &mut Edge<NX, NZ>) -> bool {
+        if !edge.distributions.is_empty() {
+            return true;
+        }
+        self.inputs.clear();
+        for u in &edge.inputs {
+            self.inputs.extend_from_slice(u);
+        }
+        let mut distributions = Vec::with_capacity(edge.inputs.len());
+        if self
+            .propagator
+            .run(from, &self.inputs, 2, &mut distributions)
+            .is_err()
+        {
+            return false;
+        }
+        edge.distributions = distributions;
+        true
     }
 }
