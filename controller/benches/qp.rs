@@ -26,7 +26,7 @@ fn qp(c: &mut Criterion) {
     c.bench_function("qp N = 30 riccati interior point", |b| {
         let mut qps = problems.clone();
         for q in &mut qps {
-            q.active_set = false;
+            q.method = nrb_controller::qp::QpMethod::InteriorPoint;
         }
         b.iter(|| {
             i = (i + 1) % qps.len();

@@ -1,5 +1,5 @@
-//! `Nmpc`: multiple-shooting nonlinear MPC (paper eq. nmpc_defn) solved by a line-search SQP with
-//! a Gauss–Newton Hessian, whose QPs are solved by [`RiccatiQp`].
+//! `Nmpc`: multiple-shooting nonlinear MPC (paper eq. nmpc_defn) solved by a line-search SQP on
+//! the exact Hessian of the Lagrangian, whose QPs are solved by [`RiccatiQp`].
 //!
 //! ```text
 //! min  Σ_{k<N} ‖x_k − r_k‖²_Q + ‖u_k − ū_k‖²_R + ‖x_N − r_N‖²_{Q_T}
@@ -17,7 +17,8 @@
 //! stage blocks get their negative eigenvalues mirrored at a tenth of their size and the QP is
 //! solved in full (active set, then interior point). Pivot shifts halved the bicycle's SQP
 //! iterations against convexifying at once; small multiples of the identity on the whole
-//! Hessian (IPOPT's inertia correction) rarely rescued a QP and cost a third of the time. Convergence is judged on the KKT conditions (stationarity with the QP's
+//! Hessian (IPOPT's inertia correction) rarely rescued a QP and cost a third of the time.
+//! Convergence is judged on the KKT conditions (stationarity with the QP's
 //! multipliers relative to the gradient, feasibility absolute), and the line search is
 //! non-monotone over the last four merit values, so that full steps are not refused near the
 //! solution for a transient increase of the defects (the Maratos effect). Bounds are linear, so every iterate satisfies them exactly; the dynamics
@@ -30,7 +31,7 @@
 use nalgebra::{SMatrix, SVector, SymmetricEigen};
 use nrb_core::RobotModel;
 
-use crate::qp::{QpStatus, RiccatiQp};
+use crate::qp::{QpMethod, QpStatus, RiccatiQp};
 
 /// What the terminal constraint fixes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -141,8 +142,6 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     multipliers: Vec<SVector<f64, NX>>,
     /// `multipliers` hold the shifted ones of the last solve (`shift_warm_start`).
     warm_multipliers: bool,
-    /// The current QP was solved with shifted pivots (exact Hessian).
-    shifted_qp: bool,
     /// The QP's solution and offsets, kept across a second-order correction.
     saved_solution: crate::qp::QpSolution<NX, NU>,
     saved_offsets: Vec<SVector<f64, NX>>,
@@ -208,7 +207,7 @@ fn convexify<const NX: usize, const NU: usize>(
 /// magnitude keeps steps short where the exact Hessian is indefinite (the steering problems'
 /// flat heading valleys) and the SQP crawls; a tenth of it cut the unicycle's mean SQP iterations
 /// from 11.3 to 9.1 and the bicycle's from 46 to 27 on the IPOPT comparison problems (a
-/// hundredth was too little: steps overshoot and some problems end at another optimum).
+/// twentieth did about as well; a hundredth failed that test on the bicycle).
 const MIRROR_SHARE: f64 = 0.1;
 
 /// The convexified eigenvalue: positive ones kept, negative ones mirrored at `MIRROR_SHARE` of
@@ -381,7 +380,6 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             trial_u: vec![SVector::zeros(); horizon],
             multipliers: vec![SVector::zeros(); horizon + 1],
             warm_multipliers: false,
-            shifted_qp: false,
             saved_solution: RiccatiQp::<NX, NU>::new(horizon).sol,
             saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
@@ -629,16 +627,12 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             // Newton's fast local convergence.
             let mut soft_gradient: Option<SVector<f64, NX>> = None;
             self.qp.strict = false;
-            self.qp.shift_in_active_set = true;
-            self.qp.interior_point = false;
+            self.qp.method = QpMethod::ShiftedActiveSet;
             self.build_qp();
             let mut qp_status = self.qp.solve();
             qp_iterations += self.qp.sol.iterations;
-            // The second-order correction re-solves this QP the way it was solved.
-            self.shifted_qp = qp_status == QpStatus::Solved;
-            self.qp.shift_in_active_set = false;
-            self.qp.interior_point = true;
             if qp_status != QpStatus::Solved {
+                self.qp.method = QpMethod::ActiveSetThenInteriorPoint;
                 // The same linearization, its indefinite stage blocks convexified.
                 for st in &mut self.qp.stages[..self.horizon] {
                     convexify(&mut st.q, &mut st.s, &mut st.r);
@@ -793,11 +787,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let d = self.step_model(&self.trial_x[k], &self.trial_u[k]) - self.trial_x[k + 1];
             self.qp.stages[k].c += d;
         }
-        self.qp.shift_in_active_set = self.shifted_qp;
-        self.qp.interior_point = !self.shifted_qp;
+        // `qp.method` is still the one that solved the step's QP.
         let ok = self.qp.solve() == QpStatus::Solved;
-        self.qp.shift_in_active_set = false;
-        self.qp.interior_point = true;
         let mut accepted = false;
         if ok {
             for k in 0..=n {

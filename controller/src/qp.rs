@@ -141,6 +141,19 @@ impl<const D: usize> Chol<D> {
     }
 }
 
+/// How [`RiccatiQp::solve`] goes about a QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpMethod {
+    /// The active-set phase (pivots must be positive definite), then the interior point if it
+    /// does not finish. The default.
+    ActiveSetThenInteriorPoint,
+    /// The active-set phase alone, shifting pivots that are not positive definite (a
+    /// regularization of that stage's inputs); a QP it does not finish ends `MaxIterations`.
+    ShiftedActiveSet,
+    /// The interior point alone (for comparisons).
+    InteriorPoint,
+}
+
 /// How the active-set phase ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum ActiveSet {
@@ -187,14 +200,8 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pub strict: bool,
     /// Start the interior point from the last solved QP's multipliers (same bound pattern).
     pub warm_start: bool,
-    /// Try the active-set phase before the interior point (on by default; off to compare).
-    pub active_set: bool,
-    /// Let the active-set phase shift pivots that are not positive definite (as a non-strict
-    /// interior point does) instead of giving up on them.
-    pub shift_in_active_set: bool,
-    /// Fall back to the interior point when the active-set phase does not finish (on by
-    /// default; off: such a solve ends `MaxIterations` at once).
-    pub interior_point: bool,
+    /// Which of the two methods a solve uses (see [`QpMethod`]).
+    pub method: QpMethod,
     warm_valid: bool,
     // Factorization of the current Newton matrix.
     p: Vec<SMatrix<f64, NX, NX>>,
@@ -228,6 +235,7 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     fixed: Vec<SVector<f64, NU>>,
     /// `Quu[:, F] u_F` of the fixed inputs, per stage (their coupling into the free ones).
     coupling: Vec<SVector<f64, NU>>,
+    /// The active-set phase is running: `fixed` applies (the interior point ignores it).
     fixing: bool,
     /// Solves that the active-set phase finished without the interior point (statistics).
     pub active_set_solves: usize,
@@ -247,9 +255,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             regularized: 0,
             strict: false,
             warm_start: false,
-            active_set: true,
-            shift_in_active_set: false,
-            interior_point: true,
+            method: QpMethod::ActiveSetThenInteriorPoint,
             warm_valid: false,
             p: vec![SMatrix::zeros(); n1],
             gain: vec![SMatrix::zeros(); horizon],
@@ -805,10 +811,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         if !warm {
-            self.fixed.fill(SVector::zeros());
+            self.forget_active_set();
         }
         let strict = self.strict;
-        self.strict = !self.shift_in_active_set;
+        self.strict = self.method != QpMethod::ShiftedActiveSet;
         let primal_tol = self.tolerance;
         let dual_tol = self.tolerance * self.scale();
         let mut outcome = ActiveSet::Undecided;
@@ -891,7 +897,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.strict = strict;
         if outcome != ActiveSet::Solved {
             // Not a guess worth keeping for the next solve.
-            self.fixed.fill(SVector::zeros());
+            self.forget_active_set();
         }
         outcome
     }
@@ -931,6 +937,22 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
+    /// The QP's objective at `self.sol`.
+    pub fn objective(&self) -> f64 {
+        let n = self.horizon;
+        (0..=n)
+            .map(|k| {
+                let (st, x) = (&self.stages[k], self.sol.x[k]);
+                let mut j = 0.5 * x.dot(&(st.q * x)) + st.qv.dot(&x);
+                if k < n {
+                    let u = self.sol.u[k];
+                    j += 0.5 * u.dot(&(st.r * u)) + st.rv.dot(&u) + u.dot(&(st.s * x));
+                }
+                j
+            })
+            .sum()
+    }
+
     /// Solves the QP. The solution and multipliers are in `self.sol`.
     pub fn solve(&mut self) -> QpStatus {
         let n = self.horizon;
@@ -944,7 +966,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.sol.nu = SVector::zeros();
-        if self.active_set {
+        if self.method != QpMethod::InteriorPoint {
             match self.try_active_set(same_pattern) {
                 ActiveSet::Solved => {
                     self.active_set_solves += 1;
@@ -957,7 +979,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // inputs; the interior point's barrier terms could hide that for a while, but
                 // the caller convexifies instead.
                 ActiveSet::NotConvex if self.strict => return QpStatus::Singular,
-                _ if !self.interior_point => return QpStatus::MaxIterations,
+                _ if self.method == QpMethod::ShiftedActiveSet => return QpStatus::MaxIterations,
                 _ => {}
             }
         }
@@ -1118,7 +1140,7 @@ mod tests {
             }
         };
         let mut ipm = RiccatiQp::<3, 2>::new(n);
-        ipm.active_set = false;
+        ipm.method = QpMethod::InteriorPoint;
         let mut ours = RiccatiQp::<3, 2>::new(n);
         for (round, shift) in [0.0, 0.05].into_iter().enumerate() {
             build(&mut ipm, shift);
@@ -1154,20 +1176,7 @@ mod tests {
                     assert!(gx.amax() < 1e-10, "stage {k}: ∇x {gx}");
                 }
             }
-            let objective = |qp: &RiccatiQp<3, 2>| {
-                (0..=n)
-                    .map(|k| {
-                        let (st, x) = (&qp.stages[k], qp.sol.x[k]);
-                        let mut j = 0.5 * x.dot(&(st.q * x)) + st.qv.dot(&x);
-                        if k < n {
-                            let u = qp.sol.u[k];
-                            j += 0.5 * u.dot(&(st.r * u)) + st.rv.dot(&u) + u.dot(&(st.s * x));
-                        }
-                        j
-                    })
-                    .sum::<f64>()
-            };
-            let (jo, ji) = (objective(&ours), objective(&ipm));
+            let (jo, ji) = (ours.objective(), ipm.objective());
             assert!((jo - ji).abs() <= 1e-8 * ji.abs(), "objective {jo} vs {ji}");
             let mut active = 0;
             for k in 0..n {

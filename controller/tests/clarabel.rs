@@ -5,8 +5,8 @@
 #[path = "common/qp_problems.rs"]
 mod qp_problems;
 
-use nrb_controller::qp::QpStatus;
-use qp_problems::{objective, solve_with_clarabel, unicycle_qp};
+use nrb_controller::qp::{QpMethod, QpStatus};
+use qp_problems::{solve_with_clarabel, unicycle_qp};
 
 /// Returns how many QPs the active-set phase solved, and how many input and state bounds were
 /// active at the solutions.
@@ -14,13 +14,15 @@ fn agree(walls: bool, active_set: bool) -> (usize, usize, usize) {
     let (mut by_active_set, mut inputs_active, mut states_active) = (0, 0, 0);
     for seed in 0..25 {
         let mut qp = unicycle_qp(30, seed, walls);
-        qp.active_set = active_set;
+        if !active_set {
+            qp.method = QpMethod::InteriorPoint;
+        }
         let before = qp.active_set_solves;
         assert_eq!(qp.solve(), QpStatus::Solved, "seed {seed}");
         by_active_set += qp.active_set_solves - before;
         let reference = solve_with_clarabel(&qp);
         assert!(reference.solved, "clarabel failed on seed {seed}");
-        let ours = objective(&qp);
+        let ours = qp.objective();
         let gap = (ours - reference.objective).abs() / reference.objective.abs().max(1.0);
         assert!(
             gap < 1e-7,

@@ -184,19 +184,3 @@ pub fn solve_with_clarabel(qp: &RiccatiQp<3, 2>) -> Reference {
         solved: matches!(solver.solution.status, SolverStatus::Solved),
     }
 }
-
-/// `½ zᵀ H z + gᵀ z` of our solution, in the same terms as clarabel's objective.
-pub fn objective(qp: &RiccatiQp<3, 2>) -> f64 {
-    let n = qp.horizon();
-    (0..=n)
-        .map(|k| {
-            let (st, x) = (&qp.stages[k], qp.sol.x[k]);
-            let mut j = 0.5 * x.dot(&(st.q * x)) + st.qv.dot(&x);
-            if k < n {
-                let u = qp.sol.u[k];
-                j += 0.5 * u.dot(&(st.r * u)) + st.rv.dot(&u) + u.dot(&(st.s * x));
-            }
-            j
-        })
-        .sum()
-}
