@@ -298,19 +298,25 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.workers[0].propagate(&start, &mut edge).then_some(edge)
     }
 
+    /// The lower bound of an edge's cost from node `from` to `target`
+    /// ([`Steerer::cost_lower_bound`]), or 0 with pruning off.
+    fn edge_bound(&self, from: usize, target: &SVector<f64, NX>) -> f64 {
+        if !self.prune_by_bound {
+            return 0.0;
+        }
+        let from = &self.nodes[from].terminal.mean;
+        self.workers[0].cost_lower_bound(from.as_slice(), target)
+    }
+
     /// Whether an edge from node `from` to `target` could give a cost below `than`: not when
-    /// the node's cost plus the edge's lower bound ([`Steerer::cost_lower_bound`]) already
-    /// reaches it. Skipping those leaves the tree exactly as steering them would.
+    /// the node's cost plus the edge's lower bound already reaches it. Skipping those leaves the
+    /// tree exactly as steering them would.
     fn may_improve(&mut self, from: usize, target: &SVector<f64, NX>, than: f64) -> bool {
-        let node = &self.nodes[from];
-        if node.cost >= than {
+        let cost = self.nodes[from].cost;
+        if cost >= than {
             return false;
         }
-        if !self.prune_by_bound {
-            return true;
-        }
-        let bound = self.workers[0].cost_lower_bound(node.terminal.mean.as_slice(), target);
-        if node.cost + bound >= than {
+        if cost + self.edge_bound(from, target) >= than {
             self.stats.pruned_by_bound += 1;
             return false;
         }
@@ -331,18 +337,6 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .map(|(id, _)| self.nodes[*id].terminal)
             .collect();
         let mut results: Vec<Option<Edge<NX, NZ>>> = vec![None; jobs.len()];
-        let workers = self.workers.len().min(jobs.len());
-        if workers <= 1 {
-            let w = &mut self.workers[0];
-            for (i, (_, target)) in jobs.iter().enumerate() {
-                results[i] = if propagate {
-                    w.steer(&starts[i], target)
-                } else {
-                    w.solve(&starts[i], target)
-                };
-            }
-            return results;
-        }
         // Workers take the next job as they finish one (solves take from 2 to 100 SQP
         // iterations). Which worker solves a job does not change its result: a steering solve
         // starts from scratch (straight-line guess, no multipliers, empty working set), so the
@@ -364,25 +358,30 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             }
             out
         };
-        let mut chunks: Vec<Vec<(usize, Option<Edge<NX, NZ>>)>> = Vec::new();
-        // The calling thread is one of the workers: one spawn fewer per batch, and no idle join.
+        // The calling thread is one of the workers: one spawn fewer per batch, none for one job.
+        let workers = self.workers.len().min(jobs.len()).max(1);
         let (own, others) = self.workers[..workers]
             .split_first_mut()
             .expect("at least one worker");
-        crossbeam::scope(|scope| {
-            let handles: Vec<_> = others
-                .iter_mut()
-                .map(|worker| {
-                    let take = &take;
-                    scope.spawn(move |_| take(worker))
-                })
-                .collect();
+        let mut chunks: Vec<Vec<(usize, Option<Edge<NX, NZ>>)>> = Vec::new();
+        if others.is_empty() {
             chunks.push(take(own));
-            for h in handles {
-                chunks.push(h.join().expect("a steering worker panicked"));
-            }
-        })
-        .expect("steering threads");
+        } else {
+            crossbeam::scope(|scope| {
+                let handles: Vec<_> = others
+                    .iter_mut()
+                    .map(|worker| {
+                        let take = &take;
+                        scope.spawn(move |_| take(worker))
+                    })
+                    .collect();
+                chunks.push(take(own));
+                for h in handles {
+                    chunks.push(h.join().expect("a steering worker panicked"));
+                }
+            })
+            .expect("steering threads");
+        }
         for (i, r) in chunks.into_iter().flatten() {
             results[i] = r;
         }
@@ -508,17 +507,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // earlier rewire in the loop below can raise a candidate's cost (its subtree is
         // re-steered); such a candidate is checked again at its turn and steered then if it
         // has become promising, so the tree is exactly the one steering every candidate gives.
-        let from = self.nodes[new].terminal.mean;
-        let bounds: Vec<f64> = targets
-            .iter()
-            .map(|t| {
-                if self.prune_by_bound {
-                    self.workers[0].cost_lower_bound(from.as_slice(), t)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let bounds: Vec<f64> = targets.iter().map(|t| self.edge_bound(new, t)).collect();
         let promising: Vec<bool> = candidates
             .iter()
             .zip(&bounds)

@@ -11,6 +11,7 @@ use nrb_perception::{FilterError, Gaussian, Propagator, Ukf};
 #[derive(Debug, Clone, PartialEq)]
 pub struct Edge<const NX: usize, const NZ: usize> {
     pub target: SVector<f64, NX>,
+    /// Empty until [`Steerer::propagate`] (an edge from [`Steerer::solve`]).
     pub distributions: Vec<Gaussian<NZ>>,
     pub inputs: Vec<[f64; 2]>,
     /// ΔJ: the steering objective of the edge.
@@ -19,10 +20,11 @@ pub struct Edge<const NX: usize, const NZ: usize> {
 }
 
 impl<const NX: usize, const NZ: usize> Edge<NX, NZ> {
+    /// The distribution at the edge's end (of a propagated edge).
     pub fn terminal(&self) -> &Gaussian<NZ> {
         self.distributions
             .last()
-            .expect("an edge has at least one step")
+            .expect("a propagated edge has at least one step")
     }
 }
 
@@ -173,9 +175,6 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     /// Fills `edge.distributions` by propagating `from` along the edge's inputs (the UKF's
     /// prediction and update, design.md §2). False when the propagation fails.
     pub fn propagate(&mut self, from: &Gaussian<NZ>, edge: &mut Edge<NX, NZ>) -> bool {
-        if !edge.distributions.is_empty() {
-            return true;
-        }
         self.inputs.clear();
         for u in &edge.inputs {
             self.inputs.extend_from_slice(u);
