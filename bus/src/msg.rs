@@ -89,7 +89,8 @@ pub struct ReferencePoint {
     pub p_xy: [f64; 4],
 }
 
-/// The planner's reference trajectory, `len` points from step 0.
+/// The planner's reference trajectory: `len` points, each with its absolute step (a reference
+/// planned on request starts at the request's step).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("nrb::Trajectory/2")]
@@ -99,6 +100,24 @@ pub struct Trajectory {
     pub found: u32,
     pub cost: f64,
     pub points: [ReferencePoint; MAX_REFERENCE],
+}
+
+impl Trajectory {
+    /// No points yet, with the plan's outcome; boxed, the message being 360 KB.
+    pub fn empty(found: bool, cost: f64) -> Box<Self> {
+        let zero = ReferencePoint {
+            step: 0,
+            x: [0.0; 4],
+            u: [0.0; INPUTS],
+            p_xy: [0.0; 4],
+        };
+        Box::new(Self {
+            len: 0,
+            found: u32::from(found),
+            cost,
+            points: [zero; MAX_REFERENCE],
+        })
+    }
 }
 
 /// Largest tree carried (nodes).

@@ -187,17 +187,7 @@ fn input_msg(v: &Value) -> anyhow::Result<ControlInput> {
 }
 
 fn trajectory_msg(v: &Value) -> anyhow::Result<Box<Trajectory>> {
-    let mut msg = Box::new(Trajectory {
-        len: 0,
-        found: u32::from(v["found"] == true),
-        cost: f64_of(&v["cost"]).unwrap_or(f64::NAN),
-        points: [ReferencePoint {
-            step: 0,
-            x: [0.0; 4],
-            u: [0.0; 2],
-            p_xy: [0.0; 4],
-        }; MAX_REFERENCE],
-    });
+    let mut msg = Trajectory::empty(v["found"] == true, f64_of(&v["cost"]).unwrap_or(f64::NAN));
     for (k, p) in v["points"]
         .as_array()
         .into_iter()
@@ -296,41 +286,30 @@ pub fn replay(
     let run_id = format!("replay{}-{nanos}", std::process::id());
     // The parts this process plays, each its own node.
     let sim = Bus::join(&run_id, "sim")?;
-    let planner = if controller {
-        Some(Bus::join(&run_id, "planner")?)
-    } else {
-        None
-    };
-    let fake_perception = if perception {
-        None
-    } else {
-        Some(Bus::join(&run_id, "perception")?)
-    };
-    let fake_controller = if controller {
-        None
-    } else {
-        Some(Bus::join(&run_id, "controller")?)
-    };
+    let join = |wanted: bool, name: &str| wanted.then(|| Bus::join(&run_id, name)).transpose();
+    let planner = join(controller, "planner")?;
+    let fake_perception = join(!perception, "perception")?;
+    let fake_controller = join(!controller, "controller")?;
 
     let y_tx = sim.sender::<Measurement>("sim/measurement")?;
     let est_rx = sim.receiver::<StateEstimate>("perception/estimate")?;
     let u_rx = sim.receiver::<ControlInput>("controller/input")?;
-    let traj_tx = match &planner {
-        Some(p) => Some(p.sender::<Trajectory>("planner/trajectory")?),
-        None => None,
-    };
-    let req_rx = match &planner {
-        Some(p) => Some(p.receiver::<PlanRequest>("planner/request")?),
-        None => None,
-    };
-    let est_tx = match &fake_perception {
-        Some(p) => Some(p.sender::<StateEstimate>("perception/estimate")?),
-        None => None,
-    };
-    let u_tx = match &fake_controller {
-        Some(c) => Some(c.sender::<ControlInput>("controller/input")?),
-        None => None,
-    };
+    let traj_tx = planner
+        .as_ref()
+        .map(|b| b.sender::<Trajectory>("planner/trajectory"))
+        .transpose()?;
+    let req_rx = planner
+        .as_ref()
+        .map(|b| b.receiver::<PlanRequest>("planner/request"))
+        .transpose()?;
+    let est_tx = fake_perception
+        .as_ref()
+        .map(|b| b.sender::<StateEstimate>("perception/estimate"))
+        .transpose()?;
+    let u_tx = fake_controller
+        .as_ref()
+        .map(|b| b.sender::<ControlInput>("controller/input"))
+        .transpose()?;
 
     let exe = std::env::current_exe()?;
     let mut children = Children(Vec::new());

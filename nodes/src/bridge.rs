@@ -106,55 +106,65 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();
-    // Set once every peer is gone: one more pass forwards what they sent before leaving.
-    let mut last_pass = false;
+    // One pass over what is queued: forwarded, and the status updated. Returns whether both
+    // end markers have been seen.
+    let mut pass = || -> anyhow::Result<bool> {
+        let mut st = json!({});
+        observer.drain(|m| {
+            let v = m.json();
+            match &m {
+                Message::Estimate(e) if e.t == END => ended_estimates = true,
+                Message::Estimate(e) => st["step"] = json!(e.t),
+                Message::Event(e) => {
+                    ended_events |= e.kind != 0;
+                    st["last_event"] = v.clone();
+                }
+                Message::Progress(_) => st["planning"] = v.clone(),
+                _ => {}
+            }
+            *published.entry(m.topic()).or_insert(0) += 1;
+            if tx
+                .try_send((m.topic(), v.to_string().into_bytes()))
+                .is_err()
+            {
+                drops.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(())
+        })?;
+        if let Ok(mut s) = status.lock() {
+            for key in ["step", "last_event", "planning"] {
+                if let Some(v) = st.get(key) {
+                    s[key] = v.clone();
+                }
+            }
+            s["state"] = json!(if ended_events { "finished" } else { "running" });
+            s["drops"] = json!(drops.load(Ordering::Relaxed));
+            s["published"] = json!(published);
+        }
+        Ok(ended_estimates && ended_events)
+    };
     let receivers = observer.receivers();
     bus.wait_loop(
         &receivers,
         Duration::from_millis(100),
         || -> anyhow::Result<bool> {
-            let mut st = json!({});
-            observer.drain(|m| {
-                let v = m.json();
-                match &m {
-                    Message::Estimate(e) if e.t == END => ended_estimates = true,
-                    Message::Estimate(e) => st["step"] = json!(e.t),
-                    Message::Event(e) => {
-                        ended_events |= e.kind != 0;
-                        st["last_event"] = v.clone();
-                    }
-                    Message::Progress(_) => st["planning"] = v.clone(),
-                    _ => {}
-                }
-                *published.entry(m.topic()).or_insert(0) += 1;
-                if tx
-                    .try_send((m.topic(), v.to_string().into_bytes()))
-                    .is_err()
-                {
-                    drops.fetch_add(1, Ordering::Relaxed);
-                }
-                Ok(())
-            })?;
-            if let Ok(mut s) = status.lock() {
-                for key in ["step", "last_event", "planning"] {
-                    if let Some(v) = st.get(key) {
-                        s[key] = v.clone();
-                    }
-                }
-                s["state"] = json!(if ended_events { "finished" } else { "running" });
-                s["drops"] = json!(drops.load(Ordering::Relaxed));
-                s["published"] = json!(published);
+            if pass()? {
+                return Ok(false);
             }
             match bus.beat() {
                 Ok(()) | Err(BusError::Terminated { .. }) => {}
                 Err(e) => return Err(e.into()),
             }
-            if (ended_estimates && ended_events) || bus.termination_requested() || last_pass {
+            if bus.termination_requested() {
                 return Ok(false);
             }
             if last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
-                last_pass = bus.missing(&CORE)?.len() == CORE.len();
+                if bus.missing(&CORE)?.len() == CORE.len() {
+                    // What the peers sent before leaving is still in the queues.
+                    pass()?;
+                    return Ok(false);
+                }
             }
             Ok(true)
         },

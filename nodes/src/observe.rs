@@ -26,28 +26,29 @@ pub enum Message {
 }
 
 impl Message {
-    /// The bus topic; the MCAP and zenoh topics are this with a leading `/`.
+    /// The bus topic (zenoh's is `nrb/<run>/` and this).
     pub fn topic(&self) -> &'static str {
-        self.topics().0
+        wire::TOPICS[self.index()].0
     }
 
     /// The MCAP topic (design.md §4).
     pub fn mcap_topic(&self) -> &'static str {
-        self.topics().1
+        wire::TOPICS[self.index()].1
     }
 
-    fn topics(&self) -> (&'static str, &'static str) {
+    /// The message's entry in [`wire::TOPICS`].
+    fn index(&self) -> usize {
         match self {
-            Message::Truth(_) => ("sim/truth", "/sim/truth"),
-            Message::Measurement(_) => ("sim/measurement", "/sim/measurement"),
-            Message::Estimate(_) => ("perception/estimate", "/perception/estimate"),
-            Message::Input(_) => ("controller/input", "/controller/input"),
-            Message::Event(_) => ("sim/event", "/sim/event"),
-            Message::Progress(_) => ("planner/progress", "/planner/progress"),
-            Message::Request(_) => ("planner/request", "/planner/request"),
-            Message::Tree(_) => ("planner/tree", "/planner/tree"),
-            Message::Trajectory(_) => ("planner/trajectory", "/planner/trajectory"),
-            Message::Heartbeat(_) => ("heartbeat", "/heartbeat"),
+            Message::Truth(_) => 0,
+            Message::Measurement(_) => 1,
+            Message::Event(_) => 2,
+            Message::Estimate(_) => 3,
+            Message::Input(_) => 4,
+            Message::Trajectory(_) => 5,
+            Message::Tree(_) => 6,
+            Message::Progress(_) => 7,
+            Message::Request(_) => 8,
+            Message::Heartbeat(_) => 9,
         }
     }
 

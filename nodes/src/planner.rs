@@ -19,17 +19,7 @@ const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
 
 /// The reference message of a plan (robot part of the means, position covariances, inputs).
 pub fn trajectory_msg(report: &PlanReport, robot_dim: usize, start_step: u64) -> Box<Trajectory> {
-    let mut msg = Box::new(Trajectory {
-        len: 0,
-        found: u32::from(report.status == "found"),
-        cost: report.cost.unwrap_or(f64::NAN),
-        points: [ReferencePoint {
-            step: 0,
-            x: [0.0; 4],
-            u: [0.0; 2],
-            p_xy: [0.0; 4],
-        }; MAX_REFERENCE],
-    });
+    let mut msg = Trajectory::empty(report.status == "found", report.cost.unwrap_or(f64::NAN));
     for (k, p) in report.trajectory.iter().take(MAX_REFERENCE).enumerate() {
         let mut x = [0.0; 4];
         x[..robot_dim].copy_from_slice(&p.mean[..robot_dim]);

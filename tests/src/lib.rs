@@ -38,6 +38,18 @@ pub fn nrb(args: &[&str]) -> Output {
         .expect("nrb starts")
 }
 
+/// Runs `nrb` with `args` and requires exit 0 (failing with its stderr otherwise).
+pub fn nrb_ok(args: &[&str]) -> Output {
+    let out = nrb(args);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "nrb {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// Runs `nrb run` on the small fixture world with `extra` arguments into a fresh temporary
 /// directory named after `tag`, requires exit 0, and returns the directory (with `run.mcap`).
 pub fn recorded_run(tag: &str, extra: &[&str]) -> PathBuf {
@@ -50,12 +62,6 @@ pub fn recorded_run(tag: &str, extra: &[&str]) -> PathBuf {
         .to_string();
     args.push(&out_dir);
     args.extend_from_slice(extra);
-    let out = nrb(&args);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "nrb run {extra:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    nrb_ok(&args);
     dir
 }

@@ -2,7 +2,7 @@
 //! not depend on the thread count, stronger noise costs clearance and control effort, and bad
 //! input exits 2.
 
-use nrb_tests::nrb;
+use nrb_tests::{nrb, nrb_ok};
 use serde_json::Value;
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
@@ -10,13 +10,7 @@ const FIXTURE: &str = "tests/fixtures/plan_small.toml";
 fn montecarlo(extra: &[&str]) -> Value {
     let mut args = vec!["montecarlo", FIXTURE, "--json"];
     args.extend_from_slice(extra);
-    let out = nrb(&args);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = nrb_ok(&args);
     serde_json::from_slice(&out.stdout).expect("one JSON object")
 }
 

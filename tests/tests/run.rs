@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback::{self, Recorded};
-use nrb_tests::{nrb, nrb_binary, repo_root};
+use nrb_tests::{nrb, nrb_binary, nrb_ok, repo_root};
 use serde_json::Value;
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
@@ -164,8 +164,7 @@ fn a_run_reaches_the_goal_and_records_every_message() {
     assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
 
     // `nrb inspect` reads it back.
-    let inspect = nrb(&["inspect", dir.join("run.mcap").to_str().unwrap(), "--json"]);
-    assert_eq!(inspect.status.code(), Some(0));
+    let inspect = nrb_ok(&["inspect", dir.join("run.mcap").to_str().unwrap(), "--json"]);
     let doc: Value = serde_json::from_slice(&inspect.stdout).unwrap();
     assert_eq!(doc["truncated"], false);
     assert_eq!(doc["messages"], rec.messages.len());
@@ -173,9 +172,8 @@ fn a_run_reaches_the_goal_and_records_every_message() {
     let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    let inspect = nrb(&["inspect", cut.to_str().unwrap()]);
+    let inspect = nrb_ok(&["inspect", cut.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&inspect.stdout);
-    assert_eq!(inspect.status.code(), Some(0));
     assert!(text.contains("TRUNCATED"), "{text}");
     let partial = playback::read(&std::fs::read(&cut).unwrap()).unwrap();
     assert!(partial.truncated.is_some());
@@ -453,8 +451,7 @@ fn kill_during_run(role: &str) {
     let rec = read(&dir);
     assert!(rec.on("/perception/estimate").count() >= 3);
     if role == "recorder" {
-        let inspect = nrb(&["inspect", dir.join("run.mcap").to_str().unwrap(), "--json"]);
-        assert_eq!(inspect.status.code(), Some(0));
+        let inspect = nrb_ok(&["inspect", dir.join("run.mcap").to_str().unwrap(), "--json"]);
         let doc: Value = serde_json::from_slice(&inspect.stdout).unwrap();
         assert_eq!(doc["truncated"], true, "a killed recorder leaves no footer");
         assert!(doc["messages"].as_u64().unwrap() > 0);

@@ -235,6 +235,29 @@ fn zenoh_session(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<
         .map_err(|e| anyhow!("zenoh: {e}"))
 }
 
+type ZenohSubscriber =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// A publisher on `out` (blocking congestion control, express, as the bridge's) and a
+/// subscriber on `back`: the two ends of one side of the ping-pong.
+fn zenoh_ends<'a>(
+    session: &'a zenoh::Session,
+    out: &'static str,
+    back: &'static str,
+) -> anyhow::Result<(zenoh::pubsub::Publisher<'a>, ZenohSubscriber)> {
+    let publisher = session
+        .declare_publisher(out)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    let subscriber = session
+        .declare_subscriber(back)
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    Ok((publisher, subscriber))
+}
+
 fn zenoh_bench(message: &str, rounds: usize, count: usize) -> anyhow::Result<Figures> {
     let size = size_of(message);
     let mut figures = Figures {
@@ -248,16 +271,7 @@ fn zenoh_bench(message: &str, rounds: usize, count: usize) -> anyhow::Result<Fig
             .port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let session = zenoh_session(Some(&endpoint), None)?;
-        let ping = session
-            .declare_publisher("nrbbench/ping")
-            .congestion_control(zenoh::qos::CongestionControl::Block)
-            .express(true)
-            .wait()
-            .map_err(|e| anyhow!("{e}"))?;
-        let pong = session
-            .declare_subscriber("nrbbench/pong")
-            .wait()
-            .map_err(|e| anyhow!("{e}"))?;
+        let (ping, pong) = zenoh_ends(&session, "nrbbench/ping", "nrbbench/pong")?;
         let n = if mode == "latency" { rounds } else { count };
         let mut child = spawn(&[
             "zenoh".into(),
@@ -310,16 +324,7 @@ fn zenoh_bench(message: &str, rounds: usize, count: usize) -> anyhow::Result<Fig
 
 fn zenoh_echo(endpoint: &str, mode: &str, n: usize) -> anyhow::Result<()> {
     let session = zenoh_session(None, Some(endpoint))?;
-    let pong = session
-        .declare_publisher("nrbbench/pong")
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .express(true)
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let ping = session
-        .declare_subscriber("nrbbench/ping")
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
+    let (pong, ping) = zenoh_ends(&session, "nrbbench/pong", "nrbbench/ping")?;
     let first = loop {
         pong.put(vec![0u8]).wait().map_err(|e| anyhow!("{e}"))?;
         if let Some(s) = ping
