@@ -11,6 +11,7 @@
 mod any;
 mod check;
 mod grid;
+mod pool;
 mod report;
 mod rrt;
 mod steer;

@@ -9,16 +9,20 @@
 //! node other than the best may end just outside the goal region, so the goal-node count can
 //! dip.)
 //!
-//! Steering candidates (choose-parent and rewire) run in parallel on crossbeam scoped threads;
-//! results are gathered by candidate index, so the tree is the same for any thread count.
+//! Steering candidates (choose-parent, rewire and re-steered descendants) run in parallel on a
+//! [`Pool`] of workers that also propagate and check the edges whose cost can win; results are
+//! gathered by candidate index, so the tree is the same for any thread count.
 
 use nalgebra::SVector;
 use nrb_core::scenario::{DistanceMetric, Scenario};
 use nrb_core::{CheckKind, Rect, Rng};
 use nrb_perception::Gaussian;
 
+use std::sync::Arc;
+
 use crate::check::RiskChecker;
 use crate::grid::Grid;
+use crate::pool::{Job, Pool, Steered, edge_feasible};
 use crate::steer::{Edge, SteerError, Steerer};
 
 /// A tree node (see the module docs for the invariant).
@@ -78,8 +82,7 @@ pub struct PlanStats {
 #[derive(Debug)]
 pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     pub nodes: Vec<Node<NX, NZ>>,
-    workers: Vec<Steerer<NX, NZ, P>>,
-    checker: RiskChecker,
+    pool: Pool<NX, NZ, P>,
     grid: Grid,
     rng: Rng,
     metric: DistanceMetric,
@@ -125,9 +128,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         }
         // More workers than cores only adds contention; the tree does not depend on the count.
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let workers = (0..threads.clamp(1, cores.max(1) * 2))
+        let others = (1..threads.clamp(1, cores.max(1) * 2))
             .map(|_| Steerer::new(s))
             .collect::<Result<Vec<_>, _>>()?;
+        let pool = Pool::new(
+            Steerer::new(s)?,
+            others,
+            Arc::new(RiskChecker::new(s, check)),
+        );
         let start = Gaussian::<NZ>::from_dynamic(&s.start.mean, &s.start.covariance)
             .map_err(SteerError::from)?;
         let p = &s.planner;
@@ -144,8 +152,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         };
         Ok(Self {
             nodes: vec![root],
-            workers,
-            checker: RiskChecker::new(s, check),
+            pool,
             grid,
             rng: Rng::seed_from_u64(seed),
             metric: p.distance,
@@ -162,7 +169,12 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     }
 
     pub fn checker(&self) -> &RiskChecker {
-        &self.checker
+        self.pool.checker()
+    }
+
+    /// Steering threads, the calling one included.
+    pub fn threads(&self) -> usize {
+        self.pool.threads()
     }
 
     fn alive(&self, id: usize) -> bool {
@@ -229,7 +241,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 self.rng.uniform_in(region.x[0], region.x[1]),
                 self.rng.uniform_in(region.y[0], region.y[1]),
             ];
-            if self.checker.position_free(p) {
+            if self.pool.checker().position_free(p) {
                 break;
             }
         }
@@ -270,32 +282,46 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     /// DR-Feasible (Algorithm 2) of an edge leaving node `from`.
     pub fn feasible(&self, from: usize, edge: &Edge<NX, NZ>) -> bool {
         let parent = &self.nodes[from];
-        let means: Vec<&[f64]> = edge
-            .distributions
-            .iter()
-            .map(|g| g.mean.as_slice())
-            .collect();
-        let covs: Vec<&[f64]> = edge
-            .distributions
-            .iter()
-            .map(|g| g.covariance.as_slice())
-            .collect();
-        self.checker
-            .check_edge(
-                parent.step + 1,
-                parent.terminal.mean.as_slice(),
-                &means,
-                &covs,
-                NZ,
-            )
-            .is_ok()
+        edge_feasible(
+            self.pool.checker(),
+            parent.step,
+            parent.terminal.mean.as_slice(),
+            edge,
+        )
     }
 
-    /// `edge` (from node `from`) with its distributions: the propagation is done only for edges
-    /// whose cost can win. `None` when it fails.
-    fn propagated(&mut self, from: usize, mut edge: Edge<NX, NZ>) -> Option<Edge<NX, NZ>> {
-        let start = self.nodes[from].terminal;
-        self.workers[0].propagate(&start, &mut edge).then_some(edge)
+    /// A job steering from node `from` to `target`, propagated and checked only if its cost
+    /// comes out below `propagate_below`.
+    fn job(
+        &self,
+        index: usize,
+        from: usize,
+        target: SVector<f64, NX>,
+        propagate_below: f64,
+    ) -> Job<NX, NZ> {
+        let n = &self.nodes[from];
+        Job {
+            propagate_below,
+            ..Job::full(index, n.terminal, target, n.cost, n.step)
+        }
+    }
+
+    /// A job's edge, propagated and checked (on this thread if the worker did not), with whether
+    /// it is feasible; `None` when the steering or the propagation failed.
+    fn checked(&mut self, from: usize, result: Steered<NX, NZ>) -> Option<(Edge<NX, NZ>, bool)> {
+        match result {
+            Steered::Checked(edge, feasible) => Some((edge, feasible)),
+            Steered::Solved(mut edge) => {
+                let start = self.nodes[from].terminal;
+                if !self.pool.own.propagate(&start, &mut edge) {
+                    return None;
+                }
+                let feasible = self.feasible(from, &edge);
+                Some((edge, feasible))
+            }
+            Steered::Failed => None,
+            Steered::Skipped => unreachable!("a job the planner needs is never skipped"),
+        }
     }
 
     /// The lower bound of an edge's cost from node `from` to `target`
@@ -305,87 +331,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             return 0.0;
         }
         let from = &self.nodes[from].terminal.mean;
-        self.workers[0].cost_lower_bound(from.as_slice(), target)
-    }
-
-    /// Whether an edge from node `from` to `target` could give a cost below `than`: not when
-    /// the node's cost plus the edge's lower bound already reaches it. Skipping those leaves the
-    /// tree exactly as steering them would.
-    fn may_improve(&mut self, from: usize, target: &SVector<f64, NX>, than: f64) -> bool {
-        let cost = self.nodes[from].cost;
-        if cost >= than {
-            return false;
-        }
-        if cost + self.edge_bound(from, target) >= than {
-            self.stats.pruned_by_bound += 1;
-            return false;
-        }
-        true
-    }
-
-    /// Steers each `(from node, target)` pair on the workers in parallel; results in input order.
-    /// `propagate`: also the covariance propagation (otherwise the edges have their inputs and
-    /// cost only, see [`Planner::propagated`]).
-    fn steer_many(
-        &mut self,
-        jobs: &[(usize, SVector<f64, NX>)],
-        propagate: bool,
-    ) -> Vec<Option<Edge<NX, NZ>>> {
-        self.stats.steer_calls += jobs.len();
-        let starts: Vec<Gaussian<NZ>> = jobs
-            .iter()
-            .map(|(id, _)| self.nodes[*id].terminal)
-            .collect();
-        let mut results: Vec<Option<Edge<NX, NZ>>> = vec![None; jobs.len()];
-        // Workers take the next job as they finish one (solves take from 2 to 100 SQP
-        // iterations). Which worker solves a job does not change its result: a steering solve
-        // starts from scratch (straight-line guess, no multipliers, empty working set), so the
-        // results do not depend on timing or on the thread count (tested).
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let take = |worker: &mut Steerer<NX, NZ, P>| {
-            let mut out = Vec::new();
-            loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some((_, target)) = jobs.get(i) else {
-                    break;
-                };
-                let edge = if propagate {
-                    worker.steer(&starts[i], target)
-                } else {
-                    worker.solve(&starts[i], target)
-                };
-                out.push((i, edge));
-            }
-            out
-        };
-        // The calling thread is one of the workers: one spawn fewer per batch, none for one job.
-        let workers = self.workers.len().min(jobs.len()).max(1);
-        let (own, others) = self.workers[..workers]
-            .split_first_mut()
-            .expect("at least one worker");
-        let mut chunks: Vec<Vec<(usize, Option<Edge<NX, NZ>>)>> = Vec::new();
-        if others.is_empty() {
-            chunks.push(take(own));
-        } else {
-            crossbeam::scope(|scope| {
-                let handles: Vec<_> = others
-                    .iter_mut()
-                    .map(|worker| {
-                        let take = &take;
-                        scope.spawn(move |_| take(worker))
-                    })
-                    .collect();
-                chunks.push(take(own));
-                for h in handles {
-                    chunks.push(h.join().expect("a steering worker panicked"));
-                }
-            })
-            .expect("steering threads");
-        }
-        for (i, r) in chunks.into_iter().flatten() {
-            results[i] = r;
-        }
-        results
+        self.pool.own.cost_lower_bound(from.as_slice(), target)
     }
 
     /// One tree expansion (paper Algorithm 1).
@@ -413,45 +359,106 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // All near nodes are rewiring candidates (the nearest too, unless it becomes the parent);
         // the nearest is steered first for choose-parent, the others after it.
         let all_near = self.near_nodes(&target, radius);
-        let near: Vec<usize> = all_near
+        // Each other near node with its cost and the lower bound of its connection's cost.
+        let near: Vec<(usize, f64, f64)> = all_near
             .iter()
             .copied()
             .filter(|&id| id != nearest)
+            .map(|id| {
+                let cost = self.nodes[id].cost;
+                (id, cost, cost + self.edge_bound(id, &target))
+            })
             .collect();
-        // Lines 4–6: the nearest node's edge must be feasible for the iteration to go on.
-        let Some(edge) = self.steer_many(&[(nearest, target)], true).pop().flatten() else {
-            return;
-        };
-        if !self.feasible(nearest, &edge) {
-            self.stats.infeasible_edges += 1;
-            return;
+        // Lines 10–14 need the nearest node's cost first: a near node whose connection cannot
+        // be cheaper is not a candidate (ΔJ ≥ 0 and the lower bound). While this thread steers
+        // the nearest (lines 4–6), the other workers start on the near nodes, most promising
+        // first; those that turn out not to be candidates are skipped or their results unused,
+        // so the tree and the counters are those of steering the nearest first.
+        let mut order: Vec<usize> = (0..near.len()).collect();
+        order.sort_by(|&a, &b| near[a].2.total_cmp(&near[b].2).then(a.cmp(&b)));
+        let speculative = self.pool.threads() > 1 && !near.is_empty();
+        if speculative {
+            let jobs: Vec<Job<NX, NZ>> = order
+                .iter()
+                .map(|&k| Job {
+                    lower: near[k].2,
+                    ..self.job(k, near[k].0, target, f64::INFINITY)
+                })
+                .collect();
+            self.pool.submit(jobs);
         }
-        let c = self.nodes[nearest].cost + edge.cost;
-        let mut best = (nearest, edge, c);
-        // Lines 10–14. Edge costs are sums of squares (ΔJ ≥ 0), so a near node whose own cost is
-        // already no better than the best connection cannot win: it is not steered at all. The
-        // result is the same as steering every near node.
-        let jobs: Vec<(usize, SVector<f64, NX>)> = near
-            .iter()
-            .filter(|&&id| self.may_improve(id, &target, best.2))
-            .map(|&id| (id, target))
-            .collect();
-        let edges = self.steer_many(&jobs, false);
-        for (k, edge) in edges.into_iter().enumerate() {
-            let from = jobs[k].0;
-            let Some(edge) = edge else { continue };
-            let c = self.nodes[from].cost + edge.cost;
-            if c >= best.2 {
-                continue;
+        self.stats.steer_calls += 1;
+        let first = self
+            .pool
+            .run_here(&self.job(0, nearest, target, f64::INFINITY));
+        let (edge, c) = match first {
+            Steered::Checked(edge, true) => {
+                let c = self.nodes[nearest].cost + edge.cost;
+                (edge, c)
             }
-            let Some(edge) = self.propagated(from, edge) else {
+            other => {
+                if matches!(other, Steered::Checked(_, false)) {
+                    self.stats.infeasible_edges += 1;
+                }
+                self.pool.set_cutoff(f64::NEG_INFINITY);
+                self.pool.collect(near.len());
+                return;
+            }
+        };
+        let candidates: Vec<usize> = (0..near.len())
+            .filter(|&k| {
+                let (_, cost, lower) = near[k];
+                if cost >= c {
+                    return false;
+                }
+                if lower >= c {
+                    self.stats.pruned_by_bound += 1;
+                    return false;
+                }
+                true
+            })
+            .collect();
+        self.stats.steer_calls += candidates.len();
+        let mut results = if speculative {
+            self.pool.set_cutoff(c);
+            self.pool.collect(near.len())
+        } else {
+            let jobs = candidates
+                .iter()
+                .enumerate()
+                .map(|(j, &k)| self.job(j, near[k].0, target, c))
+                .collect();
+            let mut out = vec![Steered::Skipped; near.len()];
+            for (j, r) in self.pool.batch(jobs).into_iter().enumerate() {
+                out[candidates[j]] = r;
+            }
+            out
+        };
+        // The cheapest feasible connection, the nearest node's on ties, then the first near
+        // node's: in order of cost, the first that is feasible.
+        let mut cheaper: Vec<(f64, usize)> = candidates
+            .iter()
+            .filter_map(|&k| match &results[k] {
+                Steered::Solved(e) | Steered::Checked(e, _) => {
+                    Some((near[k].1 + e.cost, k)).filter(|&(ck, _)| ck < c)
+                }
+                Steered::Failed => None,
+                Steered::Skipped => unreachable!("candidates are below the cutoff"),
+            })
+            .collect();
+        cheaper.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut best = (nearest, edge, c);
+        for (ck, k) in cheaper {
+            let from = near[k].0;
+            let result = std::mem::replace(&mut results[k], Steered::Failed);
+            let Some((edge, feasible)) = self.checked(from, result) else {
                 continue;
             };
-            if !self.feasible(from, &edge) {
-                self.stats.infeasible_edges += 1;
-                continue;
+            if feasible {
+                best = (from, edge, ck);
+                break;
             }
-            best = (from, edge, c);
+            self.stats.infeasible_edges += 1;
         }
         let (parent, edge, cost) = best;
         let id = self.add_node(parent, edge, cost);
@@ -508,42 +515,47 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // re-steered); such a candidate is checked again at its turn and steered then if it
         // has become promising, so the tree is exactly the one steering every candidate gives.
         let bounds: Vec<f64> = targets.iter().map(|t| self.edge_bound(new, t)).collect();
-        let promising: Vec<bool> = candidates
+        let promising: Vec<usize> = (0..candidates.len())
+            .filter(|&k| new_cost + bounds[k] < self.nodes[candidates[k]].cost)
+            .collect();
+        // The workers propagate and check the edges that win at today's costs. `new` is not
+        // re-steered in this loop (its ancestors are not candidates), so their results stay
+        // valid; an edge that wins only after an earlier rewire is propagated here.
+        let jobs: Vec<Job<NX, NZ>> = promising
             .iter()
-            .zip(&bounds)
-            .map(|(&id, b)| new_cost + b < self.nodes[id].cost)
+            .enumerate()
+            .map(|(j, &k)| self.job(j, new, targets[k], self.nodes[candidates[k]].cost))
             .collect();
-        let jobs: Vec<(usize, SVector<f64, NX>)> = (0..candidates.len())
-            .filter(|&k| promising[k])
-            .map(|k| (new, targets[k]))
-            .collect();
-        let mut batch = self.steer_many(&jobs, false).into_iter();
+        self.stats.steer_calls += jobs.len();
+        let mut batch = self.pool.batch(jobs).into_iter();
+        let mut promising = promising.into_iter().peekable();
         for k in 0..candidates.len() {
             let target_node = candidates[k];
-            let edge = if promising[k] {
-                batch.next().flatten()
+            let result = if promising.next_if_eq(&k).is_some() {
+                batch.next().expect("one result per job")
             } else if new_cost + bounds[k] < self.nodes[target_node].cost {
-                self.steer_many(&[(new, targets[k])], false).pop().flatten()
+                self.stats.steer_calls += 1;
+                let cost = self.nodes[target_node].cost;
+                self.pool.run_here(&self.job(0, new, targets[k], cost))
             } else {
                 self.stats.pruned_by_bound += 1;
                 continue;
             };
-            let Some(edge) = edge else { continue };
+            let cost = match &result {
+                Steered::Solved(e) | Steered::Checked(e, _) => new_cost + e.cost,
+                Steered::Failed | Steered::Skipped => continue,
+            };
             // The tree may have changed since the jobs were made (an earlier rewire in this loop).
             if !self.alive(target_node) || self.ancestors(new).contains(&target_node) {
                 continue;
             }
-            let c = self.nodes[new].cost + edge.cost;
-            if c >= self.nodes[target_node].cost {
+            if cost >= self.nodes[target_node].cost {
                 continue;
             }
-            let Some(edge) = self.propagated(new, edge) else {
+            let Some((edge, true)) = self.checked(new, result) else {
                 continue;
             };
-            if !self.feasible(new, &edge) {
-                continue;
-            }
-            self.try_reparent(target_node, new, edge, c);
+            self.try_reparent(target_node, new, edge, cost);
         }
     }
 
@@ -565,37 +577,25 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.detach(node, old_parent);
         self.nodes[parent].children.push(node);
         self.set_edge(node, parent, edge, cost);
-        // Level by level: each child is re-steered from its parent's new terminal to its target;
-        // the children of one level depend only on the level above, so a level is steered in
-        // parallel.
+        // Each descendant is re-steered from its parent's new terminal to its target as soon
+        // as that parent is done, so branches of the subtree run in parallel. A node that fails
+        // ends the rewire, but its siblings' branches still run to the end: which jobs run does
+        // not depend on timing, so the counters do not either.
         let mut ok = true;
-        let mut level: Vec<usize> = self.nodes[node].children.clone();
-        while ok && !level.is_empty() {
-            let jobs: Vec<(usize, SVector<f64, NX>)> = level
-                .iter()
-                .map(|&id| {
-                    let p = self.nodes[id].parent.expect("descendants have parents");
-                    (p, self.nodes[id].edge.as_ref().expect("non-root").target)
-                })
-                .collect();
-            self.stats.resteer_calls += jobs.len();
-            let edges = self.steer_many(&jobs, true);
-            let mut next = Vec::new();
-            for (k, edge) in edges.into_iter().enumerate() {
-                let (id, p) = (level[k], jobs[k].0);
-                match edge {
-                    Some(e) if self.feasible(p, &e) => {
-                        let c = self.nodes[p].cost + e.cost;
-                        self.set_edge(id, p, e, c);
-                        next.extend(self.nodes[id].children.iter().copied());
-                    }
-                    _ => {
-                        ok = false;
-                        break;
-                    }
-                }
+        self.submit_children(node);
+        while let Some((id, result)) = self.pool.next() {
+            if !ok {
+                continue;
             }
-            level = next;
+            match result {
+                Steered::Checked(e, true) => {
+                    let p = self.nodes[id].parent.expect("descendants have parents");
+                    let c = self.nodes[p].cost + e.cost;
+                    self.set_edge(id, p, e, c);
+                    self.submit_children(id);
+                }
+                _ => ok = false,
+            }
         }
         let best_after = self.best_goal().map(|g| self.nodes[g].cost);
         if ok && best_after.unwrap_or(f64::INFINITY) <= best_before.unwrap_or(f64::INFINITY) {
@@ -615,6 +615,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.nodes[old_parent].children.push(node);
         self.nodes[old_parent].children.sort_unstable();
         self.stats.rejected_rewires += 1;
+    }
+
+    /// Queues the re-steering of `parent`'s children from its terminal, each job under the
+    /// child's id.
+    fn submit_children(&mut self, parent: usize) {
+        let jobs: Vec<Job<NX, NZ>> = self.nodes[parent]
+            .children
+            .iter()
+            .map(|&id| {
+                let target = self.nodes[id].edge.as_ref().expect("non-root").target;
+                self.job(id, parent, target, f64::INFINITY)
+            })
+            .collect();
+        self.stats.steer_calls += jobs.len();
+        self.stats.resteer_calls += jobs.len();
+        self.pool.submit(jobs);
     }
 
     fn detach(&mut self, node: usize, parent: usize) {

@@ -1,0 +1,274 @@
+//! `Pool`: the planner's steering workers — threads that live as long as the planner, each
+//! owning a [`Steerer`], taking jobs from one queue as they finish the last, with the calling
+//! thread as one more worker. A job steers, and propagates and checks the edge when its cost can
+//! still win, so the calling thread is left only the bookkeeping of the tree.
+//!
+//! A job's result depends on the job alone (a steering solve starts from scratch), never on
+//! which thread ran it or when, so the tree is the same for any thread count. Speculative jobs
+//! (queued before the caller knows whether it needs them) carry a lower bound of their cost and
+//! are skipped once a cutoff says they cannot win; the caller uses only results that it would
+//! have asked for anyway, so what was skipped or not depends on timing but no result does.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::thread::JoinHandle;
+
+use crossbeam::channel::{Receiver, Sender, TryRecvError};
+use nalgebra::SVector;
+use nrb_perception::Gaussian;
+
+use crate::check::RiskChecker;
+use crate::steer::{Edge, Steerer};
+
+/// One steering problem: from `start` (the terminal distribution of a node with cost
+/// `base_cost` at absolute step `step`) to `target`.
+#[derive(Debug, Clone)]
+pub(crate) struct Job<const NX: usize, const NZ: usize> {
+    /// The job's place in its batch; results come back under it.
+    pub index: usize,
+    pub start: Gaussian<NZ>,
+    pub target: SVector<f64, NX>,
+    pub base_cost: f64,
+    pub step: usize,
+    /// The edge is propagated and checked only if `base_cost + ΔJ` is below this and below the
+    /// pool's cutoff (otherwise it cannot win, and the propagation is most of a job's cost after
+    /// the solve).
+    pub propagate_below: f64,
+    /// A lower bound of `base_cost + ΔJ`: the job is skipped if this reaches the cutoff before
+    /// it starts.
+    pub lower: f64,
+}
+
+impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
+    /// A job that is always run to the end: steered, propagated and checked.
+    pub fn full(
+        index: usize,
+        start: Gaussian<NZ>,
+        target: SVector<f64, NX>,
+        base_cost: f64,
+        step: usize,
+    ) -> Self {
+        Self {
+            index,
+            start,
+            target,
+            base_cost,
+            step,
+            propagate_below: f64::INFINITY,
+            lower: f64::NEG_INFINITY,
+        }
+    }
+}
+
+/// What a job gave.
+#[derive(Debug, Clone)]
+pub(crate) enum Steered<const NX: usize, const NZ: usize> {
+    /// The solve or the propagation failed: no edge.
+    Failed,
+    /// Solved, not propagated (its cost could not win when it was solved).
+    Solved(Edge<NX, NZ>),
+    /// Solved, propagated and checked: whether every step is DR-feasible.
+    Checked(Edge<NX, NZ>, bool),
+    /// Not run: the cutoff said it could not win.
+    Skipped,
+}
+
+/// DR-Feasible (Algorithm 2) of a propagated edge leaving a node at absolute step `step` whose
+/// terminal mean is `from_mean`.
+pub(crate) fn edge_feasible<const NX: usize, const NZ: usize>(
+    checker: &RiskChecker,
+    step: usize,
+    from_mean: &[f64],
+    edge: &Edge<NX, NZ>,
+) -> bool {
+    let means: Vec<&[f64]> = edge
+        .distributions
+        .iter()
+        .map(|g| g.mean.as_slice())
+        .collect();
+    let covs: Vec<&[f64]> = edge
+        .distributions
+        .iter()
+        .map(|g| g.covariance.as_slice())
+        .collect();
+    checker
+        .check_edge(step + 1, from_mean, &means, &covs, NZ)
+        .is_ok()
+}
+
+fn run<const NX: usize, const NZ: usize, const P: usize>(
+    steerer: &mut Steerer<NX, NZ, P>,
+    checker: &RiskChecker,
+    cutoff: Option<&AtomicU64>,
+    job: &Job<NX, NZ>,
+) -> Steered<NX, NZ> {
+    let cutoff = || cutoff.map_or(f64::INFINITY, |c| f64::from_bits(c.load(Ordering::Acquire)));
+    if job.lower >= cutoff() {
+        return Steered::Skipped;
+    }
+    let Some(mut edge) = steerer.solve(&job.start, &job.target) else {
+        return Steered::Failed;
+    };
+    if job.base_cost + edge.cost >= job.propagate_below.min(cutoff()) {
+        return Steered::Solved(edge);
+    }
+    if !steerer.propagate(&job.start, &mut edge) {
+        return Steered::Failed;
+    }
+    let feasible = edge_feasible(checker, job.step, job.start.mean.as_slice(), &edge);
+    Steered::Checked(edge, feasible)
+}
+
+type Done<const NX: usize, const NZ: usize> = (usize, Option<Steered<NX, NZ>>);
+
+pub(crate) struct Pool<const NX: usize, const NZ: usize, const P: usize> {
+    /// The calling thread's workspace (also used for single jobs and the lower bounds).
+    pub own: Steerer<NX, NZ, P>,
+    checker: Arc<RiskChecker>,
+    /// An `f64` as bits: jobs whose `lower` reaches it are skipped.
+    cutoff: Arc<AtomicU64>,
+    queue: Option<Sender<Job<NX, NZ>>>,
+    take: Receiver<Job<NX, NZ>>,
+    /// A worker's result; `None` if its solve panicked.
+    done: Receiver<Done<NX, NZ>>,
+    /// Jobs queued whose results the caller has not taken yet.
+    outstanding: usize,
+    handles: Vec<JoinHandle<()>>,
+}
+
+impl<const NX: usize, const NZ: usize, const P: usize> std::fmt::Debug for Pool<NX, NZ, P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pool")
+            .field("threads", &(self.handles.len() + 1))
+            .field("outstanding", &self.outstanding)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
+    /// The calling thread with `own`, plus one thread per steerer in `others`.
+    pub fn new(
+        own: Steerer<NX, NZ, P>,
+        others: Vec<Steerer<NX, NZ, P>>,
+        checker: Arc<RiskChecker>,
+    ) -> Self {
+        let (queue, take) = crossbeam::channel::unbounded::<Job<NX, NZ>>();
+        let (finished, done) = crossbeam::channel::unbounded::<Done<NX, NZ>>();
+        let cutoff = Arc::new(AtomicU64::new(f64::INFINITY.to_bits()));
+        let handles = others
+            .into_iter()
+            .enumerate()
+            .map(|(i, mut steerer)| {
+                let (take, finished) = (take.clone(), finished.clone());
+                let (checker, cutoff) = (Arc::clone(&checker), Arc::clone(&cutoff));
+                std::thread::Builder::new()
+                    .name(format!("nrb-steer-{}", i + 1))
+                    .spawn(move || {
+                        // Ends when the pool drops its sender.
+                        while let Ok(job) = take.recv() {
+                            let result =
+                                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                    run(&mut steerer, &checker, Some(&cutoff), &job)
+                                }));
+                            let panicked = result.is_err();
+                            if finished.send((job.index, result.ok())).is_err() || panicked {
+                                break;
+                            }
+                        }
+                    })
+                    .expect("spawning a steering thread")
+            })
+            .collect();
+        Self {
+            own,
+            checker,
+            cutoff,
+            queue: Some(queue),
+            take,
+            done,
+            outstanding: 0,
+            handles,
+        }
+    }
+
+    pub fn threads(&self) -> usize {
+        self.handles.len() + 1
+    }
+
+    pub fn checker(&self) -> &RiskChecker {
+        &self.checker
+    }
+
+    /// Jobs whose `lower` reaches `cutoff` are skipped from now on (those not started yet).
+    pub fn set_cutoff(&self, cutoff: f64) {
+        self.cutoff.store(cutoff.to_bits(), Ordering::Release);
+    }
+
+    /// Runs `job` on the calling thread now, whatever the cutoff.
+    pub fn run_here(&mut self, job: &Job<NX, NZ>) -> Steered<NX, NZ> {
+        run(&mut self.own, &self.checker, None, job)
+    }
+
+    /// Queues `jobs` for any worker, the calling thread included (see [`Pool::next`]). The
+    /// cutoff is reset if nothing was outstanding.
+    pub fn submit(&mut self, jobs: impl IntoIterator<Item = Job<NX, NZ>>) {
+        if self.outstanding == 0 {
+            self.set_cutoff(f64::INFINITY);
+        }
+        let queue = self.queue.as_ref().expect("open until drop");
+        for job in jobs {
+            self.outstanding += 1;
+            queue.send(job).expect("the pool holds a receiver");
+        }
+    }
+
+    /// The next result of a queued job, or `None` when none is outstanding. Results of
+    /// finished jobs come first; otherwise the calling thread runs a queued job itself, and
+    /// waits for a worker only when the queue is empty.
+    pub fn next(&mut self) -> Option<(usize, Steered<NX, NZ>)> {
+        if self.outstanding == 0 {
+            return None;
+        }
+        let (index, result) = match self.done.try_recv() {
+            Ok(done) => done,
+            Err(TryRecvError::Empty | TryRecvError::Disconnected) => match self.take.try_recv() {
+                Ok(job) => {
+                    let result = run(&mut self.own, &self.checker, Some(&self.cutoff), &job);
+                    (job.index, Some(result))
+                }
+                Err(_) => self.done.recv().expect("a steering thread ended early"),
+            },
+        };
+        self.outstanding -= 1;
+        Some((index, result.expect("a steering worker panicked")))
+    }
+
+    /// Runs `jobs` (indexed `0..n`) to the end; results in index order.
+    pub fn batch(&mut self, jobs: Vec<Job<NX, NZ>>) -> Vec<Steered<NX, NZ>> {
+        assert_eq!(self.outstanding, 0, "a batch starts with nothing queued");
+        let n = jobs.len();
+        if n == 1 {
+            return vec![self.run_here(&jobs[0])];
+        }
+        self.submit(jobs);
+        self.collect(n)
+    }
+
+    /// Every outstanding result, in index order `0..n`.
+    pub fn collect(&mut self, n: usize) -> Vec<Steered<NX, NZ>> {
+        let mut results: Vec<Steered<NX, NZ>> = vec![Steered::Skipped; n];
+        while let Some((i, r)) = self.next() {
+            results[i] = r;
+        }
+        results
+    }
+}
+
+impl<const NX: usize, const NZ: usize, const P: usize> Drop for Pool<NX, NZ, P> {
+    fn drop(&mut self) {
+        self.queue = None;
+        for h in self.handles.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
