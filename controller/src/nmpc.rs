@@ -182,7 +182,7 @@ fn convexify<const NX: usize, const NU: usize>(
             h[(NX + i, NX + j)] = r[(i, j)];
         }
     }
-    if crate::qp::Chol::new(&h).is_some() {
+    if nrb_core::linalg::SmallCholesky::new(&h).is_some() {
         return;
     }
     let scale = h.amax().max(1.0);

@@ -22,6 +22,7 @@
 //! factorization.
 
 use nalgebra::{SMatrix, SVector};
+use nrb_core::linalg::SmallCholesky as Chol;
 
 use crate::boxes::Side;
 
@@ -74,72 +75,6 @@ pub enum QpStatus {
 
 /// Riccati solves the active-set phase may spend before it hands a QP to the interior point.
 const ACTIVE_SET_ROUNDS: usize = 8;
-
-/// Cholesky factor `L` (lower, `A = L Lᵀ`) of a small symmetric matrix: the Riccati pivots are
-/// `NU × NU` (2 × 2 here), where nalgebra's general factorization and triangular solves cost more
-/// in bookkeeping than in arithmetic. Only the lower triangle of `A` is read.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Chol<const D: usize> {
-    l: SMatrix<f64, D, D>,
-}
-
-impl<const D: usize> Chol<D> {
-    /// `None` unless every pivot is positive (and finite): not positive definite.
-    #[inline]
-    pub(crate) fn new(a: &SMatrix<f64, D, D>) -> Option<Self> {
-        let mut l = SMatrix::<f64, D, D>::zeros();
-        for j in 0..D {
-            let mut d = a[(j, j)];
-            for k in 0..j {
-                d -= l[(j, k)] * l[(j, k)];
-            }
-            if !(d > 0.0 && d.is_finite()) {
-                return None;
-            }
-            let d = d.sqrt();
-            l[(j, j)] = d;
-            for i in (j + 1)..D {
-                let mut v = a[(i, j)];
-                for k in 0..j {
-                    v -= l[(i, k)] * l[(j, k)];
-                }
-                l[(i, j)] = v / d;
-            }
-        }
-        Some(Self { l })
-    }
-
-    /// `A⁻¹ v`.
-    #[inline]
-    fn solve(&self, v: &SVector<f64, D>) -> SVector<f64, D> {
-        let l = &self.l;
-        let mut y = *v;
-        for i in 0..D {
-            for k in 0..i {
-                y[i] -= l[(i, k)] * y[k];
-            }
-            y[i] /= l[(i, i)];
-        }
-        for i in (0..D).rev() {
-            for k in (i + 1)..D {
-                y[i] -= l[(k, i)] * y[k];
-            }
-            y[i] /= l[(i, i)];
-        }
-        y
-    }
-
-    /// `A⁻¹ B`, column by column.
-    #[inline]
-    fn solve_matrix<const C: usize>(&self, b: &SMatrix<f64, D, C>) -> SMatrix<f64, D, C> {
-        let mut out = SMatrix::<f64, D, C>::zeros();
-        for c in 0..C {
-            let col: SVector<f64, D> = b.column(c).into_owned();
-            out.set_column(c, &self.solve(&col));
-        }
-        out
-    }
-}
 
 /// How [`RiccatiQp::solve`] goes about a QP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -423,7 +358,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     pk[(j, i)] = v;
                 }
             }
-            self.quu_l[k] = chol.l;
+            self.quu_l[k] = *chol.l();
             self.qux[k] = qux;
             self.gain[k] = gain;
             self.p[k] = pk;
@@ -433,7 +368,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// `Quu_k⁻¹ v` from the stored Cholesky factor.
     fn quu_solve(&self, k: usize, v: &SVector<f64, NU>) -> SVector<f64, NU> {
-        Chol { l: self.quu_l[k] }.solve(v)
+        Chol::from_l(self.quu_l[k]).solve(v)
     }
 
     /// Linear backward pass and forward rollout into `tx`, `tu`, `tpi`, for the current shifted

@@ -1,7 +1,8 @@
 //! Small dense linear-algebra helpers shared by validation, noise and the filters: symmetry and
-//! definiteness tests, a factor that works for semi-definite covariances, and matrix ↔ rows.
+//! definiteness tests, a factor that works for semi-definite covariances, a Cholesky factor for
+//! fixed small sizes, and matrix ↔ rows.
 
-use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector, SymmetricEigen};
 
 /// Relative tolerance for symmetry: `|A − Aᵀ| ≤ SYMMETRY_TOL · max|A|` element-wise.
 pub const SYMMETRY_TOL: f64 = 1e-9;
@@ -12,6 +13,85 @@ pub const PSD_TOL: f64 = 1e-12;
 
 fn scale(m: &DMatrix<f64>) -> f64 {
     m.iter().fold(0.0_f64, |acc, v| acc.max(v.abs()))
+}
+
+/// Cholesky factor `L` (lower, `A = L Lᵀ`) of a small symmetric matrix of a size fixed at
+/// compile time: the Riccati pivots (2 × 2) and the filters' covariances (5 × 5, 6 × 6), where
+/// nalgebra's general factorization and triangular solves cost more in bookkeeping than in
+/// arithmetic. Only the lower triangle of `A` is read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmallCholesky<const D: usize> {
+    l: SMatrix<f64, D, D>,
+}
+
+impl<const D: usize> SmallCholesky<D> {
+    /// `None` unless every pivot is positive (and finite): not positive definite.
+    #[inline]
+    pub fn new(a: &SMatrix<f64, D, D>) -> Option<Self> {
+        let mut l = SMatrix::<f64, D, D>::zeros();
+        for j in 0..D {
+            let mut d = a[(j, j)];
+            for k in 0..j {
+                d -= l[(j, k)] * l[(j, k)];
+            }
+            if !(d > 0.0 && d.is_finite()) {
+                return None;
+            }
+            let d = d.sqrt();
+            l[(j, j)] = d;
+            for i in (j + 1)..D {
+                let mut v = a[(i, j)];
+                for k in 0..j {
+                    v -= l[(i, k)] * l[(j, k)];
+                }
+                l[(i, j)] = v / d;
+            }
+        }
+        Some(Self { l })
+    }
+
+    /// A factor kept from [`SmallCholesky::new`] (`l` is its [`SmallCholesky::l`]).
+    #[inline]
+    pub fn from_l(l: SMatrix<f64, D, D>) -> Self {
+        Self { l }
+    }
+
+    /// The factor `L` (zero above the diagonal).
+    #[inline]
+    pub fn l(&self) -> &SMatrix<f64, D, D> {
+        &self.l
+    }
+
+    /// `A⁻¹ v`.
+    #[inline]
+    pub fn solve(&self, v: &SVector<f64, D>) -> SVector<f64, D> {
+        let l = &self.l;
+        let mut y = *v;
+        for i in 0..D {
+            for k in 0..i {
+                y[i] -= l[(i, k)] * y[k];
+            }
+            y[i] /= l[(i, i)];
+        }
+        for i in (0..D).rev() {
+            for k in (i + 1)..D {
+                y[i] -= l[(k, i)] * y[k];
+            }
+            y[i] /= l[(i, i)];
+        }
+        y
+    }
+
+    /// `A⁻¹ B`, column by column.
+    #[inline]
+    pub fn solve_matrix<const C: usize>(&self, b: &SMatrix<f64, D, C>) -> SMatrix<f64, D, C> {
+        let mut out = SMatrix::<f64, D, C>::zeros();
+        for c in 0..C {
+            let col: SVector<f64, D> = b.column(c).into_owned();
+            out.set_column(c, &self.solve(&col));
+        }
+        out
+    }
 }
 
 /// Largest element-wise asymmetry `max |A_ij − A_ji|`, and whether it is within tolerance.
@@ -165,6 +245,27 @@ mod tests {
         assert_eq!(definiteness(&small_pd), Definiteness::Positive);
         let dented = DMatrix::from_diagonal(&DVector::from_vec(vec![1e-7, -1e-13]));
         assert!(matches!(definiteness(&dented), Definiteness::Indefinite(_)));
+    }
+
+    #[test]
+    fn small_cholesky_matches_nalgebra() {
+        let b = SMatrix::<f64, 5, 5>::from_fn(|i, j| ((i * 3 + j * 5) % 7) as f64 - 3.0);
+        let a = b * b.transpose() + SMatrix::<f64, 5, 5>::identity() * 1e-3;
+        let ours = SmallCholesky::new(&a).expect("positive definite");
+        let theirs = a.cholesky().expect("positive definite");
+        assert!((ours.l() - theirs.l()).amax() < 1e-12 * a.amax());
+        assert!((ours.l() * ours.l().transpose() - a).amax() < 1e-12 * a.amax());
+        let v = SVector::<f64, 5>::from_column_slice(&[1.0, -2.0, 0.5, 3.0, -1.0]);
+        assert!((a * ours.solve(&v) - v).amax() < 1e-9);
+        let m = SMatrix::<f64, 5, 2>::from_fn(|i, j| (i + 2 * j) as f64);
+        assert!((a * ours.solve_matrix(&m) - m).amax() < 1e-9);
+        assert_eq!(SmallCholesky::from_l(*ours.l()), ours);
+        // Indefinite, semi-definite and non-finite matrices have no factor.
+        let mut indefinite = a;
+        indefinite[(4, 4)] = -1.0;
+        assert!(SmallCholesky::new(&indefinite).is_none());
+        assert!(SmallCholesky::new(&SMatrix::<f64, 2, 2>::from_diagonal_element(0.0)).is_none());
+        assert!(SmallCholesky::new(&SMatrix::<f64, 1, 1>::new(f64::NAN)).is_none());
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! become small matrix products.
 
 use nalgebra::{SMatrix, SVector};
-use nrb_core::linalg::wrap_angle;
+use nrb_core::linalg::{SmallCholesky, wrap_angle};
 use nrb_core::scenario::UkfParams;
 use nrb_core::{JointModel, Scenario, SensorModel};
 
@@ -174,8 +174,7 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
     /// Sigma points `χ_i` of the current estimate.
     fn draw_sigmas(&mut self, stage: Stage) -> Result<(), FilterError> {
         let spread2 = self.weights.spread * self.weights.spread;
-        let chol = (self.estimate.covariance * spread2)
-            .cholesky()
+        let chol = SmallCholesky::new(&(self.estimate.covariance * spread2))
             .ok_or(FilterError::NotPositiveDefinite { stage })?;
         let l = chol.l();
         let x = self.estimate.mean;
@@ -257,6 +256,15 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
     /// noise `Σw*`, so reusing them leaves `H Σw* Hᵀ` out of the innovation covariance and makes
     /// the filter overconfident (and unequal to the Kalman filter on linear models).
     pub fn update(&mut self, y: &SVector<f64, P>) -> Result<(), FilterError> {
+        if self.sensor == SensorModel::FullState {
+            self.update_full_state(y)
+        } else {
+            self.update_unscented(y)
+        }
+    }
+
+    /// [`Ukf::update`] through sigma points (any sensor).
+    fn update_unscented(&mut self, y: &SVector<f64, P>) -> Result<(), FilterError> {
         let w = self.weights;
         self.draw_sigmas(Stage::Prior)?;
         let mut out = Points::<P, N>::zeros();
@@ -303,11 +311,38 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
             lx.set_column(j, &(self.sigmas.plus.column(j) - x));
         }
         let pxy: SMatrix<f64, N, P> = lx * (dplus - dminus).transpose() * w.rest;
-        let chol = s.cholesky().ok_or(FilterError::NotPositiveDefinite {
+        self.correct(y, y_mean, s, &pxy)
+    }
+
+    /// [`Ukf::update`] for `y = Z + v`. The unscented transform of the identity is exact —
+    /// ȳ = x̄, Pyy = P and Pxy = P (the weights sum to one, and `2 W (n + λ) = 1`) — so this is
+    /// the Kalman update, without drawing or measuring sigma points (the planner's covariance
+    /// propagation runs it at every step of every steered edge).
+    fn update_full_state(&mut self, y: &SVector<f64, P>) -> Result<(), FilterError> {
+        let x = self.estimate.mean;
+        let p = self.estimate.covariance;
+        let y_mean = SVector::<f64, P>::from_fn(|i, _| x[i]);
+        let pxy = SMatrix::<f64, N, P>::from_fn(|i, j| p[(i, j)]);
+        let mut s = self.noise.measurement + SMatrix::<f64, P, P>::from_fn(|i, j| p[(i, j)]);
+        symmetrize(&mut s);
+        self.correct(y, y_mean, s, &pxy)
+    }
+
+    /// The correction from the predicted measurement `y_mean`, its covariance `s` and the
+    /// cross-covariance `pxy`.
+    fn correct(
+        &mut self,
+        y: &SVector<f64, P>,
+        y_mean: SVector<f64, P>,
+        s: SMatrix<f64, P, P>,
+        pxy: &SMatrix<f64, N, P>,
+    ) -> Result<(), FilterError> {
+        let x = self.estimate.mean;
+        let chol = SmallCholesky::new(&s).ok_or(FilterError::NotPositiveDefinite {
             stage: Stage::Innovation,
         })?;
         // K = Pxy S⁻¹ by a solve rather than an inverse; K S Kᵀ = Pxy Kᵀ saves a product.
-        let k = chol.solve(&pxy.transpose()).transpose();
+        let k = chol.solve_matrix(&pxy.transpose()).transpose();
         let mut innovation = y - y_mean;
         crate::wrap_outputs(&self.sensor, &mut innovation);
         let mean = x + k * innovation;
@@ -324,5 +359,38 @@ impl<const N: usize, const P: usize> Ukf<N, P> {
         };
         self.innovation = Some((y_mean, s));
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The full-state shortcut is the unscented update in exact arithmetic; in floating point the
+    /// two agree to rounding, on a correlated covariance far from the sensor noise's scale.
+    #[test]
+    fn full_state_update_is_the_unscented_update() {
+        let text = include_str!("../../scenarios/unicycle.toml");
+        let s = Scenario::from_toml_str(text, "unicycle").unwrap();
+        let mut ukf = Ukf::<5, 5>::from_scenario(&s).unwrap();
+        let b = SMatrix::<f64, 5, 5>::from_fn(|i, j| ((i * 7 + j * 3) % 5) as f64 * 0.1 - 0.2);
+        let covariance = b * b.transpose() + SMatrix::<f64, 5, 5>::identity() * 0.05;
+        let mean = SVector::<f64, 5>::from_column_slice(&[1.0, -2.0, 0.7, 1.5, 2.0]);
+        ukf.set_estimate(Gaussian { mean, covariance });
+        let y = SVector::<f64, 5>::from_column_slice(&[1.2, -1.9, 0.6, 1.5, 2.1]);
+        let (mut kalman, mut unscented) = (ukf.clone(), ukf);
+        kalman.update_full_state(&y).unwrap();
+        unscented.update_unscented(&y).unwrap();
+        let (a, b) = (kalman.estimate(), unscented.estimate());
+        assert!((a.mean - b.mean).amax() < 1e-12, "{} vs {}", a.mean, b.mean);
+        assert!(
+            (a.covariance - b.covariance).amax() < 1e-12 * covariance.amax(),
+            "{} vs {}",
+            a.covariance,
+            b.covariance
+        );
+        let (ya, sa) = kalman.innovation().unwrap();
+        let (yb, sb) = unscented.innovation().unwrap();
+        assert!((ya - yb).amax() < 1e-12 && (sa - sb).amax() < 1e-12);
     }
 }
