@@ -5,9 +5,10 @@
 //!
 //! A job's result depends on the job alone (a steering solve starts from scratch), never on
 //! which thread ran it or when, so the tree is the same for any thread count. Speculative jobs
-//! (queued before the caller knows whether it needs them) carry a lower bound of their cost and
-//! are skipped once a cutoff says they cannot win; the caller uses only results that it would
-//! have asked for anyway, so what was skipped or not depends on timing but no result does.
+//! (queued before the caller knows whether it needs them) carry a rank — a lower bound of their
+//! cost, or a depth in a subtree — and are skipped once the cutoff falls to it; the caller uses
+//! only results that it would have asked for anyway, so what was skipped depends on timing but
+//! no result the caller uses does.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -30,13 +31,17 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     pub target: SVector<f64, NX>,
     pub base_cost: f64,
     pub step: usize,
-    /// The edge is propagated and checked only if `base_cost + ΔJ` is below this and below the
-    /// pool's cutoff (otherwise it cannot win, and the propagation is most of a job's cost after
-    /// the solve).
+    /// The edge is propagated and checked only if `base_cost + ΔJ` is below this (otherwise it
+    /// cannot win, and the propagation is most of a job's cost after the solve).
     pub propagate_below: f64,
-    /// A lower bound of `base_cost + ΔJ`: the job is skipped if this reaches the cutoff before
-    /// it starts.
-    pub lower: f64,
+    /// The job is skipped if the pool's cutoff has fallen to this before it starts.
+    pub rank: f64,
+    /// The cutoff is a cost (and `rank` a lower bound of `base_cost + ΔJ`): an edge whose cost
+    /// reaches it is not propagated either.
+    pub cutoff_is_cost: bool,
+    /// Set by [`Pool::speculate`]: the speculation's id (the job ignores the cutoff, and is
+    /// skipped if a newer speculation replaced it).
+    pub speculation: Option<u64>,
 }
 
 impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
@@ -55,7 +60,9 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
             base_cost,
             step,
             propagate_below: f64::INFINITY,
-            lower: f64::NEG_INFINITY,
+            rank: f64::NEG_INFINITY,
+            cutoff_is_cost: false,
+            speculation: None,
         }
     }
 }
@@ -96,6 +103,22 @@ pub(crate) fn edge_feasible<const NX: usize, const NZ: usize>(
         .is_ok()
 }
 
+/// [`run`] for a job from the queue: a speculation ignores the cutoff and is skipped once
+/// replaced.
+fn run_queued<const NX: usize, const NZ: usize, const P: usize>(
+    steerer: &mut Steerer<NX, NZ, P>,
+    checker: &RiskChecker,
+    cutoff: &AtomicU64,
+    live: &AtomicU64,
+    job: &Job<NX, NZ>,
+) -> Steered<NX, NZ> {
+    match job.speculation {
+        None => run(steerer, checker, Some(cutoff), job),
+        Some(id) if id == live.load(Ordering::Acquire) => run(steerer, checker, None, job),
+        Some(_) => Steered::Skipped,
+    }
+}
+
 fn run<const NX: usize, const NZ: usize, const P: usize>(
     steerer: &mut Steerer<NX, NZ, P>,
     checker: &RiskChecker,
@@ -103,13 +126,18 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     job: &Job<NX, NZ>,
 ) -> Steered<NX, NZ> {
     let cutoff = || cutoff.map_or(f64::INFINITY, |c| f64::from_bits(c.load(Ordering::Acquire)));
-    if job.lower >= cutoff() {
+    if job.rank >= cutoff() {
         return Steered::Skipped;
     }
     let Some(mut edge) = steerer.solve(&job.start, &job.target) else {
         return Steered::Failed;
     };
-    if job.base_cost + edge.cost >= job.propagate_below.min(cutoff()) {
+    let limit = if job.cutoff_is_cost {
+        job.propagate_below.min(cutoff())
+    } else {
+        job.propagate_below
+    };
+    if job.base_cost + edge.cost >= limit {
         return Steered::Solved(edge);
     }
     if !steerer.propagate(&job.start, &mut edge) {
@@ -119,20 +147,59 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     Steered::Checked(edge, feasible)
 }
 
-type Done<const NX: usize, const NZ: usize> = (usize, Option<Steered<NX, NZ>>);
+/// A result comes back under its job's batch index, or its speculation's id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Tag {
+    Batch(usize),
+    Speculation(u64),
+}
+
+type Done<const NX: usize, const NZ: usize> = (Tag, Option<Steered<NX, NZ>>);
+
+impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
+    fn tag(&self) -> Tag {
+        self.speculation
+            .map_or(Tag::Batch(self.index), Tag::Speculation)
+    }
+}
+
+/// The inputs a job's result depends on, bit for bit.
+fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, NZ>) -> bool {
+    let bits = |v: &[f64], w: &[f64]| v.iter().zip(w).all(|(x, y)| x.to_bits() == y.to_bits());
+    bits(a.start.mean.as_slice(), b.start.mean.as_slice())
+        && bits(a.start.covariance.as_slice(), b.start.covariance.as_slice())
+        && bits(a.target.as_slice(), b.target.as_slice())
+        && a.step == b.step
+        && a.base_cost.to_bits() == b.base_cost.to_bits()
+        && a.propagate_below.to_bits() == b.propagate_below.to_bits()
+}
+
+/// A job queued ahead of the caller asking for it ([`Pool::speculate`]).
+#[derive(Debug)]
+struct Speculation<const NX: usize, const NZ: usize> {
+    job: Job<NX, NZ>,
+    result: Option<Steered<NX, NZ>>,
+}
 
 pub(crate) struct Pool<const NX: usize, const NZ: usize, const P: usize> {
     /// The calling thread's workspace (also used for single jobs and the lower bounds).
     pub own: Steerer<NX, NZ, P>,
     checker: Arc<RiskChecker>,
-    /// An `f64` as bits: jobs whose `lower` reaches it are skipped.
+    /// An `f64` as bits: queued jobs whose `rank` it reaches are skipped.
     cutoff: Arc<AtomicU64>,
     queue: Option<Sender<Job<NX, NZ>>>,
     take: Receiver<Job<NX, NZ>>,
     /// A worker's result; `None` if its solve panicked.
     done: Receiver<Done<NX, NZ>>,
-    /// Jobs queued whose results the caller has not taken yet.
+    /// Queued batch jobs whose results have not come back yet.
     outstanding: usize,
+    /// Batch results that came back while the caller waited for something else.
+    ready: std::collections::VecDeque<(usize, Steered<NX, NZ>)>,
+    speculation: Option<Speculation<NX, NZ>>,
+    /// The id of the live speculation, 0 for none (workers skip the others).
+    live: Arc<AtomicU64>,
+    /// Speculation ids are never reused, so a late result cannot pass for a newer one's.
+    last_id: u64,
     handles: Vec<JoinHandle<()>>,
 }
 
@@ -155,12 +222,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
         let (queue, take) = crossbeam::channel::unbounded::<Job<NX, NZ>>();
         let (finished, done) = crossbeam::channel::unbounded::<Done<NX, NZ>>();
         let cutoff = Arc::new(AtomicU64::new(f64::INFINITY.to_bits()));
+        let live = Arc::new(AtomicU64::new(0));
         let handles = others
             .into_iter()
             .enumerate()
             .map(|(i, mut steerer)| {
                 let (take, finished) = (take.clone(), finished.clone());
                 let (checker, cutoff) = (Arc::clone(&checker), Arc::clone(&cutoff));
+                let live = Arc::clone(&live);
                 std::thread::Builder::new()
                     .name(format!("nrb-steer-{}", i + 1))
                     .spawn(move || {
@@ -168,10 +237,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
                         while let Ok(job) = take.recv() {
                             let result =
                                 std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                                    run(&mut steerer, &checker, Some(&cutoff), &job)
+                                    run_queued(&mut steerer, &checker, &cutoff, &live, &job)
                                 }));
                             let panicked = result.is_err();
-                            if finished.send((job.index, result.ok())).is_err() || panicked {
+                            if finished.send((job.tag(), result.ok())).is_err() || panicked {
                                 break;
                             }
                         }
@@ -187,6 +256,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
             take,
             done,
             outstanding: 0,
+            ready: std::collections::VecDeque::new(),
+            speculation: None,
+            live,
+            last_id: 0,
             handles,
         }
     }
@@ -199,7 +272,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
         &self.checker
     }
 
-    /// Jobs whose `lower` reaches `cutoff` are skipped from now on (those not started yet).
+    /// Queued jobs whose `rank` reaches `cutoff` are skipped from now on.
     pub fn set_cutoff(&self, cutoff: f64) {
         self.cutoff.store(cutoff.to_bits(), Ordering::Release);
     }
@@ -210,9 +283,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
     }
 
     /// Queues `jobs` for any worker, the calling thread included (see [`Pool::next`]). The
-    /// cutoff is reset if nothing was outstanding.
+    /// cutoff is reset if no batch result was outstanding.
     pub fn submit(&mut self, jobs: impl IntoIterator<Item = Job<NX, NZ>>) {
-        if self.outstanding == 0 {
+        if self.outstanding == 0 && self.ready.is_empty() {
             self.set_cutoff(f64::INFINITY);
         }
         let queue = self.queue.as_ref().expect("open until drop");
@@ -226,26 +299,91 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
     /// finished jobs come first; otherwise the calling thread runs a queued job itself, and
     /// waits for a worker only when the queue is empty.
     pub fn next(&mut self) -> Option<(usize, Steered<NX, NZ>)> {
-        if self.outstanding == 0 {
-            return None;
+        loop {
+            if let Some(done) = self.ready.pop_front() {
+                return Some(done);
+            }
+            if self.outstanding == 0 {
+                return None;
+            }
+            self.step();
         }
-        let (index, result) = match self.done.try_recv() {
+    }
+
+    /// Takes one result (into `ready`, or into the speculation): a finished one, else that of a
+    /// queued job run here, else the next a worker finishes.
+    fn step(&mut self) {
+        let (tag, result) = match self.done.try_recv() {
             Ok(done) => done,
             Err(TryRecvError::Empty | TryRecvError::Disconnected) => match self.take.try_recv() {
                 Ok(job) => {
-                    let result = run(&mut self.own, &self.checker, Some(&self.cutoff), &job);
-                    (job.index, Some(result))
+                    let result =
+                        run_queued(&mut self.own, &self.checker, &self.cutoff, &self.live, &job);
+                    (job.tag(), Some(result))
                 }
                 Err(_) => self.done.recv().expect("a steering thread ended early"),
             },
         };
-        self.outstanding -= 1;
-        Some((index, result.expect("a steering worker panicked")))
+        let result = result.expect("a steering worker panicked");
+        match tag {
+            Tag::Batch(index) => {
+                self.outstanding -= 1;
+                self.ready.push_back((index, result));
+            }
+            Tag::Speculation(id) => {
+                if let Some(s) = &mut self.speculation
+                    && s.job.speculation == Some(id)
+                {
+                    s.result = Some(result);
+                }
+            }
+        }
+    }
+
+    /// Queues `job` ahead of the caller asking for it, behind what is queued; it replaces the
+    /// previous speculation. [`Pool::run_speculated`] then gives its result if the caller asks
+    /// for exactly that job.
+    pub fn speculate(&mut self, mut job: Job<NX, NZ>) {
+        if self.handles.is_empty() {
+            return;
+        }
+        self.last_id += 1;
+        let id = self.last_id;
+        self.live.store(id, Ordering::Release);
+        job.speculation = Some(id);
+        let queue = self.queue.as_ref().expect("open until drop");
+        queue.send(job.clone()).expect("the pool holds a receiver");
+        self.speculation = Some(Speculation { job, result: None });
+    }
+
+    /// [`Pool::run_here`], or the result of the speculation if it was this very job (while a
+    /// worker finishes it, this thread runs queued jobs).
+    pub fn run_speculated(&mut self, job: &Job<NX, NZ>) -> Steered<NX, NZ> {
+        let hit = self
+            .speculation
+            .as_ref()
+            .is_some_and(|s| same_problem(&s.job, job));
+        if !hit {
+            // Whatever it was is not needed: a worker that has not started it skips it.
+            self.speculation = None;
+            self.live.store(0, Ordering::Release);
+            return self.run_here(job);
+        }
+        loop {
+            if let Some(result) = self.speculation.as_mut().and_then(|s| s.result.take()) {
+                self.speculation = None;
+                return result;
+            }
+            self.step();
+        }
     }
 
     /// Runs `jobs` (indexed `0..n`) to the end; results in index order.
     pub fn batch(&mut self, jobs: Vec<Job<NX, NZ>>) -> Vec<Steered<NX, NZ>> {
-        assert_eq!(self.outstanding, 0, "a batch starts with nothing queued");
+        assert!(
+            self.outstanding == 0 && self.ready.is_empty(),
+            "a batch starts with nothing queued"
+        );
         let n = jobs.len();
         if n == 1 {
             return vec![self.run_here(&jobs[0])];

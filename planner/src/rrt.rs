@@ -85,6 +85,8 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     pool: Pool<NX, NZ, P>,
     grid: Grid,
     rng: Rng,
+    /// The next iteration's sample, drawn early for a speculation (the draws keep their order).
+    next_sample: Option<SVector<f64, NX>>,
     metric: DistanceMetric,
     sample: Rect,
     heading: [f64; 2],
@@ -155,6 +157,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             pool,
             grid,
             rng: Rng::seed_from_u64(seed),
+            next_sample: None,
             metric: p.distance,
             sample: p.sample.region,
             heading: p.sample.heading_rad,
@@ -334,20 +337,16 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.pool.own.cost_lower_bound(from.as_slice(), target)
     }
 
-    /// One tree expansion (paper Algorithm 1).
-    pub fn iterate(&mut self) {
-        self.stats.iterations += 1;
-        let mut target = self.sample();
-        let Some(nearest) = self.grid.nearest([target[0], target[1]], |id| {
+    /// NearestNode of `sample`, and the target: the sample, saturated to `saturation` from the
+    /// nearest node.
+    fn aim(&self, mut target: SVector<f64, NX>) -> Option<(usize, SVector<f64, NX>)> {
+        let nearest = self.grid.nearest([target[0], target[1]], |id| {
             if self.alive(id) {
                 self.distance(id, &target)
             } else {
                 f64::INFINITY
             }
-        }) else {
-            return;
-        };
-        // Saturation: no target farther than `saturation` from the nearest node.
+        })?;
         let p = self.position(nearest);
         let d = ((target[0] - p[0]).powi(2) + (target[1] - p[1]).powi(2)).sqrt();
         if d > self.saturation {
@@ -355,6 +354,34 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             target[0] = p[0] + s * (target[0] - p[0]);
             target[1] = p[1] + s * (target[1] - p[1]);
         }
+        Some((nearest, target))
+    }
+
+    /// Queues the next iteration's nearest-node steer on the tree as it is now, for an idle
+    /// worker: if that node and target are still the ones when the iteration comes, its result
+    /// is used (the same job gives the same result), otherwise it is steered then.
+    fn speculate_next(&mut self) {
+        if self.pool.threads() < 2 {
+            return;
+        }
+        let sample = self.sample();
+        self.next_sample = Some(sample);
+        if let Some((nearest, target)) = self.aim(sample) {
+            let job = self.job(0, nearest, target, f64::INFINITY);
+            self.pool.speculate(job);
+        }
+    }
+
+    /// One tree expansion (paper Algorithm 1).
+    pub fn iterate(&mut self) {
+        self.stats.iterations += 1;
+        let sample = match self.next_sample.take() {
+            Some(sample) => sample,
+            None => self.sample(),
+        };
+        let Some((nearest, target)) = self.aim(sample) else {
+            return;
+        };
         let radius = self.radius();
         // All near nodes are rewiring candidates (the nearest too, unless it becomes the parent);
         // the nearest is steered first for choose-parent, the others after it.
@@ -381,7 +408,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             let jobs: Vec<Job<NX, NZ>> = order
                 .iter()
                 .map(|&k| Job {
-                    lower: near[k].2,
+                    rank: near[k].2,
+                    cutoff_is_cost: true,
                     ..self.job(k, near[k].0, target, f64::INFINITY)
                 })
                 .collect();
@@ -390,7 +418,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.stats.steer_calls += 1;
         let first = self
             .pool
-            .run_here(&self.job(0, nearest, target, f64::INFINITY));
+            .run_speculated(&self.job(0, nearest, target, f64::INFINITY));
         let (edge, c) = match first {
             Steered::Checked(edge, true) => {
                 let c = self.nodes[nearest].cost + edge.cost;
@@ -501,6 +529,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             })
             .collect();
         if candidates.is_empty() {
+            self.speculate_next();
             return;
         }
         let targets: Vec<SVector<f64, NX>> = candidates
@@ -528,6 +557,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .collect();
         self.stats.steer_calls += jobs.len();
         let mut batch = self.pool.batch(jobs).into_iter();
+        // The loop below re-steers subtrees, often chains that keep one thread busy.
+        self.speculate_next();
         let mut promising = promising.into_iter().peekable();
         for k in 0..candidates.len() {
             let target_node = candidates[k];
@@ -563,13 +594,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     /// Rolls everything back if any descendant becomes infeasible or the best goal cost rises.
     fn try_reparent(&mut self, node: usize, parent: usize, edge: Edge<NX, NZ>, cost: f64) {
         let best_before = self.best_goal().map(|g| self.nodes[g].cost);
-        // Snapshot of the subtree (node and descendants), to restore on failure.
+        // Snapshot of the subtree (node and descendants, breadth first, with their depths below
+        // `node`), to restore on failure.
         let mut subtree = vec![node];
+        let mut depths = vec![0];
         let mut i = 0;
         while i < subtree.len() {
-            subtree.extend(self.nodes[subtree[i]].children.iter().copied());
+            let children = &self.nodes[subtree[i]].children;
+            subtree.extend(children.iter().copied());
+            depths.extend(std::iter::repeat_n(depths[i] + 1, children.len()));
             i += 1;
         }
+        let depth_of: std::collections::HashMap<usize, usize> = subtree
+            .iter()
+            .copied()
+            .zip(depths.iter().copied())
+            .collect();
         let saved: Vec<Node<NX, NZ>> = subtree.iter().map(|&id| self.nodes[id].clone()).collect();
         let old_parent = self.nodes[node].parent.expect("never rewire the root");
         let positions: Vec<[f64; 2]> = subtree.iter().map(|&id| self.position(id)).collect();
@@ -579,24 +619,38 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.set_edge(node, parent, edge, cost);
         // Each descendant is re-steered from its parent's new terminal to its target as soon
         // as that parent is done, so branches of the subtree run in parallel. A node that fails
-        // ends the rewire, but its siblings' branches still run to the end: which jobs run does
-        // not depend on timing, so the counters do not either.
-        let mut ok = true;
-        self.submit_children(node);
+        // ends the rewire; nodes deeper than the shallowest failure are then not needed (those
+        // queued are skipped), but every node up to that depth still is. The counters are those
+        // nodes, all of which run whatever the timing: the work of steering level by level.
+        let mut shallowest_failure = usize::MAX;
+        self.submit_children(node, 1);
         while let Some((id, result)) = self.pool.next() {
-            if !ok {
-                continue;
-            }
+            let depth = depth_of[&id];
             match result {
                 Steered::Checked(e, true) => {
                     let p = self.nodes[id].parent.expect("descendants have parents");
                     let c = self.nodes[p].cost + e.cost;
                     self.set_edge(id, p, e, c);
-                    self.submit_children(id);
+                    if depth < shallowest_failure {
+                        self.submit_children(id, depth + 1);
+                    }
                 }
-                _ => ok = false,
+                Steered::Skipped => {}
+                _ => {
+                    if depth < shallowest_failure {
+                        shallowest_failure = depth;
+                        self.pool.set_cutoff(depth as f64 + 0.5);
+                    }
+                }
             }
         }
+        let ok = shallowest_failure == usize::MAX;
+        let resteered = depths
+            .iter()
+            .filter(|&&d| d >= 1 && d <= shallowest_failure)
+            .count();
+        self.stats.steer_calls += resteered;
+        self.stats.resteer_calls += resteered;
         let best_after = self.best_goal().map(|g| self.nodes[g].cost);
         if ok && best_after.unwrap_or(f64::INFINITY) <= best_before.unwrap_or(f64::INFINITY) {
             for (k, &id) in subtree.iter().enumerate() {
@@ -617,19 +671,21 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.stats.rejected_rewires += 1;
     }
 
-    /// Queues the re-steering of `parent`'s children from its terminal, each job under the
-    /// child's id.
-    fn submit_children(&mut self, parent: usize) {
+    /// Queues the re-steering of `parent`'s children (at `depth` below the rewired node) from
+    /// its terminal, each job under the child's id and skipped once the cutoff falls below its
+    /// depth.
+    fn submit_children(&mut self, parent: usize, depth: usize) {
         let jobs: Vec<Job<NX, NZ>> = self.nodes[parent]
             .children
             .iter()
             .map(|&id| {
                 let target = self.nodes[id].edge.as_ref().expect("non-root").target;
-                self.job(id, parent, target, f64::INFINITY)
+                Job {
+                    rank: depth as f64,
+                    ..self.job(id, parent, target, f64::INFINITY)
+                }
             })
             .collect();
-        self.stats.steer_calls += jobs.len();
-        self.stats.resteer_calls += jobs.len();
         self.pool.submit(jobs);
     }
 

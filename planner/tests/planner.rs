@@ -46,13 +46,17 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     }
 }
 
+/// The tree and every counter are the same for any thread count and from run to run: the
+/// workers' speculative jobs (near nodes steered while the nearest is, the next iteration's
+/// nearest, descendants below a failed re-steer) change only what is computed, never what is used.
 #[test]
-fn same_tree_for_any_thread_count() {
+fn same_tree_and_counters_for_any_thread_count() {
     let s = fixture();
     let run = |threads| {
         let mut p = P::new(&s, CheckKind::Dr, 5, threads).unwrap();
-        p.run(80, None, &mut |_| false);
-        p.nodes
+        p.run(150, None, &mut |_| false);
+        let tree = p
+            .nodes
             .iter()
             .map(|n| {
                 (
@@ -65,10 +69,20 @@ fn same_tree_for_any_thread_count() {
                         .collect::<Vec<_>>(),
                 )
             })
-            .collect::<Vec<_>>()
+            .collect::<Vec<_>>();
+        (tree, p.stats)
     };
-    assert_eq!(run(1), run(2));
-    assert_eq!(run(2), run(3));
+    let one = run(1);
+    assert!(
+        one.1.rewires > 0 && one.1.rejected_rewires > 0,
+        "{:?}",
+        one.1
+    );
+    for threads in [2, 3, 2, 2] {
+        let other = run(threads);
+        assert_eq!(one.0, other.0, "tree with {threads} threads");
+        assert_eq!(one.1, other.1, "counters with {threads} threads");
+    }
 }
 
 /// Skipping candidates by the edge cost's lower bound leaves the tree exactly as steering every
