@@ -3,6 +3,7 @@
 //! second term). The update uses the Joseph form, which keeps the covariance symmetric PSD.
 
 use nalgebra::{SMatrix, SVector};
+use nrb_core::linalg::SmallCholesky;
 use nrb_core::{JointModel, Scenario, SensorModel};
 
 use crate::noise::Decorrelated;
@@ -110,13 +111,11 @@ impl<const N: usize, const P: usize> Ekf<N, P> {
         let h = self.sensor_jacobian(&x)?;
         let mut s = h * p * h.transpose() + self.noise.measurement;
         symmetrize(&mut s);
-        let s_inv = s
-            .cholesky()
-            .ok_or(FilterError::NotPositiveDefinite {
-                stage: Stage::Innovation,
-            })?
-            .inverse();
-        let k = p * h.transpose() * s_inv;
+        let chol = SmallCholesky::new(&s).ok_or(FilterError::NotPositiveDefinite {
+            stage: Stage::Innovation,
+        })?;
+        // K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ, by a solve rather than an inverse (S and P are symmetric).
+        let k = chol.solve_matrix(&(h * p)).transpose();
         let mean = x + k * self.residual(y, &self.measure(&x));
         let a = SMatrix::<f64, N, N>::identity() - k * h;
         let mut cov = a * p * a.transpose() + k * self.noise.measurement * k.transpose();
