@@ -3,6 +3,8 @@
 //! `D + Σc`, paper eq. dr_constraint_tightening), the world (per side, or on the mean only), and
 //! the segment between consecutive means against the inflated obstacles.
 
+use std::borrow::Cow;
+
 use nrb_core::geometry::ConvexPolygon;
 use nrb_core::risk::{is_safe, obstacle_margin, world_margin};
 use nrb_core::scenario::Obstacle;
@@ -62,6 +64,7 @@ impl RiskChecker {
 
     /// The inflated polygon of obstacle `i` at absolute step `t` and its position covariance
     /// `[xx, xy, yy]`, given the joint mean and covariance (column-major, `nz × nz`) at that step.
+    /// A static obstacle's polygon is borrowed: the check runs for every step of every edge.
     pub fn obstacle_at(
         &self,
         i: usize,
@@ -69,7 +72,7 @@ impl RiskChecker {
         mean: &[f64],
         cov: &[f64],
         nz: usize,
-    ) -> (ConvexPolygon, [f64; 3]) {
+    ) -> (Cow<'_, ConvexPolygon>, [f64; 3]) {
         let o = &self.obstacles[i];
         match o.tracked {
             Some(k) => {
@@ -81,11 +84,14 @@ impl RiskChecker {
                     cov[j + (j + 1) * nz],
                     cov[(j + 1) + (j + 1) * nz],
                 ];
-                (poly, sc)
+                (Cow::Owned(poly), sc)
             }
+            None if o.velocity_mps == [0.0, 0.0] => (Cow::Borrowed(&o.inflated), o.covariance),
             None => (
-                o.inflated
-                    .translated(o.predicted_offset(t as f64 * self.dt_s)),
+                Cow::Owned(
+                    o.inflated
+                        .translated(o.predicted_offset(t as f64 * self.dt_s)),
+                ),
                 o.covariance,
             ),
         }
