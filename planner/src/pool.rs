@@ -404,6 +404,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
 
 impl<const NX: usize, const NZ: usize, const P: usize> Drop for Pool<NX, NZ, P> {
     fn drop(&mut self) {
+        // A queued speculation is not needed any more; the workers end once the queue is empty.
+        self.live.store(0, Ordering::Release);
         self.queue = None;
         for h in self.handles.drain(..) {
             let _ = h.join();
