@@ -2,7 +2,7 @@
 //! here (not the library) re-verifies it: states follow the Euler dynamics of the inputs, inputs
 //! and positions respect their bounds, and the reported cost is the cost of those trajectories.
 
-use nrb_tests::nrb;
+use nrb_tests::{nrb, nrb_ok};
 use serde_json::Value;
 
 fn floats(v: &Value) -> Vec<f64> {
@@ -44,13 +44,7 @@ fn step(p: &Value, x: &[f64], u: &[f64]) -> Vec<f64> {
 }
 
 fn check(args: &[&str]) -> Value {
-    let out = nrb(args);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = nrb_ok(args);
     let d: Value = serde_json::from_slice(&out.stdout).unwrap();
     let p = &d["problem"];
     assert_eq!(d["status"], "converged");
