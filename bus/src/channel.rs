@@ -21,7 +21,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::msg::{Heartbeat, role_code};
+use crate::codes::Role;
+use crate::msg::Heartbeat;
+use crate::topic::{self, Topic};
 
 /// Queue depth per receiver: the lockstep loop has at most one message per topic in flight, the
 /// rest is slack for recorders that fall behind briefly.
@@ -49,6 +51,15 @@ const HEARTBEAT_PERIOD: Duration = Duration::from_millis(200);
 
 /// A blocked sender checks whether a node of the run died at most this often.
 const BACKPRESSURE_CHECK: Duration = Duration::from_millis(100);
+
+/// Role names joined for a message.
+pub fn role_names(roles: &[Role]) -> String {
+    roles
+        .iter()
+        .map(|r| r.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
 
 /// The iceoryx2 prefix of every run's files.
 const DOMAIN: &[u8] = b"nrb_";
@@ -129,7 +140,7 @@ impl Bus {
         // Installs iceoryx2's handler now, so that a SIGTERM at any time is seen as a request
         // to stop (and the process leaves through its destructors) rather than killing it.
         bus.termination_requested();
-        bus.heartbeat = Some(bus.sender::<Heartbeat>("heartbeat")?);
+        bus.heartbeat = Some(bus.sender(topic::HEARTBEAT)?);
         bus.beat_now()?;
         Ok(bus)
     }
@@ -168,7 +179,7 @@ impl Bus {
         if let Some(h) = &self.heartbeat {
             let seq = self.heartbeat_seq.get();
             h.send(&Heartbeat {
-                process: role_code(&self.process),
+                process: Role::from_name(&self.process).unwrap_or(Role::Other).code(),
                 _reserved: 0,
                 seq,
             })?;
@@ -206,12 +217,12 @@ impl Bus {
     }
 
     /// Which of `peers` have no live node in this run.
-    pub fn missing(&self, peers: &[&str]) -> Result<Vec<String>, BusError> {
+    pub fn missing(&self, peers: &[Role]) -> Result<Vec<Role>, BusError> {
         let alive = self.alive()?;
         Ok(peers
             .iter()
-            .filter(|p| !alive.iter().any(|a| a == *p))
-            .map(|p| p.to_string())
+            .copied()
+            .filter(|p| !alive.iter().any(|a| a == p.name()))
             .collect())
     }
 
@@ -261,8 +272,9 @@ impl Bus {
     /// A sender on `topic`.
     pub fn sender<T: ZeroCopySend + Debug + Copy + 'static>(
         &self,
-        topic: &str,
+        topic: Topic<T>,
     ) -> Result<Sender<T>, BusError> {
+        let topic = topic.name;
         // A receiver that died with a full queue would block this sender for ever: while blocked,
         // look (at most every BACKPRESSURE_CHECK) for a dead node in the run, and give up then.
         let config = self.node.config().clone();
@@ -313,8 +325,9 @@ impl Bus {
     /// A receiver on `topic`. Messages sent before it exists are not delivered.
     pub fn receiver<T: ZeroCopySend + Debug + Copy + 'static>(
         &self,
-        topic: &str,
+        topic: Topic<T>,
     ) -> Result<Receiver<T>, BusError> {
+        let topic = topic.name;
         let subscriber = self
             .pubsub::<T>(topic)?
             .subscriber_builder()
@@ -469,7 +482,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Receiver<T> {
     /// The next message, however long it takes, as long as the processes in `from` (the ones
     /// that publish it) are alive: a lost peer is an error within about `SLICE`, as is a
     /// SIGINT/SIGTERM to this process. Sends this process's heartbeat while it waits.
-    pub fn recv(&self, bus: &Bus, from: &[&str]) -> Result<T, BusError> {
+    pub fn recv(&self, bus: &Bus, from: &[Role]) -> Result<T, BusError> {
         bus.beat()?;
         loop {
             if let Some(m) = self.recv_timeout(SLICE)? {
@@ -486,7 +499,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Receiver<T> {
                 return Err(BusError::PeerLost {
                     process: bus.process.clone(),
                     topic: self.topic.clone(),
-                    peers: missing.join(", "),
+                    peers: role_names(&missing),
                 });
             }
         }

@@ -4,6 +4,8 @@
 
 use iceoryx2::prelude::*;
 
+use crate::codes::{EstimateSource, EventKind, InputStatus, Role};
+
 /// Largest joint state carried (robot 4 + 3 tracked obstacles × 2).
 pub const MAX_STATE: usize = 10;
 /// Largest measurement carried.
@@ -40,7 +42,8 @@ pub struct Truth {
 pub struct StateEstimate {
     pub t: u64,
     pub len: u32,
-    /// Filter status: 0 ok, otherwise a failure code (the estimate is then the last good one).
+    /// What produced the mean and covariance: an `EstimateSource` code (the UKF, or the
+    /// measurement itself when no filter runs).
     pub status: u32,
     pub mean: [f64; MAX_STATE],
     pub covariance: [f64; MAX_STATE * MAX_STATE],
@@ -53,7 +56,7 @@ pub struct StateEstimate {
 pub struct ControlInput {
     pub t: u64,
     pub u: [f64; INPUTS],
-    /// Solver status code (see `nrb_controller::SolveStatus`), or a safe-stop code.
+    /// An `InputStatus` code: how the tracking solve ended, or a safe stop.
     pub status: u32,
     pub iterations: u32,
     pub solve_ns: u64,
@@ -65,7 +68,7 @@ pub struct ControlInput {
 #[type_name("nrb::SimEvent/2")]
 pub struct SimEvent {
     pub t: u64,
-    /// 0 running, 1 collision, 2 left the world, 3 goal reached, 4 timeout.
+    /// An `EventKind` code.
     pub kind: u32,
     /// The obstacle hit, or −1.
     pub obstacle: i32,
@@ -116,6 +119,24 @@ impl Trajectory {
             found: u32::from(found),
             cost,
             points: [zero; MAX_REFERENCE],
+        })
+    }
+}
+
+impl Tree {
+    /// No nodes yet; boxed, the message being 393 KB.
+    pub fn empty(iterations: u32, goal_nodes: u32, truncated: bool) -> Box<Self> {
+        Box::new(Self {
+            len: 0,
+            iterations,
+            goal_nodes,
+            truncated: u32::from(truncated),
+            nodes: [TreeNode {
+                parent: -1,
+                in_goal: 0,
+                cost: 0.0,
+                x: [0.0; 4],
+            }; MAX_TREE],
         })
     }
 }
@@ -176,44 +197,43 @@ pub struct PlanRequest {
     pub covariance: [f64; MAX_STATE * MAX_STATE],
 }
 
-/// The code a process puts in `Heartbeat::process`.
-pub fn role_code(process: &str) -> u32 {
-    match process {
-        "sim" => 1,
-        "perception" => 2,
-        "controller" => 3,
-        "planner" => 4,
-        "observer" => 5,
-        "recorder" => 6,
-        "bridge" => 7,
-        "launch" => 8,
-        _ => 0,
-    }
-}
-
-/// The process name of a `Heartbeat::process` code.
-pub fn role_name(code: u32) -> &'static str {
-    match code {
-        1 => "sim",
-        2 => "perception",
-        3 => "controller",
-        4 => "planner",
-        5 => "observer",
-        6 => "recorder",
-        7 => "bridge",
-        8 => "launch",
-        _ => "other",
-    }
-}
-
 /// "I am alive", with a sequence number, per process.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("nrb::Heartbeat")]
 pub struct Heartbeat {
+    /// A `Role` code.
     pub process: u32,
     pub _reserved: u32,
     pub seq: u64,
+}
+
+impl SimEvent {
+    /// The kind, or `None` for a code outside the table.
+    pub fn kind(&self) -> Option<EventKind> {
+        EventKind::from_code(self.kind)
+    }
+}
+
+impl ControlInput {
+    /// The status, or `None` for a code outside the table.
+    pub fn status(&self) -> Option<InputStatus> {
+        InputStatus::from_code(self.status)
+    }
+}
+
+impl StateEstimate {
+    /// The source, or `None` for a code outside the table.
+    pub fn source(&self) -> Option<EstimateSource> {
+        EstimateSource::from_code(self.status)
+    }
+}
+
+impl Heartbeat {
+    /// The sender's role (`Role::Other` for a code outside the table).
+    pub fn role(&self) -> Role {
+        Role::from_code(self.process).unwrap_or(Role::Other)
+    }
 }
 
 #[cfg(test)]
@@ -266,9 +286,5 @@ mod tests {
             (896, 8)
         );
         assert_eq!(offset_of!(PlanRequest, mean), 16);
-        for code in 0..10 {
-            let name = role_name(code);
-            assert!(name == "other" || role_code(name) == code);
-        }
     }
 }

@@ -5,8 +5,8 @@
 use std::process::{Child, Command};
 use std::time::Duration;
 
-use nrb_bus::Bus;
-use nrb_bus::msg::{Heartbeat, MAX_STATE, StateEstimate};
+use nrb_bus::msg::{MAX_STATE, StateEstimate};
+use nrb_bus::{Bus, topic};
 
 fn run_id(tag: &str) -> String {
     let nanos = std::time::SystemTime::now()
@@ -51,9 +51,9 @@ fn start(
     nrb_bus::Receiver<StateEstimate>,
 ) {
     let bus = Bus::join(run, "test").unwrap();
-    let ready = bus.receiver::<Heartbeat>("ready").unwrap();
-    let rx = bus.receiver::<StateEstimate>("echo").unwrap();
-    let tx = bus.sender::<StateEstimate>("estimate").unwrap();
+    let ready = bus.receiver(topic::READY).unwrap();
+    let rx = bus.receiver(topic::ECHO_OUT).unwrap();
+    let tx = bus.sender(topic::ECHO_IN).unwrap();
     let child = spawn_echo(run);
     let hello = ready.recv_timeout(Duration::from_secs(20)).unwrap();
     assert!(hello.is_some(), "the echo process did not come up");
@@ -116,8 +116,8 @@ fn two_runs_do_not_interfere() {
     let (a, b) = (run_id("a"), run_id("b"));
     let bus_a = Bus::join(&a, "test").unwrap();
     let bus_b = Bus::join(&b, "test").unwrap();
-    let rx_b = bus_b.receiver::<StateEstimate>("estimate").unwrap();
-    let tx_a = bus_a.sender::<StateEstimate>("estimate").unwrap();
+    let rx_b = bus_b.receiver(topic::ECHO_IN).unwrap();
+    let tx_a = bus_a.sender(topic::ECHO_IN).unwrap();
     assert_eq!(
         tx_a.send(&estimate(3)).unwrap(),
         0,

@@ -2,7 +2,7 @@
 //! a multivariate Laplace distribution; `JointNoise` draws the cross-correlated pair `(w, v)`.
 //!
 //! Multivariate Laplace with covariance Σ is `sqrt(E) · L n` with `E ~ Exp(1)`, `n ~ N(0, I)` and
-//! `L Lᵀ = Σ` (design.md §2): `E[E] = 1`, so the covariance is exactly Σ, with heavier tails.
+//! `L Lᵀ = Σ` (docs/design.md §2): `E[E] = 1`, so the covariance is exactly Σ, with heavier tails.
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};

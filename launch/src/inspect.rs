@@ -1,5 +1,6 @@
 //! `nrb inspect FILE.mcap`: topics with their message counts and schemas, the time range, the
-//! run's metadata (scenario, seed, program), and whether the file is complete or was cut short.
+//! run's metadata (scenario, seed, program), whether the file is complete or was cut short, and
+//! the messages that do not decode through their topic's type (damaged records).
 
 use std::path::Path;
 
@@ -11,6 +12,15 @@ pub fn inspect(path: &Path, as_json: bool) -> anyhow::Result<bool> {
     let rec = nrb_nodes::playback::read(&bytes)
         .with_context(|| format!("{} is not a readable recording", path.display()))?;
     let counts = rec.counts();
+    // Every message of a protocol topic through its type: what a reader of the file would hit.
+    let damaged: Vec<String> = rec
+        .messages
+        .iter()
+        .filter_map(|m| {
+            let e = nrb_bus::Message::decode(&m.topic, &m.json)?.err()?;
+            Some(format!("{} at log time {} ns: {e}", m.topic, m.log_time))
+        })
+        .collect();
     let first = rec.messages.iter().map(|m| m.log_time).min();
     let last = rec.messages.iter().map(|m| m.log_time).max();
     let run = rec.metadata.get("run").cloned().unwrap_or_default();
@@ -37,6 +47,7 @@ pub fn inspect(path: &Path, as_json: bool) -> anyhow::Result<bool> {
             "run": run,
             "recorded_counts": rec.metadata.get("counts"),
             "topics": topics,
+            "damaged": damaged,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
@@ -62,10 +73,24 @@ pub fn inspect(path: &Path, as_json: bool) -> anyhow::Result<bool> {
             );
         }
         println!("messages:  {}", rec.messages.len());
+        if !damaged.is_empty() {
+            println!(
+                "damaged:   {} messages do not fit their topic's type; the first: {}",
+                damaged.len(),
+                damaged[0]
+            );
+        }
         for (t, n) in &counts {
             let (schema, encoding) = schema_of(t);
             println!("  {t:<24} {n:>8}  {schema} ({encoding})");
         }
+    }
+    if !damaged.is_empty() {
+        eprintln!(
+            "warning: {} holds {} damaged messages",
+            path.display(),
+            damaged.len()
+        );
     }
     Ok(rec.truncated.is_none())
 }

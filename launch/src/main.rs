@@ -1,4 +1,4 @@
-//! `nrb`: the one command-line program of the stack. Exit codes (design.md §4): 0 success, 1 the
+//! `nrb`: the one command-line program of the stack. Exit codes (docs/design.md §4): 0 success, 1 the
 //! mission failed, 2 bad input or usage, 3 a process failed.
 
 use std::path::{Path, PathBuf};
@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
+use nrb_bus::{EventKind, Role};
 use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
@@ -16,6 +17,7 @@ mod plan;
 mod plot;
 mod replay;
 mod run;
+mod spawn;
 mod steer;
 
 /// Exit code for bad input or usage (clap uses the same for its own usage errors).
@@ -88,41 +90,7 @@ enum Command {
     },
     /// Closed-loop tracking of a planned reference under sampled noise, many trials in parallel:
     /// collisions, goal reached, mean run time, mean cost ratio.
-    Montecarlo {
-        /// The scenario file (TOML).
-        scenario: PathBuf,
-        /// Trials per configuration.
-        #[arg(long, default_value_t = 1000)]
-        trials: usize,
-        /// Noise distribution of w and v.
-        #[arg(long, value_enum, default_value_t = NoiseArg::Laplace)]
-        noise: NoiseArg,
-        /// Σw = Σv = COV · I (on the robot's states; tracked obstacles keep the scenario's).
-        #[arg(long, default_value_t = 1e-7)]
-        cov: f64,
-        /// A plan from `nrb plan --out` (default: plan now with the scenario's settings).
-        #[arg(long)]
-        plan: Option<PathBuf>,
-        /// Base seed of the trials (default: the scenario's `sim.seed`).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// What the controller sees: the UKF's estimate, or the raw measurement.
-        #[arg(long, value_enum, default_value_t = EstimatorArg::Ukf)]
-        estimator: EstimatorArg,
-        /// Worker threads (the results do not depend on it).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Print one JSON object (a list of rows with --paper) instead of the table.
-        #[arg(long)]
-        json: bool,
-        /// The paper's table: Laplace and Gaussian × 1e-7, 1e-3, 1e-2; writes table.md,
-        /// table.csv and path plots into --out.
-        #[arg(long)]
-        paper: bool,
-        /// Directory for --paper's files.
-        #[arg(long, default_value = "montecarlo")]
-        out: PathBuf,
-    },
+    Montecarlo(montecarlo::Args),
     /// Show the live state of a run through its zenoh bridge (`nrb run --zenoh`).
     Monitor {
         /// The bridge's endpoint.
@@ -152,29 +120,7 @@ enum Command {
         scenario: PathBuf,
     },
     /// Plan with NRB-RRT* and write the plan (reference trajectory and tree) as JSON.
-    Plan {
-        /// The scenario file (TOML).
-        scenario: PathBuf,
-        /// Iterations (default: the scenario's `planner.iterations`).
-        #[arg(long)]
-        iterations: Option<usize>,
-        /// Sampling seed (default: the scenario's `planner.seed`).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Collision check (default: the scenario's `planner.check`).
-        #[arg(long, value_enum)]
-        check: Option<CheckArg>,
-        /// Steering threads (the plan does not depend on it).
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// Stop once this many goal nodes exist; 0: never (default: the scenario's
-        /// `planner.goal_nodes`).
-        #[arg(long)]
-        goal_nodes: Option<usize>,
-        /// Write the JSON here instead of standard output.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    Plan(plan::Args),
     /// Draw a plan (world, obstacles, goal, tree, path, 2σ ellipses) as PNG or SVG.
     Plot {
         /// A plan written by `nrb plan --out`.
@@ -207,24 +153,6 @@ enum Command {
         #[arg(long, value_enum, default_value_t = TerminalArg::Free)]
         terminal: TerminalArg,
     },
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum CheckArg {
-    Dr,
-    Gaussian,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum NoiseArg {
-    Gaussian,
-    Laplace,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum EstimatorArg {
-    Ukf,
-    None,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -330,7 +258,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 quiet,
             };
             match run::run(&s, &options).map_err(Failure::Internal)? {
-                run::RunEnd::Finished { kind: 3 } => Ok(()),
+                run::RunEnd::Finished {
+                    kind: Some(EventKind::GoalReached),
+                } => Ok(()),
                 run::RunEnd::Finished { .. } => Err(Failure::Mission),
                 run::RunEnd::ProcessFailed { name, status, .. } => Err(Failure::Internal(
                     anyhow::anyhow!("process {name} failed: {status}"),
@@ -338,173 +268,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 run::RunEnd::Interrupted => Err(Failure::Interrupted),
             }
         }
-        Command::Montecarlo {
-            scenario,
-            trials,
-            noise,
-            cov,
-            plan,
-            seed,
-            estimator,
-            threads,
-            json,
-            paper,
-            out,
-        } => {
-            let s = load_scenario(&scenario)?;
-            if !plan::supported(&s) {
-                return Err(unsupported(&scenario, &s));
-            }
-            let bad = |m: String| Failure::BadInput(anyhow::anyhow!(m));
-            if trials == 0 {
-                return Err(bad("--trials must be at least 1".into()));
-            }
-            if !(cov.is_finite() && cov > 0.0) {
-                return Err(bad(format!("--cov must be a positive number, got {cov}")));
-            }
-            if threads == Some(0) {
-                return Err(bad("--threads must be at least 1".into()));
-            }
-            let estimator = match estimator {
-                EstimatorArg::Ukf => nrb_nodes::mission::Estimator::Ukf,
-                EstimatorArg::None => {
-                    if !matches!(s.sensor, nrb_core::SensorModel::FullState) {
-                        return Err(bad(
-                            "--estimator none needs a full-state sensor; this scenario measures range and bearing".into(),
-                        ));
-                    }
-                    nrb_nodes::mission::Estimator::None
-                }
-            };
-            let n = s.model.robot_dim();
-            let reference = match &plan {
-                Some(path) => {
-                    let text = std::fs::read_to_string(path)
-                        .with_context(|| format!("cannot read {}", path.display()))
-                        .map_err(Failure::BadInput)?;
-                    let v: serde_json::Value = serde_json::from_str(&text)
-                        .with_context(|| format!("{} is not JSON", path.display()))
-                        .map_err(Failure::BadInput)?;
-                    nrb_nodes::mission::Reference::from_plan_json(&v, n)
-                        .with_context(|| format!("{}", path.display()))
-                        .map_err(Failure::BadInput)?
-                }
-                None => {
-                    let options = nrb_planner::PlanOptions {
-                        iterations: s.planner.iterations,
-                        seed: s.planner.seed,
-                        check: s.planner.check,
-                        threads: 2,
-                        goal_nodes: s.planner.goal_nodes,
-                    };
-                    let mut last = std::time::Instant::now();
-                    let report =
-                        plan::plan(&s, options, s.planner.time_budget_s, &mut |it, nodes, _| {
-                            if !json && last.elapsed().as_millis() >= 500 {
-                                eprint!("\rplanning the reference: iteration {it}, {nodes} nodes");
-                                last = std::time::Instant::now();
-                            }
-                        })
-                        .map_err(Failure::Internal)?;
-                    if !json {
-                        eprintln!(
-                            "\rplanned the reference in {:.1} s ({} nodes)",
-                            report.plan_seconds, report.nodes
-                        );
-                    }
-                    nrb_nodes::mission::Reference::from_report(&report, n).map_err(|e| {
-                        eprintln!("error: {e:#}");
-                        Failure::Mission
-                    })?
-                }
-            };
-            let threads = threads.unwrap_or_else(|| {
-                std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get)
-            });
-            let seed = seed.unwrap_or(s.sim.seed);
-            let configs: Vec<(nrb_core::Distribution, f64)> = if paper {
-                let mut v = Vec::new();
-                for d in [
-                    nrb_core::Distribution::Laplace,
-                    nrb_core::Distribution::Gaussian,
-                ] {
-                    for c in [1e-7, 1e-3, 1e-2] {
-                        v.push((d, c));
-                    }
-                }
-                v
-            } else {
-                let d = match noise {
-                    NoiseArg::Gaussian => nrb_core::Distribution::Gaussian,
-                    NoiseArg::Laplace => nrb_core::Distribution::Laplace,
-                };
-                vec![(d, cov)]
-            };
-            if paper {
-                std::fs::create_dir_all(&out)
-                    .with_context(|| format!("cannot create {}", out.display()))
-                    .map_err(Failure::Internal)?;
-            }
-            let started = std::time::Instant::now();
-            let mut rows = Vec::new();
-            for (index, (distribution, level)) in configs.into_iter().enumerate() {
-                let c = montecarlo::Config {
-                    distribution,
-                    cov: level,
-                    estimator,
-                    trials,
-                    seed,
-                    threads,
-                    index: index as u64,
-                    keep_paths: if paper { trials.min(200) } else { 0 },
-                    progress: !json,
-                };
-                let (row, paths) =
-                    montecarlo::run(&s, &reference, &c).map_err(Failure::Internal)?;
-                if paper {
-                    let png = out.join(format!(
-                        "paths-{}-{level:.0e}.png",
-                        montecarlo::noise_name(distribution)
-                    ));
-                    plot::plot_runs(&s, &reference.states, &paths, &png)
-                        .map_err(Failure::Internal)?;
-                }
-                rows.push(row);
-            }
-            let total = started.elapsed().as_secs_f64();
-            if paper {
-                let (md, csv) = montecarlo::paper_files(&out);
-                let text = format!(
-                    "{}\n{} trials per cell, estimator {}, base seed {seed}, {threads} threads, {total:.1} s in all.\n",
-                    montecarlo::paper_markdown(&rows),
-                    trials,
-                    rows[0].estimator
-                );
-                std::fs::write(&md, &text)
-                    .and_then(|()| std::fs::write(&csv, montecarlo::csv(&rows)))
-                    .with_context(|| format!("cannot write into {}", out.display()))
-                    .map_err(Failure::Internal)?;
-                if !json {
-                    println!("{text}");
-                    eprintln!(
-                        "wrote {}, {} and the path plots",
-                        md.display(),
-                        csv.display()
-                    );
-                }
-            }
-            if json {
-                let v = if paper {
-                    serde_json::json!({"rows": rows, "total_seconds": total})
-                } else {
-                    serde_json::to_value(&rows[0]).map_err(|e| Failure::Internal(e.into()))?
-                };
-                println!("{v}");
-            } else if !paper {
-                montecarlo::print_table(&rows);
-            }
-            Ok(())
-        }
+        Command::Montecarlo(args) => montecarlo::command(&args),
         Command::Monitor {
             connect,
             run,
@@ -529,22 +293,23 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let logs = logs.unwrap_or_else(|| {
                 std::env::temp_dir().join(format!("nrb-replay-{}", std::process::id()))
             });
+            let roles = nodes
+                .iter()
+                .map(|n| match Role::from_name(n) {
+                    Some(r @ (Role::Perception | Role::Controller)) => Ok(r),
+                    _ => Err(Failure::BadInput(anyhow::anyhow!(
+                        "--nodes: {n} cannot be replayed (perception and controller can)"
+                    ))),
+                })
+                .collect::<Result<Vec<_>, _>>()?;
             if !file.exists() {
                 return Err(Failure::BadInput(anyhow::anyhow!(
                     "{} does not exist",
                     file.display()
                 )));
             }
-            if let Some(n) = nodes
-                .iter()
-                .find(|n| n.as_str() != "perception" && n.as_str() != "controller")
-            {
-                return Err(Failure::BadInput(anyhow::anyhow!(
-                    "--nodes: {n} cannot be replayed (perception and controller can)"
-                )));
-            }
             let rec = replay::load(&file).map_err(Failure::BadInput)?;
-            match replay::replay(&file, &rec, &nodes, &logs).map_err(Failure::Internal)? {
+            match replay::replay(&rec, &roles, &logs).map_err(Failure::Internal)? {
                 Ok(n) => {
                     println!(
                         "replay of {}: {n} messages compared, all identical",
@@ -576,79 +341,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             println!("{json}");
             Ok(())
         }
-        Command::Plan {
-            scenario,
-            iterations,
-            seed,
-            check,
-            threads,
-            goal_nodes,
-            out,
-        } => {
-            let s = load_scenario(&scenario)?;
-            if !plan::supported(&s) {
-                return Err(unsupported(&scenario, &s));
-            }
-            if threads == 0 {
-                return Err(Failure::BadInput(anyhow::anyhow!(
-                    "--threads must be at least 1"
-                )));
-            }
-            let options = nrb_planner::PlanOptions {
-                iterations: iterations.unwrap_or(s.planner.iterations),
-                seed: seed.unwrap_or(s.planner.seed),
-                check: match check {
-                    Some(CheckArg::Dr) => nrb_core::CheckKind::Dr,
-                    Some(CheckArg::Gaussian) => nrb_core::CheckKind::Gaussian,
-                    None => s.planner.check,
-                },
-                threads,
-                goal_nodes: match goal_nodes {
-                    Some(0) => None,
-                    Some(n) => Some(n),
-                    None => s.planner.goal_nodes,
-                },
-            };
-            let mut last = std::time::Instant::now();
-            let report = plan::plan(
-                &s,
-                options,
-                s.planner.time_budget_s,
-                &mut |it, nodes, goals| {
-                    if last.elapsed().as_millis() >= 500 {
-                        eprint!(
-                            "\rplanning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
-                            options.iterations
-                        );
-                        last = std::time::Instant::now();
-                    }
-                },
-            )
-            .map_err(Failure::Internal)?;
-            eprintln!(
-                "\rplan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",
-                report.status,
-                report.iterations,
-                report.plan_seconds,
-                report.nodes,
-                report.goal_nodes,
-                report.cost.map_or("-".to_string(), |c| format!("{c:.3}"))
-            );
-            let json = serde_json::to_string(&report)
-                .context("cannot serialize the plan")
-                .map_err(Failure::Internal)?;
-            match out {
-                Some(path) => std::fs::write(&path, json)
-                    .with_context(|| format!("cannot write {}", path.display()))
-                    .map_err(Failure::Internal)?,
-                None => println!("{json}"),
-            }
-            if report.status == "found" {
-                Ok(())
-            } else {
-                Err(Failure::Mission)
-            }
-        }
+        Command::Plan(args) => plan::command(&args),
         Command::Plot { plan, out } => {
             plot::plot(&plan, &out).map_err(Failure::BadInput)?;
             eprintln!("wrote {}", out.display());
@@ -676,14 +369,14 @@ fn run(cli: Cli) -> Result<(), Failure> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Command::Node { role, args } = &cli.command {
-        let result = match role.as_str() {
-            "sim" => nrb_nodes::sim::run(args),
-            "perception" => nrb_nodes::perception::run(args),
-            "controller" => nrb_nodes::controller::run(args),
-            "planner" => nrb_nodes::planner::run(args),
-            "recorder" => nrb_nodes::recorder::run(args),
-            "bridge" => nrb_nodes::bridge::run(args),
-            other => Err(anyhow::anyhow!("unknown process role {other:?}")),
+        let result = match Role::from_name(role) {
+            Some(Role::Sim) => nrb_nodes::sim::run(args),
+            Some(Role::Perception) => nrb_nodes::perception::run(args),
+            Some(Role::Controller) => nrb_nodes::controller::run(args),
+            Some(Role::Planner) => nrb_nodes::planner::run(args),
+            Some(Role::Recorder) => nrb_nodes::recorder::run(args),
+            Some(Role::Bridge) => nrb_nodes::bridge::run(args),
+            _ => Err(anyhow::anyhow!("unknown process role {role:?}")),
         };
         return nrb_nodes::exit_code(role, result);
     }

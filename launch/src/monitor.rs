@@ -5,6 +5,7 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
+use nrb_bus::{EventKind, Message};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -104,41 +105,39 @@ struct Line {
 }
 
 impl Line {
-    /// Returns true on a terminal sim event.
+    /// Returns true on a terminal sim event. `topic` is the bus name (the zenoh key's tail);
+    /// the message is decoded through its topic's type.
     fn update(&mut self, topic: &str, v: &Value) -> bool {
-        match topic {
-            "perception/estimate" => {
-                if let (Some(t), Some(mean)) = (v["t"].as_u64(), v["mean"].as_array())
-                    && !mean.is_empty()
-                {
-                    self.step = Some(t);
-                    self.pos = Some((
-                        mean[0].as_f64().unwrap_or(f64::NAN),
-                        mean[1].as_f64().unwrap_or(f64::NAN),
-                    ));
-                    let cov = v["covariance"].as_array().cloned().unwrap_or_default();
-                    self.trace = Some(
-                        cov.iter()
-                            .enumerate()
-                            .filter_map(|(i, row)| row.get(i).and_then(Value::as_f64))
-                            .sum(),
-                    );
-                }
+        let Some(decoded) = Message::decode(&format!("/{topic}"), v) else {
+            return false;
+        };
+        let m = match decoded {
+            Ok(m) => m,
+            Err(e) => {
+                self.event = Some(format!("a damaged message on {topic}: {e}"));
+                return false;
             }
-            "planner/progress" => {
+        };
+        match m {
+            Message::Estimate(e) if e.len >= 2 => {
+                let n = e.len as usize;
+                self.step = Some(e.t);
+                self.pos = Some((e.mean[0], e.mean[1]));
+                self.trace = Some((0..n).map(|i| e.covariance[i * n + i]).sum());
+            }
+            Message::Progress(p) => {
                 self.planning = Some(format!(
                     "{} iterations, {} nodes, {} in the goal{}",
-                    v["iterations"],
-                    v["nodes"],
-                    v["goal_nodes"],
-                    if v["done"] == true { " (done)" } else { "" }
+                    p.iterations,
+                    p.nodes,
+                    p.goal_nodes,
+                    if p.done == 1 { " (done)" } else { "" }
                 ));
             }
-            "sim/event" => {
-                let kind = v["kind"].as_str().unwrap_or("?").to_string();
-                let terminal = kind != "running";
-                self.event = Some(kind);
-                return terminal;
+            Message::Event(e) => {
+                let kind = e.kind();
+                self.event = Some(kind.map_or("unknown", EventKind::name).to_string());
+                return kind.is_none_or(EventKind::is_terminal);
             }
             _ => {}
         }

@@ -9,10 +9,13 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use clap::ValueEnum;
 use nrb_core::{Distribution, Scenario};
 use nrb_nodes::mission::{self, Estimator, Reference, Trial};
 use nrb_sim::Outcome;
 use serde::Serialize;
+
+use crate::{Failure, load_scenario, plan, plot, unsupported};
 
 /// A kept trial: its true path and whether it ended in a collision.
 pub type Run = (Vec<[f64; 2]>, bool);
@@ -292,6 +295,224 @@ pub fn csv(rows: &[Row]) -> String {
 /// Where `--paper` writes its files.
 pub fn paper_files(dir: &Path) -> (PathBuf, PathBuf) {
     (dir.join("table.md"), dir.join("table.csv"))
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum NoiseArg {
+    Gaussian,
+    Laplace,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EstimatorArg {
+    Ukf,
+    None,
+}
+
+/// `nrb montecarlo`'s flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Trials per configuration.
+    #[arg(long, default_value_t = 1000)]
+    pub trials: usize,
+    /// Noise distribution of w and v.
+    #[arg(long, value_enum, default_value_t = NoiseArg::Laplace)]
+    pub noise: NoiseArg,
+    /// Σw = Σv = COV · I (on the robot's states; tracked obstacles keep the scenario's).
+    #[arg(long, default_value_t = 1e-7)]
+    pub cov: f64,
+    /// A plan from `nrb plan --out` (default: plan now with the scenario's settings).
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Base seed of the trials (default: the scenario's `sim.seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// What the controller sees: the UKF's estimate, or the raw measurement.
+    #[arg(long, value_enum, default_value_t = EstimatorArg::Ukf)]
+    pub estimator: EstimatorArg,
+    /// Worker threads (the results do not depend on it).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print one JSON object (a list of rows with --paper) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// The paper's table: Laplace and Gaussian × 1e-7, 1e-3, 1e-2; writes table.md,
+    /// table.csv and path plots into --out.
+    #[arg(long)]
+    pub paper: bool,
+    /// Directory for --paper's files.
+    #[arg(long, default_value = "montecarlo")]
+    pub out: PathBuf,
+}
+
+/// `nrb montecarlo`: plans the reference (or reads it), runs every configuration's trials, and
+/// prints or writes the table.
+pub fn command(a: &Args) -> Result<(), Failure> {
+    let Args {
+        scenario,
+        trials,
+        noise,
+        cov,
+        plan,
+        seed,
+        estimator,
+        threads,
+        json,
+        paper,
+        out,
+    } = a.clone();
+    let s = load_scenario(&scenario)?;
+    if !plan::supported(&s) {
+        return Err(unsupported(&scenario, &s));
+    }
+    let bad = |m: String| Failure::BadInput(anyhow::anyhow!(m));
+    if trials == 0 {
+        return Err(bad("--trials must be at least 1".into()));
+    }
+    if !(cov.is_finite() && cov > 0.0) {
+        return Err(bad(format!("--cov must be a positive number, got {cov}")));
+    }
+    if threads == Some(0) {
+        return Err(bad("--threads must be at least 1".into()));
+    }
+    let estimator = match estimator {
+        EstimatorArg::Ukf => nrb_nodes::mission::Estimator::Ukf,
+        EstimatorArg::None => {
+            if !matches!(s.sensor, nrb_core::SensorModel::FullState) {
+                return Err(bad(
+                    "--estimator none needs a full-state sensor; this scenario measures range and bearing".into(),
+                ));
+            }
+            nrb_nodes::mission::Estimator::None
+        }
+    };
+    let n = s.model.robot_dim();
+    let reference = match &plan {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))
+                .map_err(Failure::BadInput)?;
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{} is not JSON", path.display()))
+                .map_err(Failure::BadInput)?;
+            nrb_nodes::mission::Reference::from_plan_json(&v, n)
+                .with_context(|| format!("{}", path.display()))
+                .map_err(Failure::BadInput)?
+        }
+        None => {
+            let options = nrb_planner::PlanOptions {
+                iterations: s.planner.iterations,
+                seed: s.planner.seed,
+                check: s.planner.check,
+                threads: 2,
+                goal_nodes: s.planner.goal_nodes,
+            };
+            let mut last = std::time::Instant::now();
+            let report = plan::plan(&s, options, s.planner.time_budget_s, &mut |it, nodes, _| {
+                if !json && last.elapsed().as_millis() >= 500 {
+                    eprint!("\rplanning the reference: iteration {it}, {nodes} nodes");
+                    last = std::time::Instant::now();
+                }
+            })
+            .map_err(Failure::Internal)?;
+            if !json {
+                eprintln!(
+                    "\rplanned the reference in {:.1} s ({} nodes)",
+                    report.plan_seconds, report.nodes
+                );
+            }
+            nrb_nodes::mission::Reference::from_report(&report, n).map_err(|e| {
+                eprintln!("error: {e:#}");
+                Failure::Mission
+            })?
+        }
+    };
+    let threads = threads.unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get)
+    });
+    let seed = seed.unwrap_or(s.sim.seed);
+    let configs: Vec<(nrb_core::Distribution, f64)> = if paper {
+        let mut v = Vec::new();
+        for d in [
+            nrb_core::Distribution::Laplace,
+            nrb_core::Distribution::Gaussian,
+        ] {
+            for c in [1e-7, 1e-3, 1e-2] {
+                v.push((d, c));
+            }
+        }
+        v
+    } else {
+        let d = match noise {
+            NoiseArg::Gaussian => nrb_core::Distribution::Gaussian,
+            NoiseArg::Laplace => nrb_core::Distribution::Laplace,
+        };
+        vec![(d, cov)]
+    };
+    if paper {
+        std::fs::create_dir_all(&out)
+            .with_context(|| format!("cannot create {}", out.display()))
+            .map_err(Failure::Internal)?;
+    }
+    let started = std::time::Instant::now();
+    let mut rows = Vec::new();
+    for (index, (distribution, level)) in configs.into_iter().enumerate() {
+        let c = Config {
+            distribution,
+            cov: level,
+            estimator,
+            trials,
+            seed,
+            threads,
+            index: index as u64,
+            keep_paths: if paper { trials.min(200) } else { 0 },
+            progress: !json,
+        };
+        let (row, paths) = run(&s, &reference, &c).map_err(Failure::Internal)?;
+        if paper {
+            let png = out.join(format!(
+                "paths-{}-{level:.0e}.png",
+                noise_name(distribution)
+            ));
+            plot::plot_runs(&s, &reference.states, &paths, &png).map_err(Failure::Internal)?;
+        }
+        rows.push(row);
+    }
+    let total = started.elapsed().as_secs_f64();
+    if paper {
+        let (md, csv_path) = paper_files(&out);
+        let text = format!(
+            "{}\n{} trials per cell, estimator {}, base seed {seed}, {threads} threads, {total:.1} s in all.\n",
+            paper_markdown(&rows),
+            trials,
+            rows[0].estimator
+        );
+        std::fs::write(&md, &text)
+            .and_then(|()| std::fs::write(&csv_path, csv(&rows)))
+            .with_context(|| format!("cannot write into {}", out.display()))
+            .map_err(Failure::Internal)?;
+        if !json {
+            println!("{text}");
+            eprintln!(
+                "wrote {}, {} and the path plots",
+                md.display(),
+                csv_path.display()
+            );
+        }
+    }
+    if json {
+        let v = if paper {
+            serde_json::json!({"rows": rows, "total_seconds": total})
+        } else {
+            serde_json::to_value(&rows[0]).map_err(|e| Failure::Internal(e.into()))?
+        };
+        println!("{v}");
+    } else if !paper {
+        print_table(&rows);
+    }
+    Ok(())
 }
 
 #[cfg(test)]

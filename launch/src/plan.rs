@@ -1,12 +1,17 @@
 //! `nrb plan`: runs NRB-RRT* on a scenario (the size dispatch lives in the planner library) with
-//! a time budget and a progress callback, and fills in the planning time.
+//! a time budget and a progress callback, fills in the planning time, and writes the plan JSON.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
+use anyhow::Context;
+use clap::ValueEnum;
 use nrb_core::Scenario;
 use nrb_planner::{PlanOptions, PlanReport, plan_scenario};
 
 pub use nrb_planner::supported;
+
+use crate::{Failure, load_scenario, unsupported};
 
 pub fn plan(
     s: &Scenario,
@@ -21,4 +26,112 @@ pub fn plan(
     })?;
     report.plan_seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum CheckArg {
+    Dr,
+    Gaussian,
+}
+
+/// `nrb plan`'s flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    /// The scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Iterations (default: the scenario's `planner.iterations`).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Sampling seed (default: the scenario's `planner.seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Collision check (default: the scenario's `planner.check`).
+    #[arg(long, value_enum)]
+    pub check: Option<CheckArg>,
+    /// Steering threads (the plan does not depend on it).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Stop once this many goal nodes exist; 0: never (default: the scenario's
+    /// `planner.goal_nodes`).
+    #[arg(long)]
+    pub goal_nodes: Option<usize>,
+    /// Write the JSON here instead of standard output.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `nrb plan`: plans with the scenario's settings and the flags' overrides, writes the JSON.
+pub fn command(a: &Args) -> Result<(), Failure> {
+    let Args {
+        scenario,
+        iterations,
+        seed,
+        check,
+        threads,
+        goal_nodes,
+        out,
+    } = a.clone();
+    let s = load_scenario(&scenario)?;
+    if !supported(&s) {
+        return Err(unsupported(&scenario, &s));
+    }
+    if threads == 0 {
+        return Err(Failure::BadInput(anyhow::anyhow!(
+            "--threads must be at least 1"
+        )));
+    }
+    let options = nrb_planner::PlanOptions {
+        iterations: iterations.unwrap_or(s.planner.iterations),
+        seed: seed.unwrap_or(s.planner.seed),
+        check: match check {
+            Some(CheckArg::Dr) => nrb_core::CheckKind::Dr,
+            Some(CheckArg::Gaussian) => nrb_core::CheckKind::Gaussian,
+            None => s.planner.check,
+        },
+        threads,
+        goal_nodes: match goal_nodes {
+            Some(0) => None,
+            Some(n) => Some(n),
+            None => s.planner.goal_nodes,
+        },
+    };
+    let mut last = std::time::Instant::now();
+    let report = plan(
+        &s,
+        options,
+        s.planner.time_budget_s,
+        &mut |it, nodes, goals| {
+            if last.elapsed().as_millis() >= 500 {
+                eprint!(
+                    "\rplanning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
+                    options.iterations
+                );
+                last = std::time::Instant::now();
+            }
+        },
+    )
+    .map_err(Failure::Internal)?;
+    eprintln!(
+        "\rplan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",
+        report.status,
+        report.iterations,
+        report.plan_seconds,
+        report.nodes,
+        report.goal_nodes,
+        report.cost.map_or("-".to_string(), |c| format!("{c:.3}"))
+    );
+    let json = serde_json::to_string(&report)
+        .context("cannot serialize the plan")
+        .map_err(Failure::Internal)?;
+    match out {
+        Some(path) => std::fs::write(&path, json)
+            .with_context(|| format!("cannot write {}", path.display()))
+            .map_err(Failure::Internal)?,
+        None => println!("{json}"),
+    }
+    if report.status == "found" {
+        Ok(())
+    } else {
+        Err(Failure::Mission)
+    }
 }

@@ -6,9 +6,11 @@
 use std::path::Path;
 
 use anyhow::{Context, bail};
+use nrb_bus::topic;
+use nrb_nodes::recorder::{SCENARIO_TOPIC, ScenarioRecord};
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
+use serde_json::{Value, json};
 
 fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
@@ -189,46 +191,57 @@ where
 }
 
 /// A recording as a plan-shaped document (world, goal, inflated obstacles, tree, trajectory)
-/// plus the run's `truth` positions and `estimates`.
+/// plus the run's `truth` positions and `estimates`. Every message is decoded through its
+/// topic's type: a damaged one is an error naming the topic, the log time and the field.
 fn from_recording(input: &Path) -> anyhow::Result<Value> {
     let bytes = std::fs::read(input).with_context(|| format!("cannot read {}", input.display()))?;
     let rec = nrb_nodes::playback::read(&bytes)?;
     let scenario = rec
-        .on("/scenario")
+        .on(SCENARIO_TOPIC)
         .next()
-        .with_context(|| format!("{}: no /scenario message", input.display()))?;
-    let s = &scenario.json["scenario"];
-    let mut doc = scenario_doc(s);
+        .with_context(|| format!("{}: no {SCENARIO_TOPIC} message", input.display()))?;
+    let record: ScenarioRecord = serde_path_to_error::deserialize(&scenario.json)
+        .with_context(|| format!("{}: a damaged {SCENARIO_TOPIC} message", input.display()))?;
+    let damaged = || format!("{}: a damaged message", input.display());
+    let mut doc = scenario_doc(&record.scenario);
     let tree: Vec<Value> = rec
-        .on("/planner/tree")
+        .decoded(topic::TREE)
+        .with_context(damaged)?
         .last()
-        .and_then(|m| m.json["nodes"].as_array().cloned())
-        .unwrap_or_default()
-        .into_iter()
-        .map(|n| {
-            let parent = n["parent"].as_i64().filter(|p| *p >= 0);
-            serde_json::json!({"parent": parent, "mean": n["x"]})
+        .map(|t| {
+            t.nodes[..t.len as usize]
+                .iter()
+                .map(|n| json!({"parent": (n.parent >= 0).then_some(n.parent), "mean": n.x}))
+                .collect()
         })
-        .collect();
+        .unwrap_or_default();
     let trajectory: Vec<Value> = rec
-        .on("/planner/trajectory")
+        .decoded(topic::TRAJECTORY)
+        .with_context(damaged)?
         .last()
-        .and_then(|m| m.json["points"].as_array().cloned())
-        .unwrap_or_default()
-        .into_iter()
-        .map(|p| {
-            let c = &p["p_xy"];
-            serde_json::json!({"mean": p["x"], "covariance": [[c[0], c[1]], [c[2], c[3]]]})
+        .map(|t| {
+            t.points[..t.len as usize]
+                .iter()
+                .map(|p| {
+                    let c = p.p_xy;
+                    json!({"mean": p.x, "covariance": [[c[0], c[1]], [c[2], c[3]]]})
+                })
+                .collect()
         })
-        .collect();
+        .unwrap_or_default();
     let truth: Vec<Value> = rec
-        .on("/sim/truth")
-        .map(|m| serde_json::json!([m.json["z"][0], m.json["z"][1]]))
+        .decoded(topic::TRUTH)
+        .with_context(damaged)?
+        .iter()
+        .filter(|m| m.len >= 2)
+        .map(|m| json!([m.z[0], m.z[1]]))
         .collect();
     let estimates: Vec<Value> = rec
-        .on("/perception/estimate")
-        .filter(|m| m.json["mean"].as_array().is_some_and(|a| !a.is_empty()))
-        .map(|m| m.json.clone())
+        .decoded(topic::ESTIMATE)
+        .with_context(damaged)?
+        .iter()
+        .filter(|m| m.len >= 2)
+        .map(|m| nrb_bus::json::encode(&**m))
         .collect();
     doc["tree"] = tree.into();
     doc["trajectory"] = trajectory.into();

@@ -2,22 +2,20 @@
 //! processes back into freshly started real processes over the bus and compares every output
 //! with the recording, bit for bit. This process plays the parts of the run that are not
 //! replayed (the sim always, the planner, and perception or the controller when only the other
-//! one is replayed), each as its own bus node so the processes see the peers they expect.
+//! one is replayed), each as its own bus node so the processes see the peers they expect; what it
+//! sends are the recorded messages themselves, decoded through the protocol's types.
 
-use std::fs::File;
+use std::ffi::OsString;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 
 use anyhow::{Context, bail};
-use nrb_bus::Bus;
-use nrb_bus::msg::{
-    ControlInput, MAX_OUTPUTS, MAX_REFERENCE, MAX_STATE, Measurement, PlanRequest, ReferencePoint,
-    StateEstimate, Trajectory,
-};
-use nrb_nodes::playback::Recorded;
-use nrb_nodes::wire::f64_of;
+use nrb_bus::msg::{ControlInput, Measurement, StateEstimate, Trajectory};
+use nrb_bus::{Bus, Role, topic};
+use nrb_nodes::task::{PerceptionTask, SimTask};
 use nrb_nodes::{END, wait_for_participants};
-use serde_json::Value;
+
+use crate::spawn;
 
 /// The first difference between the recording and the replay.
 #[derive(Debug, Clone, PartialEq)]
@@ -29,16 +27,57 @@ pub struct Divergence {
     pub replayed: String,
 }
 
-fn show(v: f64) -> String {
-    format!("{v:?} (bits {:#018x})", v.to_bits())
+/// What a replay needs from a recording, decoded.
+#[derive(Debug)]
+pub struct Recording {
+    /// The scenario file's text as the run read it.
+    pub toml: String,
+    /// The controller's replanning threshold the run had, as given on its command line.
+    pub replan_deviation: Option<String>,
+    pub measurements: Vec<Measurement>,
+    pub estimates: Vec<StateEstimate>,
+    pub inputs: Vec<ControlInput>,
+    pub trajectories: Vec<Box<Trajectory>>,
 }
 
-fn floats(v: &Value, what: &str) -> anyhow::Result<Vec<f64>> {
-    v.as_array()
-        .with_context(|| format!("{what}: not an array"))?
-        .iter()
-        .map(|x| f64_of(x).with_context(|| format!("{what}: not a number")))
-        .collect()
+fn unboxed<T: Copy>(v: Vec<Box<T>>) -> Vec<T> {
+    v.into_iter().map(|b| *b).collect()
+}
+
+/// Reads a recording for replay: bad input if it is not one, or if a message it holds does not
+/// fit its topic's type (the error names the topic, the log time and the field).
+pub fn load(file: &Path) -> anyhow::Result<Recording> {
+    let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
+    let rec = nrb_nodes::playback::read(&bytes)
+        .with_context(|| format!("{} is not a recording", file.display()))?;
+    let toml = rec
+        .metadata
+        .get("scenario")
+        .and_then(|m| m.get("toml"))
+        .with_context(|| {
+            format!(
+                "{}: no scenario metadata (not written by nrb run?)",
+                file.display()
+            )
+        })?
+        .clone();
+    let context = || format!("{}: a damaged message", file.display());
+    Ok(Recording {
+        toml,
+        replan_deviation: rec
+            .metadata
+            .get("run")
+            .and_then(|m| m.get("replan_deviation"))
+            .cloned(),
+        measurements: unboxed(rec.decoded(topic::MEASUREMENT).with_context(context)?),
+        estimates: unboxed(rec.decoded(topic::ESTIMATE).with_context(context)?),
+        inputs: unboxed(rec.decoded(topic::INPUT).with_context(context)?),
+        trajectories: rec.decoded(topic::TRAJECTORY).with_context(context)?,
+    })
+}
+
+fn show(v: f64) -> String {
+    format!("{v:?} (bits {:#018x})", v.to_bits())
 }
 
 fn compare(topic: &str, step: u64, field: &str, a: &[f64], b: &[f64]) -> Option<Divergence> {
@@ -63,154 +102,58 @@ fn compare(topic: &str, step: u64, field: &str, a: &[f64], b: &[f64]) -> Option<
         })
 }
 
-fn compare_estimate(rec: &Value, e: &StateEstimate) -> anyhow::Result<Option<Divergence>> {
-    let t = rec["t"].as_u64().context("estimate without t")?;
-    if e.t != t {
-        return Ok(Some(Divergence {
-            topic: "/perception/estimate".into(),
-            step: t,
-            field: "t".into(),
-            recorded: t.to_string(),
-            replayed: e.t.to_string(),
-        }));
-    }
-    let n = e.len as usize;
-    let mean = floats(&rec["mean"], "estimate mean")?;
-    if let Some(d) = compare("/perception/estimate", t, "mean", &mean, &e.mean[..n]) {
-        return Ok(Some(d));
-    }
-    let mut cov = Vec::new();
-    for row in rec["covariance"].as_array().into_iter().flatten() {
-        cov.extend(floats(row, "estimate covariance")?);
-    }
-    Ok(compare(
-        "/perception/estimate",
-        t,
-        "covariance",
-        &cov,
-        &e.covariance[..n * n],
-    ))
-}
-
-fn compare_input(rec: &Value, u: &ControlInput) -> anyhow::Result<Option<Divergence>> {
-    let t = rec["t"].as_u64().context("input without t")?;
-    let d = |field: &str, a: String, b: String| Divergence {
-        topic: "/controller/input".into(),
-        step: t,
+fn differs(topic: &str, step: u64, field: &str, a: u64, b: u64) -> Option<Divergence> {
+    (a != b).then(|| Divergence {
+        topic: topic.into(),
+        step,
         field: field.into(),
-        recorded: a,
-        replayed: b,
-    };
-    if u.t != t {
-        return Ok(Some(d("t", t.to_string(), u.t.to_string())));
-    }
-    if let Some(x) = compare(
-        "/controller/input",
-        t,
-        "u",
-        &floats(&rec["u"], "input u")?,
-        &u.u,
-    ) {
-        return Ok(Some(x));
-    }
-    let status = rec["status_code"].as_u64().unwrap_or(u64::MAX);
-    if status != u64::from(u.status) {
-        return Ok(Some(d(
-            "status_code",
-            status.to_string(),
-            u.status.to_string(),
-        )));
-    }
-    let it = rec["iterations"].as_u64().unwrap_or(u64::MAX);
-    if it != u64::from(u.iterations) {
-        return Ok(Some(d(
-            "iterations",
-            it.to_string(),
-            u.iterations.to_string(),
-        )));
-    }
-    Ok(None)
-}
-
-fn measurement_msg(v: &Value) -> anyhow::Result<Measurement> {
-    let t = v["t"].as_u64().context("measurement without t")?;
-    let y = floats(&v["y"], "measurement y")?;
-    if y.len() > MAX_OUTPUTS {
-        bail!("measurement with {} outputs", y.len());
-    }
-    let mut m = Measurement {
-        t,
-        len: y.len() as u32,
-        _reserved: 0,
-        y: [0.0; MAX_OUTPUTS],
-    };
-    m.y[..y.len()].copy_from_slice(&y);
-    Ok(m)
-}
-
-fn estimate_msg(v: &Value) -> anyhow::Result<StateEstimate> {
-    let t = v["t"].as_u64().context("estimate without t")?;
-    let mean = floats(&v["mean"], "estimate mean")?;
-    let n = mean.len();
-    if n > MAX_STATE {
-        bail!("estimate with {n} states");
-    }
-    let mut e = StateEstimate {
-        t,
-        len: n as u32,
-        status: v["status"].as_u64().unwrap_or(0) as u32,
-        mean: [0.0; MAX_STATE],
-        covariance: [0.0; MAX_STATE * MAX_STATE],
-    };
-    e.mean[..n].copy_from_slice(&mean);
-    let mut k = 0;
-    for row in v["covariance"].as_array().into_iter().flatten() {
-        for x in floats(row, "estimate covariance")? {
-            if k < n * n {
-                e.covariance[k] = x;
-            }
-            k += 1;
-        }
-    }
-    Ok(e)
-}
-
-fn input_msg(v: &Value) -> anyhow::Result<ControlInput> {
-    let u = floats(&v["u"], "input u")?;
-    Ok(ControlInput {
-        t: v["t"].as_u64().context("input without t")?,
-        u: [u[0], u[1]],
-        status: v["status_code"].as_u64().unwrap_or(0) as u32,
-        iterations: v["iterations"].as_u64().unwrap_or(0) as u32,
-        solve_ns: (v["solve_seconds"].as_f64().unwrap_or(0.0) * 1e9) as u64,
+        recorded: a.to_string(),
+        replayed: b.to_string(),
     })
 }
 
-fn trajectory_msg(v: &Value) -> anyhow::Result<Box<Trajectory>> {
-    let mut msg = Trajectory::empty(v["found"] == true, f64_of(&v["cost"]).unwrap_or(f64::NAN));
-    for (k, p) in v["points"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .take(MAX_REFERENCE)
-        .enumerate()
-    {
-        let x = floats(&p["x"], "reference x")?;
-        let u = floats(&p["u"], "reference u")?;
-        let c = floats(&p["p_xy"], "reference p_xy")?;
-        msg.points[k] = ReferencePoint {
-            step: p["step"].as_u64().unwrap_or(k as u64),
-            x: [x[0], x[1], x[2], x[3]],
-            u: [u[0], u[1]],
-            p_xy: [c[0], c[1], c[2], c[3]],
-        };
-        msg.len = k as u32 + 1;
-    }
-    Ok(msg)
+fn compare_estimate(rec: &StateEstimate, e: &StateEstimate) -> Option<Divergence> {
+    let topic = topic::ESTIMATE.mcap;
+    let (n, m) = (rec.len as usize, e.len as usize);
+    differs(topic, rec.t, "t", rec.t, e.t)
+        .or_else(|| compare(topic, rec.t, "mean", &rec.mean[..n], &e.mean[..m]))
+        .or_else(|| {
+            compare(
+                topic,
+                rec.t,
+                "covariance",
+                &rec.covariance[..n * n],
+                &e.covariance[..m * m],
+            )
+        })
+}
+
+fn compare_input(rec: &ControlInput, u: &ControlInput) -> Option<Divergence> {
+    let topic = topic::INPUT.mcap;
+    differs(topic, rec.t, "t", rec.t, u.t)
+        .or_else(|| compare(topic, rec.t, "u", &rec.u, &u.u))
+        .or_else(|| {
+            differs(
+                topic,
+                rec.t,
+                "status_code",
+                rec.status.into(),
+                u.status.into(),
+            )
+        })
+        .or_else(|| {
+            differs(
+                topic,
+                rec.t,
+                "iterations",
+                rec.iterations.into(),
+                u.iterations.into(),
+            )
+        })
 }
 
 /// Kills the replayed processes on every exit path.
-struct Children(Vec<(String, Child)>);
+struct Children(Vec<(Role, Child)>);
 
 impl Drop for Children {
     fn drop(&mut self) {
@@ -225,141 +168,104 @@ impl Drop for Children {
 
 /// Replays `nodes` (perception and/or controller). Returns the number of compared messages, or
 /// the first divergence.
-/// Reads a recording for replay: bad input if it is not one.
-pub fn load(file: &Path) -> anyhow::Result<Recorded> {
-    let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
-    let rec = nrb_nodes::playback::read(&bytes)
-        .with_context(|| format!("{} is not a recording", file.display()))?;
-    if !rec
-        .metadata
-        .get("scenario")
-        .is_some_and(|m| m.contains_key("toml"))
-    {
-        bail!(
-            "{}: no scenario metadata (not written by nrb run?)",
-            file.display()
-        );
-    }
-    Ok(rec)
-}
-
 pub fn replay(
-    file: &Path,
-    rec: &Recorded,
-    nodes: &[String],
+    rec: &Recording,
+    nodes: &[Role],
     log_dir: &Path,
 ) -> anyhow::Result<Result<usize, Divergence>> {
-    let toml = rec
-        .metadata
-        .get("scenario")
-        .and_then(|m| m.get("toml"))
-        .with_context(|| format!("{}: no scenario metadata", file.display()))?;
-    let perception = nodes.iter().any(|n| n == "perception");
-    let controller = nodes.iter().any(|n| n == "controller");
-    if !perception && !controller {
-        bail!("--nodes: choose perception, controller or both");
-    }
+    let perception = nodes.contains(&Role::Perception);
+    let controller = nodes.contains(&Role::Controller);
     if let Some(n) = nodes
         .iter()
-        .find(|n| *n != "perception" && *n != "controller")
+        .find(|n| !matches!(n, Role::Perception | Role::Controller))
     {
         bail!("--nodes: {n} cannot be replayed (perception and controller can)");
     }
-    let measurements: Vec<&Value> = rec.on("/sim/measurement").map(|m| &m.json).collect();
-    let estimates: Vec<&Value> = rec.on("/perception/estimate").map(|m| &m.json).collect();
-    let inputs: Vec<&Value> = rec.on("/controller/input").map(|m| &m.json).collect();
-    let trajectories: Vec<&Value> = rec.on("/planner/trajectory").map(|m| &m.json).collect();
-    let reference = trajectories.first().copied();
-    if controller && reference.is_none() {
+    if !perception && !controller {
+        bail!("--nodes: choose perception, controller or both");
+    }
+    let steps = rec.inputs.len();
+    if controller && rec.trajectories.is_empty() {
+        bail!("the recording has no /planner/trajectory to give the controller");
+    }
+    if rec.estimates.len() < steps || (perception && rec.measurements.len() < steps) {
         bail!(
-            "{}: no /planner/trajectory to give the controller",
-            file.display()
+            "the recording holds {} inputs but only {} estimates and {} measurements: it was cut",
+            steps,
+            rec.estimates.len(),
+            rec.measurements.len()
         );
     }
 
     std::fs::create_dir_all(log_dir)?;
     let scenario_path = log_dir.join("scenario.toml");
-    std::fs::write(&scenario_path, toml)?;
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.subsec_nanos());
-    let run_id = format!("replay{}-{nanos}", std::process::id());
+    std::fs::write(&scenario_path, &rec.toml)?;
+    let run_id = spawn::run_id("replay");
     // The parts this process plays, each its own node.
-    let sim = Bus::join(&run_id, "sim")?;
-    let join = |wanted: bool, name: &str| wanted.then(|| Bus::join(&run_id, name)).transpose();
-    let planner = join(controller, "planner")?;
-    let fake_perception = join(!perception, "perception")?;
-    let fake_controller = join(!controller, "controller")?;
+    let sim = Bus::join(&run_id, Role::Sim.name())?;
+    let join = |wanted: bool, r: Role| wanted.then(|| Bus::join(&run_id, r.name())).transpose();
+    let planner = join(controller, Role::Planner)?;
+    let fake_perception = join(!perception, Role::Perception)?;
+    let fake_controller = join(!controller, Role::Controller)?;
 
-    let y_tx = sim.sender::<Measurement>("sim/measurement")?;
-    let est_rx = sim.receiver::<StateEstimate>("perception/estimate")?;
-    let u_rx = sim.receiver::<ControlInput>("controller/input")?;
+    let y_tx = sim.sender(topic::MEASUREMENT)?;
+    let est_rx = sim.receiver(topic::ESTIMATE)?;
+    let u_rx = sim.receiver(topic::INPUT)?;
     let traj_tx = planner
         .as_ref()
-        .map(|b| b.sender::<Trajectory>("planner/trajectory"))
+        .map(|b| b.sender(topic::TRAJECTORY))
         .transpose()?;
     let req_rx = planner
         .as_ref()
-        .map(|b| b.receiver::<PlanRequest>("planner/request"))
+        .map(|b| b.receiver(topic::REQUEST))
         .transpose()?;
     let est_tx = fake_perception
         .as_ref()
-        .map(|b| b.sender::<StateEstimate>("perception/estimate"))
+        .map(|b| b.sender(topic::ESTIMATE))
         .transpose()?;
     let u_tx = fake_controller
         .as_ref()
-        .map(|b| b.sender::<ControlInput>("controller/input"))
+        .map(|b| b.sender(topic::INPUT))
         .transpose()?;
 
-    let exe = std::env::current_exe()?;
     let mut children = Children(Vec::new());
     let mut expect = Vec::new();
-    for (name, wanted) in [("perception", perception), ("controller", controller)] {
+    for (role, wanted) in [
+        (Role::Perception, perception),
+        (Role::Controller, controller),
+    ] {
         if !wanted {
             continue;
         }
-        expect.push(nrb_bus::msg::role_code(name));
-        let mut cmd = Command::new(&exe);
-        cmd.args(["node", name, "--run", &run_id, "--scenario"])
-            .arg(&scenario_path);
+        expect.push(role);
+        let mut extra: Vec<OsString> = Vec::new();
         // Run as recorded: the controller's replanning threshold changes what it computes.
-        if name == "controller"
-            && let Some(d) = rec
-                .metadata
-                .get("run")
-                .and_then(|m| m.get("replan_deviation"))
+        if role == Role::Controller
+            && let Some(d) = &rec.replan_deviation
         {
-            cmd.args(["--replan-deviation", d]);
+            extra.extend(["--replan-deviation".into(), d.into()]);
         }
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(File::create(log_dir.join(format!("{name}.log")))?)
-            .spawn()
-            .with_context(|| format!("cannot start {name}"))?;
-        children.0.push((name.to_string(), child));
+        let log = log_dir.join(format!("{role}.log"));
+        let child = spawn::spawn_role(role, &run_id, &scenario_path, &extra, &log)?;
+        children.0.push((role, child));
     }
     wait_for_participants(&sim, &expect)?;
-    if let (Some(tx), Some(r)) = (&traj_tx, reference) {
-        tx.send(&*trajectory_msg(r)?)?;
+    if let Some(tx) = &traj_tx {
+        tx.send(&rec.trajectories[0])?;
     }
-    let live: Vec<&str> = children.0.iter().map(|(n, _)| n.as_str()).collect();
+    let live: Vec<Role> = children.0.iter().map(|(r, _)| *r).collect();
     let mut compared = 0;
     let mut next_reference = 1;
-    let steps = inputs.len();
     for t in 0..steps {
         if perception {
-            let m = measurement_msg(measurements.get(t).context("recording ends early")?)?;
-            y_tx.send(&m)?;
-            let e = est_rx.recv(&sim, &["perception"])?;
-            if let Some(d) = compare_estimate(estimates[t], &e)? {
+            y_tx.send(&rec.measurements[t])?;
+            let e = est_rx.recv(&sim, &[Role::Perception])?;
+            if let Some(d) = compare_estimate(&rec.estimates[t], &e) {
                 return Ok(Err(d));
             }
             compared += 1;
         } else if let Some(tx) = &est_tx {
-            tx.send(&estimate_msg(
-                estimates.get(t).context("recording ends early")?,
-            )?)?;
+            tx.send(&rec.estimates[t])?;
         }
         if controller {
             // The controller may ask for a new plan before it answers: it gets the next recorded
@@ -372,13 +278,13 @@ pub fn replay(
             let receivers: [&dyn nrb_bus::Wakeable; 2] = [&u_rx, req];
             sim.wait_loop(&receivers, std::time::Duration::from_millis(100), || {
                 while let Some(_r) = req.try_recv()? {
-                    match trajectories.get(next_reference) {
-                        Some(v) => tx.send(&*trajectory_msg(v)?)?,
+                    match rec.trajectories.get(next_reference) {
+                        Some(r) => tx.send(r)?,
                         None => {
                             failure = Some(anyhow::anyhow!(
                                 "the controller asked for plan {} but the recording has {}",
                                 next_reference + 1,
-                                trajectories.len()
+                                rec.trajectories.len()
                             ));
                             return Ok(false);
                         }
@@ -393,7 +299,7 @@ pub fn replay(
                 if !missing.is_empty() {
                     failure = Some(anyhow::anyhow!(
                         "lost {} during the replay",
-                        missing.join(", ")
+                        nrb_bus::role_names(&missing)
                     ));
                     return Ok(false);
                 }
@@ -403,39 +309,28 @@ pub fn replay(
                 return Err(e);
             }
             let u = got.context("no input")?;
-            if let Some(d) = compare_input(inputs[t], &u)? {
+            if let Some(d) = compare_input(&rec.inputs[t], &u) {
                 return Ok(Err(d));
             }
             compared += 1;
         } else if let Some(tx) = &u_tx {
-            tx.send(&input_msg(inputs[t])?)?;
+            tx.send(&rec.inputs[t])?;
         }
     }
     // The end markers, as the sim and perception send them.
     if perception {
-        y_tx.send(&Measurement {
-            t: END,
-            len: 0,
-            _reserved: 0,
-            y: [0.0; MAX_OUTPUTS],
-        })?;
-        let e = est_rx.recv(&sim, &["perception"])?;
+        y_tx.send(&SimTask::end())?;
+        let e = est_rx.recv(&sim, &[Role::Perception])?;
         if e.t != END {
             bail!("perception sent step {} after the last measurement", e.t);
         }
     } else if let Some(tx) = &est_tx {
-        tx.send(&StateEstimate {
-            t: END,
-            len: 0,
-            status: 0,
-            mean: [0.0; MAX_STATE],
-            covariance: [0.0; MAX_STATE * MAX_STATE],
-        })?;
+        tx.send(&PerceptionTask::end())?;
     }
-    for (name, c) in children.0.iter_mut() {
+    for (role, c) in children.0.iter_mut() {
         let status = c.wait()?;
         if !status.success() {
-            bail!("the replayed {name} process failed: {status}");
+            bail!("the replayed {role} process failed: {status}");
         }
     }
     Ok(Ok(compared))

@@ -5,17 +5,19 @@
 //! finished. Afterwards iceoryx2's dead-node cleanup removes whatever the run left in shared
 //! memory.
 
-use std::fs::File;
+use std::ffi::OsString;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use nrb_bus::Bus;
-use nrb_bus::msg::{PlanProgress, SimEvent, StateEstimate, Truth};
+use nrb_bus::msg::{PlanProgress, SimEvent};
+use nrb_bus::{Bus, EventKind, Role, topic};
 use nrb_core::Scenario;
-use nrb_nodes::{END, announce_until_go, role, wire};
+use nrb_nodes::{END, ProcessExit, announce_until_go};
+
+use crate::spawn;
 
 /// How long stopped processes get to leave on their own before SIGKILL.
 const GRACE: Duration = Duration::from_millis(800);
@@ -35,8 +37,9 @@ pub struct RunOptions {
 /// How a run ended.
 #[derive(Debug)]
 pub enum RunEnd {
-    /// The sim finished: the last event's kind (3 = goal).
-    Finished { kind: u32 },
+    /// The sim finished: the last event's kind (`None` if it sent none, or one outside the
+    /// table).
+    Finished { kind: Option<EventKind> },
     /// A process failed first: its name, exit status and the end of its log.
     ProcessFailed {
         name: String,
@@ -48,7 +51,7 @@ pub enum RunEnd {
 }
 
 struct Proc {
-    name: &'static str,
+    name: Role,
     child: Child,
     status: Option<ExitStatus>,
     log: PathBuf,
@@ -153,72 +156,61 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         .with_context(|| format!("cannot create the output directory {}", o.out.display()))?;
     let logs = o.out.join("logs");
     std::fs::create_dir_all(&logs)?;
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.subsec_nanos());
-    let run_id = format!("run{}-{nanos}", std::process::id());
-    let exe = std::env::current_exe().context("cannot find the nrb executable")?;
+    let run_id = spawn::run_id("run");
 
-    let bus = Bus::join(&run_id, "launch")?;
-    let estimates = bus.receiver::<StateEstimate>("perception/estimate")?;
-    let events = bus.receiver::<SimEvent>("sim/event")?;
-    let truth = bus.receiver::<Truth>("sim/truth")?;
-    let progress = bus.receiver::<PlanProgress>("planner/progress")?;
+    let bus = Bus::join(&run_id, Role::Launch.name())?;
+    let estimates = bus.receiver(topic::ESTIMATE)?;
+    let events = bus.receiver(topic::EVENT)?;
+    let truth = bus.receiver(topic::TRUTH)?;
+    let progress = bus.receiver(topic::PROGRESS)?;
 
-    let mut roles: Vec<&'static str> =
-        vec!["recorder", "sim", "perception", "controller", "planner"];
+    let mut roles = vec![
+        Role::Recorder,
+        Role::Sim,
+        Role::Perception,
+        Role::Controller,
+        Role::Planner,
+    ];
     if o.zenoh.is_some() {
-        roles.push("bridge");
+        roles.push(Role::Bridge);
     }
-    let mut expect: Vec<&str> = roles.iter().copied().filter(|r| *r != "sim").collect();
-    expect.push("launch");
+    let mut expect: Vec<&str> = roles
+        .iter()
+        .filter(|r| **r != Role::Sim)
+        .map(|r| r.name())
+        .collect();
+    expect.push(Role::Launch.name());
     let expect = expect.join(",");
     let mut procs: Vec<Proc> = Vec::new();
-    for name in &roles {
+    for &name in &roles {
         let log = logs.join(format!("{name}.log"));
-        let mut cmd = Command::new(&exe);
-        cmd.args(["node", name, "--run", &run_id, "--scenario"])
-            .arg(&o.scenario)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(File::create(&log)?);
+        let mut extra: Vec<OsString> = Vec::new();
+        let mut arg = |flag: &str, value: String| extra.extend([flag.into(), value.into()]);
         if let Some(seed) = o.seed {
-            cmd.args(["--seed", &seed.to_string()]);
+            arg("--seed", seed.to_string());
         }
-        match *name {
-            "sim" => {
-                cmd.args(["--expect", &expect]);
-                if o.realtime {
-                    cmd.arg("--realtime");
-                }
+        let iterations = o.iterations.map(|n| n.to_string());
+        let replan = o.replan_deviation.map(|d| d.to_string());
+        match name {
+            Role::Sim => arg("--expect", expect.clone()),
+            Role::Planner => iterations.into_iter().for_each(|n| arg("--iterations", n)),
+            Role::Controller => replan
+                .into_iter()
+                .for_each(|d| arg("--replan-deviation", d)),
+            Role::Recorder => {
+                arg("--out", o.out.display().to_string());
+                replan
+                    .into_iter()
+                    .for_each(|d| arg("--replan-deviation", d));
+                iterations.into_iter().for_each(|n| arg("--iterations", n));
             }
-            "planner" => {
-                if let Some(n) = o.iterations {
-                    cmd.args(["--iterations", &n.to_string()]);
-                }
-            }
-            "controller" => {
-                if let Some(d) = o.replan_deviation {
-                    cmd.args(["--replan-deviation", &d.to_string()]);
-                }
-            }
-            "recorder" => {
-                cmd.arg("--out").arg(&o.out);
-                if let Some(d) = o.replan_deviation {
-                    cmd.args(["--replan-deviation", &d.to_string()]);
-                }
-                if let Some(n) = o.iterations {
-                    cmd.args(["--iterations", &n.to_string()]);
-                }
-            }
-            "bridge" => {
-                cmd.args(["--zenoh", o.zenoh.as_deref().unwrap_or_default()]);
-            }
+            Role::Bridge => arg("--zenoh", o.zenoh.clone().unwrap_or_default()),
             _ => {}
         }
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("cannot start the {name} process"))?;
+        if name == Role::Sim && o.realtime {
+            extra.push("--realtime".into());
+        }
+        let child = spawn::spawn_role(name, &run_id, &o.scenario, &extra, &log)?;
         procs.push(Proc {
             name,
             child,
@@ -238,7 +230,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         // The barrier, while watching the children: one that dies now fails the run too.
         let started = Instant::now();
         loop {
-            match announce_until_go(&bus, role::LAUNCH) {
+            match announce_until_go(&bus, Role::Launch) {
                 Ok(()) => break,
                 Err(e) => {
                     for p in procs.iter_mut() {
@@ -328,15 +320,11 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                     }
                     match p.status {
                         Some(st) if !st.success() => {
-                            use std::os::unix::process::ExitStatusExt;
-                            let log = tail(&p.log, 5);
-                            let rank = if st.signal().is_some() {
-                                0
-                            } else if log.contains("lost") || log.contains("died with a full queue")
-                            {
-                                2
-                            } else {
-                                1
+                            // Killed first, then failed on its own account, then lost a peer.
+                            let rank = match st.code().map(ProcessExit::from_code) {
+                                None => 0,
+                                Some(Some(ProcessExit::LostPeer)) => 2,
+                                Some(_) => 1,
                             };
                             if failed.is_none_or(|(r, _)| rank < r) {
                                 failed = Some((rank, p));
@@ -356,7 +344,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                 }
                 if all_done {
                     end = Some(RunEnd::Finished {
-                        kind: live.last_event.map_or(0, |e| e.kind),
+                        kind: live.last_event.and_then(|e| e.kind()),
                     });
                     return Ok(false);
                 }
@@ -418,7 +406,10 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             None => break,
         }
     }
-    live.peak_rss = procs.iter().map(|p| (p.name, p.peak_rss_kb)).collect();
+    live.peak_rss = procs
+        .iter()
+        .map(|p| (p.name.name(), p.peak_rss_kb))
+        .collect();
     drop((estimates, events, truth, progress));
     bus.cleanup_dead();
     result?;
@@ -431,7 +422,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
 
 fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
     let outcome = match end {
-        RunEnd::Finished { kind } => wire::event_name(*kind).replace('_', " "),
+        RunEnd::Finished { kind } => kind.map_or("unknown", EventKind::name).replace('_', " "),
         RunEnd::ProcessFailed { name, status, .. } => format!("process {name} failed ({status})"),
         RunEnd::Interrupted => "interrupted".to_string(),
     };

@@ -1,5 +1,5 @@
 //! `nrb steer`: one steering solve of the scenario's steering NMPC, printed as the JSON of
-//! design.md §4 (the problem it solved, status, iterations, cost, solve time, states, inputs).
+//! docs/design.md §4 (the problem it solved, status, iterations, cost, solve time, states, inputs).
 
 use std::time::Instant;
 

@@ -6,9 +6,9 @@ use std::hint::black_box;
 use std::io::BufWriter;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use nrb_bus::json;
 use nrb_bus::msg::ControlInput;
 use nrb_nodes::recorder::Recording;
-use nrb_nodes::wire;
 
 fn benches(c: &mut Criterion) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/unicycle.toml");
@@ -36,11 +36,11 @@ fn benches(c: &mut Criterion) {
                 iterations: 2,
                 solve_ns: 12_000,
             };
-            rec.write("/controller/input", black_box(&wire::input(&m)))
+            rec.write("/controller/input", black_box(&json::encode(&m)))
                 .unwrap();
         })
     });
-    let bytes = serde_json::to_vec(&wire::input(&ControlInput {
+    let bytes = serde_json::to_vec(&json::encode(&ControlInput {
         t: 1,
         u: [0.1, -0.2],
         status: 0,

@@ -11,14 +11,14 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
-use nrb_bus::{Bus, BusError};
+use nrb_bus::{Bus, BusError, EventKind, Message, Role};
 use serde_json::json;
 use zenoh::Wait;
 
-use crate::observe::{Message, Observer};
-use crate::{Args, CORE, END, announce_until_go, load_scenario, role};
+use crate::observe::Observer;
+use crate::{Args, END, announce_until_go, load_scenario};
 
-/// The default endpoint (design.md §4).
+/// The default endpoint (docs/design.md §4).
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
 /// Messages waiting for the network side before the bridge starts dropping.
@@ -45,7 +45,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let session = zenoh::open(config(Some(&endpoint), None)?)
         .wait()
         .map_err(|e| anyhow!("zenoh: cannot listen on {endpoint}: {e}"))?;
-    let bus = Bus::join(&args.run, "bridge")?;
+    let bus = Bus::join(&args.run, Role::Bridge.name())?;
     let observer = Observer::subscribe(&bus)?;
 
     let run_id = args.run.clone();
@@ -102,7 +102,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Ok(())
     });
 
-    announce_until_go(&bus, role::BRIDGE)?;
+    announce_until_go(&bus, Role::Bridge)?;
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();
@@ -116,17 +116,15 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 Message::Estimate(e) if e.t == END => ended_estimates = true,
                 Message::Estimate(e) => st["step"] = json!(e.t),
                 Message::Event(e) => {
-                    ended_events |= e.kind != 0;
+                    ended_events |= e.kind().is_none_or(EventKind::is_terminal);
                     st["last_event"] = v.clone();
                 }
                 Message::Progress(_) => st["planning"] = v.clone(),
                 _ => {}
             }
-            *published.entry(m.topic()).or_insert(0) += 1;
-            if tx
-                .try_send((m.topic(), v.to_string().into_bytes()))
-                .is_err()
-            {
+            let topic = m.topic().name;
+            *published.entry(topic).or_insert(0) += 1;
+            if tx.try_send((topic, v.to_string().into_bytes())).is_err() {
                 drops.fetch_add(1, Ordering::Relaxed);
             }
             Ok(())
@@ -160,7 +158,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             }
             if last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
-                if bus.missing(&CORE)?.len() == CORE.len() {
+                if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
                     // What the peers sent before leaving is still in the queues.
                     pass()?;
                     return Ok(false);

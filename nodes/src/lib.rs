@@ -1,7 +1,9 @@
-//! `nrb-nodes`: the stack's processes as library functions (`sim`, `perception`, `planner`,
-//! `controller`, `recorder`), their shared command line, and the start barrier. Each process is a
-//! thin shell: receive, convert, step the library, convert, publish. The binaries in `src/bin/`
-//! and the hidden `nrb node ROLE` subcommand both call these functions.
+//! `nrb-nodes`: the roles of the stack as tasks ([`task`]: one pure step per role, bus messages
+//! in and out) and the runners that drive them: the bus runner, one process per role (`sim`,
+//! `perception`, `planner`, `controller`, beside the `recorder` and the zenoh `bridge`), and the
+//! in-process runner ([`inprocess`]) that the Monte Carlo ([`mission`]) and the tests use; also
+//! the processes' shared command line and the start barrier. The binaries in `src/bin/` and the
+//! hidden `nrb node ROLE` subcommand both call the process functions.
 //!
 //! The loop runs in lockstep on the simulated clock (README, "Timing"): the sim publishes `y_t`,
 //! perception publishes the estimate at `t`, the controller publishes `u_t`, the sim steps. Start:
@@ -13,6 +15,7 @@
 
 pub mod bridge;
 pub mod controller;
+pub mod inprocess;
 pub mod mission;
 pub mod observe;
 pub mod perception;
@@ -21,41 +24,24 @@ pub mod playback;
 pub mod recorder;
 pub mod scene;
 pub mod sim;
-pub mod wire;
+pub mod task;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Parser;
-use nrb_bus::msg::{Heartbeat, role_code};
-use nrb_bus::{Bus, BusError};
+use nrb_bus::msg::Heartbeat;
+use nrb_bus::{Bus, BusError, Role, topic};
 use nrb_core::Scenario;
 
-/// The step index that ends a run.
-pub const END: u64 = u64::MAX;
+pub use task::END;
 
 /// How long the barrier waits for every participant.
 const BARRIER_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// How many times the sim says `go`.
 const GO_REPEATS: u64 = 10;
-
-/// Participant codes carried in `Heartbeat::process` on `ready` (the same as the heartbeat's).
-pub mod role {
-    pub const SIM: u32 = 1;
-    pub const PERCEPTION: u32 = 2;
-    pub const CONTROLLER: u32 = 3;
-    pub const PLANNER: u32 = 4;
-    /// A test harness that must see every message.
-    pub const OBSERVER: u32 = 5;
-    pub const RECORDER: u32 = 6;
-    pub const BRIDGE: u32 = 7;
-    pub const LAUNCH: u32 = 8;
-}
-
-/// The processes of the control loop, in start order.
-pub const CORE: [&str; 4] = ["sim", "perception", "controller", "planner"];
 
 #[derive(Debug, Clone, Parser)]
 pub struct Args {
@@ -102,37 +88,61 @@ pub fn load_scenario(path: &std::path::Path) -> anyhow::Result<Scenario> {
     Ok(Scenario::from_toml_str(&text, &path.display().to_string())?)
 }
 
-/// Runs a process body and turns its result into an exit code: 0 on success and on a requested
-/// stop (SIGINT/SIGTERM), 1 with the error chain on stderr otherwise.
-pub fn exit_code(process: &str, result: anyhow::Result<()>) -> std::process::ExitCode {
-    match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e)
-            if matches!(
-                e.downcast_ref::<BusError>(),
-                Some(BusError::Terminated { .. })
-            ) =>
-        {
-            eprintln!("{process}: stopped on request");
-            std::process::ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("{process}: error: {e:#}");
-            std::process::ExitCode::FAILURE
+/// How a process of the stack ended, as its exit code: `nrb run` reads it to tell the process
+/// that failed first from the ones that only lost it as a peer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ProcessExit {
+    /// Finished, or stopped on request (SIGINT/SIGTERM).
+    Finished = 0,
+    /// Failed on its own account (the error is on its stderr).
+    Failed = 1,
+    /// A peer it depended on is gone (exited, killed, or died with a full queue).
+    LostPeer = 10,
+}
+
+impl ProcessExit {
+    pub fn from_code(code: i32) -> Option<Self> {
+        [Self::Finished, Self::Failed, Self::LostPeer]
+            .into_iter()
+            .find(|e| *e as i32 == code)
+    }
+
+    /// How a process body's result ends the process.
+    pub fn of(result: &anyhow::Result<()>) -> Self {
+        match result {
+            Ok(()) => Self::Finished,
+            Err(e) => match e.downcast_ref::<BusError>() {
+                Some(BusError::Terminated { .. }) => Self::Finished,
+                Some(BusError::PeerLost { .. } | BusError::ReceiverDead { .. }) => Self::LostPeer,
+                _ => Self::Failed,
+            },
         }
     }
 }
 
+/// Runs a process body and turns its result into its [`ProcessExit`] code, with the error chain
+/// on stderr.
+pub fn exit_code(process: &str, result: anyhow::Result<()>) -> std::process::ExitCode {
+    let exit = ProcessExit::of(&result);
+    match result {
+        Ok(()) => {}
+        Err(_) if exit == ProcessExit::Finished => eprintln!("{process}: stopped on request"),
+        Err(e) => eprintln!("{process}: error: {e:#}"),
+    }
+    std::process::ExitCode::from(exit as u8)
+}
+
 /// Announces `role` on `ready` until the sim says `go`. Call after creating every other port.
-pub fn announce_until_go(bus: &Bus, role: u32) -> anyhow::Result<()> {
-    let go = bus.receiver::<Heartbeat>("go")?;
-    let ready = bus.sender::<Heartbeat>("ready")?;
+pub fn announce_until_go(bus: &Bus, role: Role) -> anyhow::Result<()> {
+    let go = bus.receiver(topic::GO)?;
+    let ready = bus.sender(topic::READY)?;
     let deadline = Instant::now() + BARRIER_TIMEOUT;
     let mut seq = 0;
     while Instant::now() < deadline {
         bus.check_termination()?;
         ready.send(&Heartbeat {
-            process: role,
+            process: role.code(),
             _reserved: 0,
             seq,
         })?;
@@ -140,7 +150,7 @@ pub fn announce_until_go(bus: &Bus, role: u32) -> anyhow::Result<()> {
         if go.recv_timeout(Duration::from_millis(50))?.is_some() {
             return Ok(());
         }
-        if seq > 20 && !bus.missing(&["sim"])?.is_empty() {
+        if seq > 20 && !bus.missing(&[Role::Sim])?.is_empty() {
             bail!("the sim is not running (run id {})", bus.run_id());
         }
     }
@@ -149,9 +159,9 @@ pub fn announce_until_go(bus: &Bus, role: u32) -> anyhow::Result<()> {
 
 /// The sim's side of the barrier: waits until every role in `expect` has announced itself, then
 /// says `go` to all of them.
-pub fn wait_for_participants(bus: &Bus, expect: &[u32]) -> anyhow::Result<()> {
-    let ready = bus.receiver::<Heartbeat>("ready")?;
-    let go = bus.sender::<Heartbeat>("go")?;
+pub fn wait_for_participants(bus: &Bus, expect: &[Role]) -> anyhow::Result<()> {
+    let ready = bus.receiver(topic::READY)?;
+    let go = bus.sender(topic::GO)?;
     let mut seen = std::collections::BTreeSet::new();
     let deadline = Instant::now() + BARRIER_TIMEOUT;
     while !expect.iter().all(|r| seen.contains(r)) {
@@ -162,14 +172,14 @@ pub fn wait_for_participants(bus: &Bus, expect: &[u32]) -> anyhow::Result<()> {
             );
         }
         if let Some(h) = ready.recv_timeout(Duration::from_millis(100))? {
-            seen.insert(h.process);
+            seen.insert(h.role());
         }
     }
     // Repeated: a participant that is slow to map the new connection still sees one; the spare
     // copies stay unread in queues far deeper than this.
     for seq in 0..GO_REPEATS {
         go.send(&Heartbeat {
-            process: role::SIM,
+            process: Role::Sim.code(),
             _reserved: 0,
             seq,
         })?;
@@ -178,12 +188,12 @@ pub fn wait_for_participants(bus: &Bus, expect: &[u32]) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn parse_roles(names: &[String]) -> anyhow::Result<Vec<u32>> {
+pub fn parse_roles(names: &[String]) -> anyhow::Result<Vec<Role>> {
     names
         .iter()
-        .map(|n| match role_code(n) {
-            0 | role::SIM => bail!("unknown participant {n:?}"),
-            code => Ok(code),
+        .map(|n| match Role::from_name(n) {
+            None | Some(Role::Sim | Role::Other) => bail!("unknown participant {n:?}"),
+            Some(r) => Ok(r),
         })
         .collect()
 }

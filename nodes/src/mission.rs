@@ -1,20 +1,27 @@
-//! One closed-loop mission in this process, with the same libraries and the same order of
-//! operations as the processes (README, "Timing"): plant → measurement → UKF (or the raw
-//! measurement) → tracking NMPC → plant. The Monte Carlo runs thousands of these in parallel.
+//! One Monte Carlo trial: a mission of the in-process runner ([`crate::inprocess`]) along a
+//! given reference, summed up as a [`Trial`]; the reference from a plan, and the scenario with
+//! the noise of a table cell.
 
 use anyhow::{Context, bail};
-use nalgebra::{DMatrix, SVector};
-use nrb_controller::{NmpcConfig, Terminal, Tracker};
+use nalgebra::DMatrix;
+use nrb_bus::Message;
+use nrb_bus::msg::{MAX_REFERENCE, ReferencePoint, Trajectory};
 use nrb_core::scenario::ProcessGain;
 use nrb_core::{Distribution, Scenario};
-use nrb_perception::AnyUkf;
 use nrb_planner::PlanReport;
-use nrb_sim::{Outcome, Plant};
+use nrb_sim::Outcome;
 
-/// The planned reference: robot states from step 0 and the planned inputs.
+use crate::inprocess;
+pub use crate::task::Estimator;
+use crate::task::trajectory_msg;
+
+/// The planned reference, as the controller receives it, with the planned inputs.
 #[derive(Debug, Clone)]
 pub struct Reference {
+    pub trajectory: Box<Trajectory>,
+    /// Robot states from step 0 (for plots).
     pub states: Vec<Vec<f64>>,
+    /// The planned inputs (one per step but the last).
     pub inputs: Vec<[f64; 2]>,
     /// The planner's cost of this path.
     pub cost: f64,
@@ -26,6 +33,7 @@ impl Reference {
             bail!("the plan found no path to the goal");
         }
         Ok(Self {
+            trajectory: trajectory_msg(r, robot_dim, 0),
             states: r
                 .trajectory
                 .iter()
@@ -36,6 +44,22 @@ impl Reference {
         })
     }
 
+    /// From a reference message as the planner sent it (e.g. read from a recording).
+    pub fn from_trajectory(trajectory: Box<Trajectory>, robot_dim: usize) -> Self {
+        let points = &trajectory.points[..trajectory.len as usize];
+        let states = points.iter().map(|p| p.x[..robot_dim].to_vec()).collect();
+        let inputs = points[..points.len().saturating_sub(1)]
+            .iter()
+            .map(|p| p.u)
+            .collect();
+        Self {
+            cost: trajectory.cost,
+            states,
+            inputs,
+            trajectory,
+        }
+    }
+
     /// From the JSON of `nrb plan --out`.
     pub fn from_plan_json(v: &serde_json::Value, robot_dim: usize) -> anyhow::Result<Self> {
         if v["status"] != "found" {
@@ -44,30 +68,58 @@ impl Reference {
         let traj = v["trajectory"]
             .as_array()
             .context("the plan has no `trajectory`")?;
+        if traj.len() > MAX_REFERENCE {
+            bail!(
+                "the plan's trajectory has {} steps; the controller takes at most {MAX_REFERENCE}",
+                traj.len()
+            );
+        }
+        let numbers = |x: &serde_json::Value| -> Option<Vec<f64>> {
+            x.as_array()?
+                .iter()
+                .map(serde_json::Value::as_f64)
+                .collect()
+        };
+        let mut trajectory = Trajectory::empty(true, v["cost"].as_f64().unwrap_or(f64::NAN));
         let mut states = Vec::with_capacity(traj.len());
         let mut inputs = Vec::with_capacity(traj.len());
         for (k, p) in traj.iter().enumerate() {
-            let mean: Vec<f64> = p["mean"]
-                .as_array()
-                .with_context(|| format!("trajectory[{k}].mean"))?
-                .iter()
-                .map(|x| x.as_f64().unwrap_or(f64::NAN))
-                .collect();
-            if mean.len() < robot_dim || mean.iter().any(|x| !x.is_finite()) {
-                bail!("trajectory[{k}].mean: expected {robot_dim} finite numbers at least");
-            }
+            let mean = numbers(&p["mean"])
+                .filter(|m| m.len() >= robot_dim && m.iter().all(|x| x.is_finite()))
+                .with_context(|| {
+                    format!("trajectory[{k}].mean: expected {robot_dim} finite numbers at least")
+                })?;
+            let mut x = [0.0; 4];
+            x[..robot_dim].copy_from_slice(&mean[..robot_dim]);
+            let u = match &p["input"] {
+                serde_json::Value::Null => None,
+                u => Some(
+                    numbers(u)
+                        .filter(|u| u.len() == 2)
+                        .map(|u| [u[0], u[1]])
+                        .with_context(|| format!("trajectory[{k}].input: expected 2 numbers"))?,
+                ),
+            };
+            let c = p["covariance"].as_array();
+            let entry = |i: usize, j: usize| {
+                c.and_then(|c| c.get(i)?.get(j)?.as_f64())
+                    .unwrap_or(f64::NAN)
+            };
+            trajectory.points[k] = ReferencePoint {
+                step: k as u64,
+                x,
+                u: u.unwrap_or([0.0; 2]),
+                p_xy: [entry(0, 0), entry(0, 1), entry(1, 0), entry(1, 1)],
+            };
             states.push(mean[..robot_dim].to_vec());
-            if let Some(u) = p["input"].as_array() {
-                let u: Vec<f64> = u.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect();
-                if u.len() == 2 {
-                    inputs.push([u[0], u[1]]);
-                }
-            }
+            inputs.extend(u);
         }
         if states.is_empty() {
             bail!("the plan's trajectory is empty");
         }
+        trajectory.len = states.len() as u32;
         Ok(Self {
+            trajectory,
             states,
             inputs,
             cost: v["cost"].as_f64().unwrap_or(f64::NAN),
@@ -85,13 +137,6 @@ fn input_cost(s: &Scenario, u: &[f64; 2]) -> f64 {
     (0..2)
         .map(|i| (0..2).map(|j| u[i] * r[(i, j)] * u[j]).sum::<f64>())
         .sum()
-}
-
-/// What the controller sees: the UKF's estimate, or the raw measurement (full-state sensors).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Estimator {
-    Ukf,
-    None,
 }
 
 /// The scenario with `Σw = level·I` on the robot's states (a tracked obstacle keeps its
@@ -145,7 +190,7 @@ pub struct Trial {
     pub nmpc_unconverged: usize,
 }
 
-/// Runs one mission with the plant seeded by `seed`.
+/// Runs one mission along `reference` with the plant seeded by `seed`.
 pub fn run(
     s: &Scenario,
     reference: &Reference,
@@ -153,84 +198,35 @@ pub fn run(
     estimator: Estimator,
     keep_path: bool,
 ) -> anyhow::Result<Trial> {
-    match s.model.robot_dim() {
-        3 => run_sized::<3>(s, reference, seed, estimator, keep_path),
-        4 => run_sized::<4>(s, reference, seed, estimator, keep_path),
-        n => bail!("no tracking controller for a {n}-state robot"),
-    }
-}
-
-fn run_sized<const NX: usize>(
-    s: &Scenario,
-    reference: &Reference,
-    seed: u64,
-    estimator: Estimator,
-    keep_path: bool,
-) -> anyhow::Result<Trial> {
-    if estimator == Estimator::None && !matches!(s.sensor, nrb_core::SensorModel::FullState) {
-        bail!(
-            "--estimator none needs a full-state sensor; this scenario measures range and bearing"
-        );
-    }
-    let states: Vec<SVector<f64, NX>> = reference
-        .states
-        .iter()
-        .map(|x| SVector::from_fn(|i, _| x[i]))
-        .collect();
-    let cfg = NmpcConfig::<NX, 2>::from_scenario(s, &s.tracking, Terminal::Free)?;
-    let mut tracker = Tracker::<NX, 2>::new(s.robot(), cfg, s.tracking.horizon, usize::MAX)?;
-    tracker.set_reference(0, &states, 0);
-    let mut ukf = AnyUkf::from_scenario(s)?;
-    let mut plant = Plant::new(s, seed);
-    let mut y = vec![0.0; plant.output_dim()];
-    let mut y_prev = y.clone();
-    let mut u_prev = [0.0; 2];
+    let config = inprocess::Config {
+        seed,
+        estimator,
+        ..inprocess::Config::of(s)
+    };
     let mut trial = Trial {
         outcome: Outcome::Running,
         steps: 0,
-        min_clearance: plant.clearance(),
+        min_clearance: f64::INFINITY,
         input_cost: 0.0,
         path: Vec::new(),
         nmpc_iterations: 0,
         nmpc_unconverged: 0,
     };
-    let mut outcome = plant.outcome();
-    while !outcome.is_terminal() {
-        let t = plant.step_index();
-        if keep_path {
-            trial.path.push([plant.state()[0], plant.state()[1]]);
+    let end = inprocess::run(s, &config, Some(&reference.trajectory), &mut |m| match m {
+        Message::Truth(t) if keep_path => trial.path.push([t.z[0], t.z[1]]),
+        Message::Input(u) => {
+            trial.nmpc_iterations += u.iterations as usize;
+            trial.nmpc_unconverged += usize::from(u.status != 0);
+            trial.input_cost += input_cost(s, &u.u);
         }
-        plant.measure(&mut y);
-        let x_hat: SVector<f64, NX> = match estimator {
-            Estimator::Ukf => {
-                if t > 0 {
-                    ukf.predict(&u_prev, Some(&y_prev))?;
-                }
-                ukf.update(&y)?;
-                SVector::from_fn(|i, _| ukf.mean()[i])
-            }
-            Estimator::None => SVector::from_fn(|i, _| y[i]),
-        };
-        tracker.mark_fresh(t);
-        let cmd = tracker.control(t, &x_hat, &mut || false);
-        match (&cmd.stop, &cmd.report) {
-            (None, Some(r)) => {
-                trial.nmpc_iterations += r.iterations;
-                trial.nmpc_unconverged +=
-                    usize::from(r.status != nrb_controller::SolveStatus::Converged);
-            }
-            _ => trial.nmpc_unconverged += 1,
-        }
-        u_prev = [cmd.u[0], cmd.u[1]];
-        trial.input_cost += input_cost(s, &u_prev);
-        y_prev.copy_from_slice(&y);
-        outcome = plant.apply(&u_prev)?;
-        trial.min_clearance = trial.min_clearance.min(plant.clearance());
-    }
+        Message::Event(e) => trial.min_clearance = trial.min_clearance.min(e.clearance),
+        _ => {}
+    })?;
     if keep_path {
-        trial.path.push([plant.state()[0], plant.state()[1]]);
+        trial.path.push(end.final_position);
     }
-    trial.outcome = outcome;
-    trial.steps = plant.step_index();
+    trial.min_clearance = end.initial_clearance.min(trial.min_clearance);
+    trial.outcome = end.outcome;
+    trial.steps = end.steps as usize;
     Ok(trial)
 }

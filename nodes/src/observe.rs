@@ -1,74 +1,14 @@
-//! Every topic of a run, subscribed by one process that must see all of it (the recorder, the
-//! bridge): one receiver per topic, drained in the loop's causal order.
+//! Every recorded topic of a run, subscribed by one process that must see all of it (the
+//! recorder, the bridge): one receiver per topic of [`nrb_bus::topic::RECORDED`], drained in
+//! the loop's causal order.
 
 use nrb_bus::msg::{
     ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
     Trajectory, Tree, Truth,
 };
-use nrb_bus::{Bus, BusError, Receiver, Wakeable};
-use serde_json::Value;
+use nrb_bus::{Bus, BusError, Message, Receiver, Wakeable, topic};
 
-use crate::wire;
-
-/// One message of any topic.
-#[derive(Debug, Clone)]
-pub enum Message {
-    Truth(Truth),
-    Measurement(Measurement),
-    Estimate(StateEstimate),
-    Input(ControlInput),
-    Event(SimEvent),
-    Progress(PlanProgress),
-    Request(PlanRequest),
-    Tree(Box<Tree>),
-    Trajectory(Box<Trajectory>),
-    Heartbeat(Heartbeat),
-}
-
-impl Message {
-    /// The bus topic (zenoh's is `nrb/<run>/` and this).
-    pub fn topic(&self) -> &'static str {
-        wire::TOPICS[self.index()].0
-    }
-
-    /// The MCAP topic (design.md §4).
-    pub fn mcap_topic(&self) -> &'static str {
-        wire::TOPICS[self.index()].1
-    }
-
-    /// The message's entry in [`wire::TOPICS`].
-    fn index(&self) -> usize {
-        match self {
-            Message::Truth(_) => 0,
-            Message::Measurement(_) => 1,
-            Message::Event(_) => 2,
-            Message::Estimate(_) => 3,
-            Message::Input(_) => 4,
-            Message::Trajectory(_) => 5,
-            Message::Tree(_) => 6,
-            Message::Progress(_) => 7,
-            Message::Request(_) => 8,
-            Message::Heartbeat(_) => 9,
-        }
-    }
-
-    pub fn json(&self) -> Value {
-        match self {
-            Message::Truth(m) => wire::truth(m),
-            Message::Measurement(m) => wire::measurement(m),
-            Message::Estimate(m) => wire::estimate(m),
-            Message::Input(m) => wire::input(m),
-            Message::Event(m) => wire::event(m),
-            Message::Progress(m) => wire::progress(m),
-            Message::Request(m) => wire::request(m),
-            Message::Tree(m) => wire::tree(m),
-            Message::Trajectory(m) => wire::trajectory(m),
-            Message::Heartbeat(m) => wire::heartbeat(m),
-        }
-    }
-}
-
-/// A receiver on every topic of the run.
+/// A receiver on every recorded topic of the run.
 #[derive(Debug)]
 pub struct Observer {
     truth: Receiver<Truth>,
@@ -86,16 +26,16 @@ pub struct Observer {
 impl Observer {
     pub fn subscribe(bus: &Bus) -> Result<Self, BusError> {
         Ok(Self {
-            truth: bus.receiver("sim/truth")?,
-            measurement: bus.receiver("sim/measurement")?,
-            estimate: bus.receiver("perception/estimate")?,
-            input: bus.receiver("controller/input")?,
-            event: bus.receiver("sim/event")?,
-            progress: bus.receiver("planner/progress")?,
-            request: bus.receiver("planner/request")?,
-            tree: bus.receiver("planner/tree")?,
-            trajectory: bus.receiver("planner/trajectory")?,
-            heartbeat: bus.receiver("heartbeat")?,
+            truth: bus.receiver(topic::TRUTH)?,
+            measurement: bus.receiver(topic::MEASUREMENT)?,
+            estimate: bus.receiver(topic::ESTIMATE)?,
+            input: bus.receiver(topic::INPUT)?,
+            event: bus.receiver(topic::EVENT)?,
+            progress: bus.receiver(topic::PROGRESS)?,
+            request: bus.receiver(topic::REQUEST)?,
+            tree: bus.receiver(topic::TREE)?,
+            trajectory: bus.receiver(topic::TRAJECTORY)?,
+            heartbeat: bus.receiver(topic::HEARTBEAT)?,
         })
     }
 

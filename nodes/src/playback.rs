@@ -4,7 +4,19 @@
 
 use std::collections::BTreeMap;
 
+use nrb_bus::Topic;
+use nrb_bus::json::{self, FieldError, Wire};
 use serde_json::Value;
+
+/// A recorded message that does not fit its topic's type.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{topic} at log time {log_time} ns: {source}")]
+pub struct DecodeError {
+    pub topic: String,
+    pub log_time: u64,
+    #[source]
+    pub source: FieldError,
+}
 
 #[derive(Debug, Clone)]
 pub struct Message {
@@ -25,7 +37,23 @@ pub struct Recorded {
     pub truncated: Option<String>,
 }
 
+impl Message {
+    /// The message as its topic's type; the error names the topic, the log time and the field.
+    pub fn decode<T: Wire>(&self) -> Result<Box<T>, DecodeError> {
+        json::decode(&self.json).map_err(|source| DecodeError {
+            topic: self.topic.clone(),
+            log_time: self.log_time,
+            source,
+        })
+    }
+}
+
 impl Recorded {
+    /// Every message recorded on `topic`, decoded, in recording order.
+    pub fn decoded<T: Wire>(&self, topic: Topic<T>) -> Result<Vec<Box<T>>, DecodeError> {
+        self.on(topic.mcap).map(Message::decode).collect()
+    }
+
     pub fn on<'a>(&'a self, topic: &'a str) -> impl Iterator<Item = &'a Message> + 'a {
         self.messages.iter().filter(move |m| m.topic == topic)
     }
@@ -49,6 +77,7 @@ pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
     for m in stream {
         match m {
             Ok(m) => {
+                // A record that is not JSON is kept as null: decoding it then names it.
                 let json = serde_json::from_slice(&m.data).unwrap_or(Value::Null);
                 let (schema, encoding, schema_data) = m.channel.schema.as_ref().map_or(
                     (String::new(), String::new(), String::new()),

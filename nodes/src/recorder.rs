@@ -12,12 +12,32 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use nrb_bus::msg::{StateEstimate, Tree, Truth};
-use nrb_bus::{Bus, BusError};
+use nrb_bus::{Bus, BusError, EventKind, Message, Role, topic};
 use nrb_core::Scenario;
-use serde_json::{Value, json};
+use serde_json::Value;
 
-use crate::observe::{Message, Observer};
-use crate::{Args, CORE, END, announce_until_go, load_scenario, role, scene, wire};
+use crate::observe::Observer;
+use crate::{Args, END, announce_until_go, load_scenario, scene};
+
+/// The channel of the scenario record, written once at the start.
+pub const SCENARIO_TOPIC: &str = "/scenario";
+
+/// The `/scenario` record: the resolved scenario, the file it came from, and the sim's seed.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct ScenarioRecord {
+    /// The scenario after validation, as `nrb check` prints it.
+    pub scenario: Value,
+    /// The scenario file's text.
+    pub toml: String,
+    pub seed: u64,
+}
+
+/// The JSON Schema of the `/scenario` channel.
+pub fn scenario_schema() -> String {
+    let mut s = schemars::schema_for!(ScenarioRecord);
+    s.insert("title".into(), Value::from("nrb.Scenario"));
+    serde_json::to_string(&s).unwrap_or_default()
+}
 
 /// How often chunks are closed (what a SIGKILL of the recorder can lose at most).
 const FLUSH_PERIOD: Duration = Duration::from_millis(500);
@@ -60,11 +80,14 @@ impl Recording {
             .with_context(|| format!("cannot create the recording {}", path.display()))?;
         let mut writer = mcap::Writer::new(BufWriter::new(file))?;
         let mut channels = BTreeMap::new();
-        let mut topics: Vec<&str> = vec!["/scenario"];
-        topics.extend(wire::TOPICS.iter().map(|t| t.1));
-        for topic in topics {
-            let (name, schema) = wire::schema_of(topic);
-            let id = writer.add_schema(&name, "jsonschema", schema.as_bytes())?;
+        let mut topics = vec![(SCENARIO_TOPIC, "nrb.Scenario", scenario_schema())];
+        topics.extend(
+            topic::RECORDED
+                .iter()
+                .map(|t| (t.mcap, t.schema_name, (t.schema)())),
+        );
+        for (topic, name, schema) in topics {
+            let id = writer.add_schema(name, "jsonschema", schema.as_bytes())?;
             let ch = writer.add_channel(id, topic, "json", &BTreeMap::new())?;
             channels.insert(topic.to_string(), ch);
         }
@@ -101,8 +124,12 @@ impl Recording {
             last_flush: Instant::now(),
             path: path.to_path_buf(),
         };
-        let scenario = json!({"scenario": s, "toml": toml, "seed": seed});
-        rec.write("/scenario", &scenario)?;
+        let scenario = ScenarioRecord {
+            scenario: serde_json::to_value(s)?,
+            toml: toml.to_string(),
+            seed,
+        };
+        rec.write(SCENARIO_TOPIC, &serde_json::to_value(&scenario)?)?;
         rec.write(scene::TOPIC, &scene::world(s, now_ns(), 0, None))?;
         Ok(rec)
     }
@@ -164,7 +191,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&dir)
         .with_context(|| format!("cannot create the output directory {}", dir.display()))?;
     let path = dir.join("run.mcap");
-    let bus = Bus::join(&args.run, "recorder")?;
+    let bus = Bus::join(&args.run, Role::Recorder.name())?;
     let observer = Observer::subscribe(&bus)?;
     let seed = args.seed(&s);
     // The options the processes ran with that change what they compute (replay needs them).
@@ -176,7 +203,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         options.insert("iterations".to_string(), n.to_string());
     }
     let mut rec = Recording::create(&path, &s, &toml, seed, &args.run, &options)?;
-    announce_until_go(&bus, role::RECORDER)?;
+    announce_until_go(&bus, Role::Recorder)?;
 
     let moving = s
         .obstacles
@@ -193,7 +220,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     // estimate's step is in. Returns whether both end markers have been seen.
     let mut pass = || -> anyhow::Result<bool> {
         observer.drain(|m| {
-            rec.write(m.mcap_topic(), &m.json())?;
+            rec.write(m.topic().mcap, &m.json())?;
             match m {
                 Message::Truth(m) => {
                     if moving {
@@ -204,7 +231,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 }
                 Message::Estimate(m) if m.t == END => ended_estimates = true,
                 Message::Estimate(m) => to_draw.push(m),
-                Message::Event(m) => ended_events |= m.kind != 0,
+                Message::Event(m) => {
+                    ended_events |= m.kind().is_none_or(EventKind::is_terminal);
+                }
                 Message::Tree(m) => last_tree = Some(m),
                 Message::Trajectory(m) => {
                     if let Some(t) = &last_tree {
@@ -251,7 +280,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             }
             if last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
-                if bus.missing(&CORE)?.len() == CORE.len() {
+                if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
                     // The last messages may have arrived between the pass above and this check:
                     // the peers are gone, but what they sent is still in the queues.
                     ended = if pass()? { "complete" } else { "peers_gone" };

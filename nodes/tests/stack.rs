@@ -1,7 +1,7 @@
 //! The four processes as separate OS processes on the small fixture world: the robot reaches the
 //! goal, every process exits cleanly, and the estimate and input streams are bit-identical to the
-//! same mission computed in this one process with the same libraries and seed ("the same results
-//! in one process or many"), and the same seed twice gives the same streams. A process killed
+//! same mission run by the in-process runner with the same seed ("the same results in one
+//! process or many"), and the same seed twice gives the same streams. A process killed
 //! with SIGKILL mid-run is noticed by the others, which exit naming it; the next run on the same
 //! run id works. The test itself is the observer that must see every message.
 
@@ -9,8 +9,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_bus::Bus;
-use nrb_bus::msg::{ControlInput, SimEvent, StateEstimate};
-use nrb_nodes::{END, announce_until_go, role};
+use nrb_bus::msg::SimEvent;
+use nrb_bus::{Role, topic};
+use nrb_nodes::{END, announce_until_go};
 
 const SCENARIO: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -80,13 +81,11 @@ fn run_stack(tag: &str, seed: &str) -> Streams {
 
 fn run_stack_on(run: &str, seed: &str) -> Streams {
     let bus = Bus::join(run, "observer").unwrap();
-    let estimates = bus
-        .receiver::<StateEstimate>("perception/estimate")
-        .unwrap();
-    let inputs = bus.receiver::<ControlInput>("controller/input").unwrap();
-    let events = bus.receiver::<SimEvent>("sim/event").unwrap();
+    let estimates = bus.receiver(topic::ESTIMATE).unwrap();
+    let inputs = bus.receiver(topic::INPUT).unwrap();
+    let events = bus.receiver(topic::EVENT).unwrap();
     let mut children = spawn_stack(run, seed, false);
-    announce_until_go(&bus, role::OBSERVER).unwrap();
+    announce_until_go(&bus, Role::Observer).unwrap();
     let mut out = Streams {
         estimates: Vec::new(),
         inputs: Vec::new(),
@@ -139,35 +138,15 @@ fn run_stack_on(run: &str, seed: &str) -> Streams {
     out
 }
 
-/// The same mission in this process: plan, then plant + UKF + tracker, as the processes do it.
+/// The same mission in this process, through the in-process runner (the tasks the processes run).
 fn in_process(seed: u64) -> Streams {
-    use nalgebra::SVector;
-    use nrb_controller::{NmpcConfig, Terminal, Tracker};
-    use nrb_perception::AnyUkf;
-    use nrb_planner::{PlanOptions, plan_scenario};
-    use nrb_sim::Plant;
+    use nrb_bus::Message;
+    use nrb_nodes::inprocess;
     let s = nrb_nodes::load_scenario(std::path::Path::new(SCENARIO)).unwrap();
-    let options = PlanOptions {
-        iterations: s.planner.iterations,
-        seed: s.planner.seed,
-        check: s.planner.check,
-        threads: 2,
-        goal_nodes: s.planner.goal_nodes,
+    let config = inprocess::Config {
+        seed,
+        ..inprocess::Config::of(&s)
     };
-    let report = plan_scenario(&s, options, &mut |_, _, _| false).unwrap();
-    let states: Vec<SVector<f64, 3>> = report
-        .trajectory
-        .iter()
-        .map(|p| SVector::from_fn(|i, _| p.mean[i]))
-        .collect();
-    let cfg = NmpcConfig::<3, 2>::from_scenario(&s, &s.tracking, Terminal::Free).unwrap();
-    let mut tracker = Tracker::<3, 2>::new(s.robot(), cfg, s.tracking.horizon, usize::MAX).unwrap();
-    tracker.set_reference(0, &states, 0);
-    let mut ukf = AnyUkf::from_scenario(&s).unwrap();
-    let mut plant = Plant::new(&s, seed);
-    let mut y = vec![0.0; plant.output_dim()];
-    let mut y_prev: Option<Vec<f64>> = None;
-    let mut u_prev = [0.0; 2];
     let mut out = Streams {
         estimates: Vec::new(),
         inputs: Vec::new(),
@@ -178,25 +157,19 @@ fn in_process(seed: u64) -> Streams {
             clearance: 0.0,
         },
     };
-    for t in 0..s.sim.max_steps as u64 {
-        plant.measure(&mut y);
-        if let Some(prev) = &y_prev {
-            ukf.predict(&u_prev, Some(prev)).unwrap();
-        }
-        ukf.update(&y).unwrap();
-        out.estimates
-            .push((t, ukf.mean().iter().map(|v| v.to_bits()).collect()));
-        let x_hat = SVector::<f64, 3>::from_fn(|i, _| ukf.mean()[i]);
-        tracker.mark_fresh(t as usize);
-        let cmd = tracker.control(t as usize, &x_hat, &mut || false);
-        out.inputs
-            .push((t, [cmd.u[0].to_bits(), cmd.u[1].to_bits()]));
-        u_prev = [cmd.u[0], cmd.u[1]];
-        y_prev = Some(y.clone());
-        if plant.apply(&u_prev).unwrap().is_terminal() {
-            break;
-        }
-    }
+    inprocess::run(&s, &config, None, &mut |m| match m {
+        Message::Estimate(e) => out.estimates.push((
+            e.t,
+            e.mean[..e.len as usize]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect(),
+        )),
+        Message::Input(u) => out.inputs.push((u.t, [u.u[0].to_bits(), u.u[1].to_bits()])),
+        Message::Event(e) => out.last_event = *e,
+        _ => {}
+    })
+    .unwrap();
     out
 }
 
@@ -237,12 +210,10 @@ fn kill_mid_run(victim: usize) {
     let run = format!("stack-kill{victim}-{}", std::process::id());
     {
         let bus = Bus::join(&run, "observer").unwrap();
-        let estimates = bus
-            .receiver::<StateEstimate>("perception/estimate")
-            .unwrap();
+        let estimates = bus.receiver(topic::ESTIMATE).unwrap();
         // Paced, so that the mission cannot end before the kill lands.
         let mut children = spawn_stack(&run, "7", true);
-        announce_until_go(&bus, role::OBSERVER).unwrap();
+        announce_until_go(&bus, Role::Observer).unwrap();
         let mut seen = 0;
         while seen < 3 {
             let e = estimates.recv_timeout(Duration::from_secs(120)).unwrap();

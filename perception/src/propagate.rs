@@ -1,5 +1,5 @@
 //! `Propagator`: (mean, covariance) along a nominal input sequence, for the planner's steered
-//! edges (design.md §2): the UKF runs with the *expected* measurement `S(Z̄_k)` of the nominal
+//! edges (docs/design.md §2): the UKF runs with the *expected* measurement `S(Z̄_k)` of the nominal
 //! trajectory `Z̄` (the noise-free Euler rollout of the inputs from the start mean, i.e. the
 //! NMPC's predicted states) in place of a real one. The covariance then shrinks as it would under
 //! feedback from the sensor, and the mean is pulled onto the nominal as far as the sensor

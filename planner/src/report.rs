@@ -1,4 +1,4 @@
-//! `PlanReport`: the JSON document of `nrb plan --out` (design.md §4): the status and tree
+//! `PlanReport`: the JSON document of `nrb plan --out` (docs/design.md §4): the status and tree
 //! statistics, the risk allocation and the obstacles *as checked*, the reference trajectory to the
 //! cheapest goal node (means, covariances, inputs), and the tree. Matrices are arrays of rows.
 

@@ -1,5 +1,5 @@
 //! `Steerer`: the planner's Steer(·) — the steering NMPC from a node's terminal robot state to a
-//! target, then the UKF covariance propagation along the resulting inputs (design.md §2) — with
+//! target, then the UKF covariance propagation along the resulting inputs (docs/design.md §2) — with
 //! its own solver and filter workspaces, so that parallel workers each own one.
 
 use nalgebra::SVector;
@@ -173,7 +173,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     }
 
     /// Fills `edge.distributions` by propagating `from` along the edge's inputs (the UKF's
-    /// prediction and update, design.md §2). False when the propagation fails.
+    /// prediction and update, docs/design.md §2). False when the propagation fails.
     pub fn propagate(&mut self, from: &Gaussian<NZ>, edge: &mut Edge<NX, NZ>) -> bool {
         self.inputs.clear();
         for u in &edge.inputs {

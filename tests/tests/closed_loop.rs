@@ -1,92 +1,198 @@
-//! The whole algorithm stack in one process: NRB-RRT* plans on the small fixture world, then the
-//! plant runs with its noise while the UKF estimates and the tracking NMPC follows the planned
-//! reference from the estimate (the README's timing convention). The robot must reach the goal
-//! without touching an obstacle, and the same seed must give the same run bit for bit.
+//! The closed loop in one process and as processes: the in-process runner (what `nrb montecarlo`
+//! runs) reaches the goal on the fixture world with the same inputs for the same seed, and gives
+//! bit for bit the estimate and input streams that `nrb run` records, on the paper's unicycle
+//! scenario and on the bicycle; a Monte Carlo trial along the recorded reference is that same
+//! mission.
 
-use nalgebra::{SVector, Vector3};
-use nrb_controller::{NmpcConfig, Terminal, Tracker};
-use nrb_core::{CheckKind, Scenario};
-use nrb_perception::Ukf;
-use nrb_planner::Planner;
-use nrb_sim::{Outcome, Plant};
+use nrb_bus::msg::{ControlInput, StateEstimate};
+use nrb_bus::{EventKind, Message, topic};
+use nrb_nodes::inprocess::{self, Config};
+use nrb_nodes::mission::{self, Estimator, Reference};
+use nrb_nodes::playback;
+use nrb_sim::Outcome;
+use nrb_tests::repo_root;
 
-fn load(rel: &str) -> Scenario {
-    let path = format!("{}/{rel}", env!("CARGO_MANIFEST_DIR"));
-    Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap()
+fn load(rel: &str) -> nrb_core::Scenario {
+    nrb_nodes::load_scenario(&repo_root().join(rel)).unwrap()
 }
 
-fn fixture() -> Scenario {
-    load("fixtures/plan_small.toml")
+/// Estimate means and covariances, and inputs with their statuses and iteration counts, as bits.
+#[derive(Debug, Default, PartialEq)]
+struct Streams {
+    estimates: Vec<(u64, Vec<u64>)>,
+    inputs: Vec<(u64, [u64; 2], u32, u32)>,
 }
 
-/// Plans, then runs the loop; returns the outcome, the steps and the input stream's bits.
-fn mission(s: &Scenario, seed: u64) -> (Outcome, usize, Vec<u64>, f64) {
-    mission_with(s, seed, s.planner.iterations)
-}
-
-fn mission_with(s: &Scenario, seed: u64, iterations: usize) -> (Outcome, usize, Vec<u64>, f64) {
-    let mut planner = Planner::<3, 5, 5>::new(s, CheckKind::Dr, s.planner.seed, 2).unwrap();
-    planner.run(iterations, None, &mut |_| false);
-    let goal = planner.best_goal().expect("a plan");
-    let mut reference = vec![{
-        let m = &planner.nodes[0].terminal.mean;
-        Vector3::new(m[0], m[1], m[2])
-    }];
-    for id in planner.path_to(goal).into_iter().skip(1) {
-        for g in &planner.nodes[id].edge.as_ref().unwrap().distributions {
-            reference.push(Vector3::new(g.mean[0], g.mean[1], g.mean[2]));
-        }
+impl Streams {
+    fn estimate(&mut self, e: &StateEstimate) {
+        let n = e.len as usize;
+        let bits = e.mean[..n]
+            .iter()
+            .chain(&e.covariance[..n * n])
+            .map(|v| v.to_bits())
+            .collect();
+        self.estimates.push((e.t, bits));
     }
-    let cfg = NmpcConfig::<3, 2>::from_scenario(s, &s.tracking, Terminal::Free).unwrap();
-    let mut tracker = Tracker::<3, 2>::new(s.robot(), cfg, s.tracking.horizon, 10).unwrap();
-    tracker.set_reference(0, &reference, 0);
-    let mut ukf = Ukf::<5, 5>::from_scenario(s).unwrap();
-    let mut plant = Plant::new(s, seed);
-    let mut y = SVector::<f64, 5>::zeros();
-    let mut y_prev = y;
-    let mut u_prev = [0.0; 2];
-    let mut inputs = Vec::new();
-    let mut clearance = f64::INFINITY;
-    for t in 0..s.sim.max_steps {
-        plant.measure(y.as_mut_slice());
-        if t > 0 {
-            ukf.predict(&u_prev, Some(&y_prev)).unwrap();
-        }
-        ukf.update(&y).unwrap();
-        let m = ukf.estimate().mean;
-        tracker.mark_fresh(t);
-        let cmd = tracker.control(t, &Vector3::new(m[0], m[1], m[2]), &mut || false);
-        assert_eq!(cmd.stop, None, "t = {t}: safe stop");
-        inputs.extend(cmd.u.iter().map(|v| v.to_bits()));
-        u_prev = [cmd.u[0], cmd.u[1]];
-        y_prev = y;
-        let outcome = plant.apply(&u_prev).unwrap();
-        clearance = clearance.min(plant.clearance());
-        if outcome.is_terminal() {
-            return (outcome, t + 1, inputs, clearance);
-        }
+
+    fn input(&mut self, u: &ControlInput) {
+        self.inputs.push((
+            u.t,
+            [u.u[0].to_bits(), u.u[1].to_bits()],
+            u.status,
+            u.iterations,
+        ));
     }
-    (Outcome::Timeout, s.sim.max_steps, inputs, clearance)
+}
+
+fn in_process(rel: &str, config: impl Fn(Config) -> Config) -> (Streams, inprocess::End) {
+    let s = load(rel);
+    let mut out = Streams::default();
+    let end = inprocess::run(&s, &config(Config::of(&s)), None, &mut |m| match m {
+        Message::Estimate(e) => out.estimate(e),
+        Message::Input(u) => out.input(u),
+        _ => {}
+    })
+    .unwrap();
+    (out, end)
 }
 
 #[test]
-fn plan_then_track_with_the_filter_reaches_the_goal() {
-    let s = fixture();
-    let (outcome, steps, inputs, clearance) = mission(&s, 7);
-    eprintln!("{outcome:?} after {steps} steps, minimum clearance {clearance:.3} m");
-    assert_eq!(outcome, Outcome::GoalReached);
-    assert!(clearance > 0.0);
-    // Same scenario and seed: the same input stream, bit for bit.
-    let (_, steps2, inputs2, _) = mission(&s, 7);
-    assert_eq!((steps, &inputs), (steps2, &inputs2));
+fn in_process_the_fixture_mission_reaches_the_goal_with_the_same_inputs_for_the_same_seed() {
+    let config = |c: Config| Config { seed: 7, ..c };
+    let (a, end) = in_process("tests/fixtures/plan_small.toml", config);
+    eprintln!("{end:?}");
+    assert_eq!(end.outcome, Outcome::GoalReached);
+    assert!(a.inputs.len() > 50);
+    assert_eq!(a.inputs.len(), a.estimates.len(), "one input per estimate");
+    let (b, _) = in_process("tests/fixtures/plan_small.toml", config);
+    assert_eq!(a, b, "same seed, different streams");
+    let (c, _) = in_process("tests/fixtures/plan_small.toml", |c| Config {
+        seed: 8,
+        ..c
+    });
+    assert_ne!(a.estimates, c.estimates, "the seed must reach the noise");
+}
+
+/// `nrb run SCENARIO` with `extra` arguments against the in-process runner with `config`: the
+/// same streams bit for bit, and, without replanning, a Monte Carlo trial along the recorded
+/// reference is the same mission (its steps, outcome and input cost).
+fn run_equals_in_process(
+    rel: &str,
+    extra: &[&str],
+    config: impl Fn(Config) -> Config,
+) -> inprocess::End {
+    let tag = rel.replace(['/', '.'], "-");
+    let dir = std::env::temp_dir().join(format!("nrb-runners-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut args = vec!["run", rel, "--quiet", "--out", dir.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let status = nrb_tests::nrb(&args).status;
+    // The mission may fail (exit 1); the processes must not.
+    assert!(
+        matches!(status.code(), Some(0 | 1)),
+        "nrb run {rel}: {status}"
+    );
+    let bytes = std::fs::read(dir.join("run.mcap")).unwrap();
+    let rec = playback::read(&bytes).unwrap();
+    let mut recorded = Streams::default();
+    for e in rec.decoded(topic::ESTIMATE).unwrap() {
+        if e.t != nrb_nodes::END {
+            recorded.estimate(&e);
+        }
+    }
+    for u in rec.decoded(topic::INPUT).unwrap() {
+        recorded.input(&u);
+    }
+    let (ours, end) = in_process(rel, &config);
+    eprintln!(
+        "{rel}: {} estimates, {} inputs, {end:?}",
+        ours.estimates.len(),
+        ours.inputs.len()
+    );
+    assert_eq!(recorded.estimates.len(), ours.estimates.len(), "{rel}");
+    for (k, (a, b)) in recorded.estimates.iter().zip(&ours.estimates).enumerate() {
+        assert_eq!(
+            a, b,
+            "{rel}: estimate {k} differs between nrb run and in-process"
+        );
+    }
+    assert_eq!(recorded.inputs, ours.inputs, "{rel}: input streams differ");
+    let last = rec.decoded(topic::EVENT).unwrap().pop().unwrap();
+    assert_eq!(last.t, end.steps);
+    assert_eq!(last.kind(), Some(event_kind(end.outcome)));
+
+    // The Monte Carlo's trial along the reference the run tracked (it never replans): the same
+    // mission.
+    let s = load(rel);
+    if config(Config::of(&s)).replan_deviation.is_some() {
+        let plans = rec.decoded(topic::TRAJECTORY).unwrap().len();
+        assert!(plans > 1, "{rel}: the run never replanned ({plans} plan)");
+        let _ = std::fs::remove_dir_all(&dir);
+        return end;
+    }
+    let trajectory = rec.decoded(topic::TRAJECTORY).unwrap().remove(0);
+    let reference = Reference::from_trajectory(trajectory, s.model.robot_dim());
+    let seed = config(Config::of(&s)).seed;
+    let trial = mission::run(&s, &reference, seed, Estimator::Ukf, false).unwrap();
+    assert_eq!(trial.steps as u64, end.steps);
+    assert_eq!(trial.outcome, end.outcome);
+    let r = &s.tracking.r;
+    let cost: f64 = rec
+        .decoded(topic::INPUT)
+        .unwrap()
+        .iter()
+        .map(|u| {
+            (0..2)
+                .map(|i| (0..2).map(|j| u.u[i] * r[(i, j)] * u.u[j]).sum::<f64>())
+                .sum::<f64>()
+        })
+        .sum();
+    assert_eq!(trial.input_cost.to_bits(), cost.to_bits());
+    let _ = std::fs::remove_dir_all(&dir);
+    end
+}
+
+fn event_kind(o: Outcome) -> EventKind {
+    match o {
+        Outcome::Running => EventKind::Running,
+        Outcome::Collision { .. } => EventKind::Collision,
+        Outcome::LeftWorld => EventKind::LeftWorld,
+        Outcome::GoalReached => EventKind::GoalReached,
+        Outcome::Timeout => EventKind::Timeout,
+    }
 }
 
 /// The paper's unicycle scenario (Laplace noise at 1e-7), with a 300-iteration plan to keep the
-/// suite quick: the stack reaches the goal region through the fly trap.
+/// suite quick; the robot also reaches the goal region through the fly trap.
 #[test]
-fn papers_unicycle_scenario_end_to_end() {
-    let s = load("../scenarios/unicycle.toml");
-    let (outcome, steps, _, clearance) = mission_with(&s, 1, 300);
-    eprintln!("unicycle: {outcome:?} after {steps} steps, minimum clearance {clearance:.3} m");
-    assert_eq!(outcome, Outcome::GoalReached);
+fn nrb_run_and_the_in_process_runner_agree_on_the_papers_unicycle() {
+    let end = run_equals_in_process(
+        "scenarios/unicycle.toml",
+        &["--iterations", "300", "--seed", "3"],
+        |c| Config {
+            iterations: Some(300),
+            seed: 3,
+            ..c
+        },
+    );
+    assert_eq!(end.outcome, Outcome::GoalReached);
+}
+
+#[test]
+fn nrb_run_and_the_in_process_runner_agree_on_the_bicycle() {
+    run_equals_in_process("scenarios/bicycle.toml", &[], |c| c);
+}
+
+/// With replanning on request: the planner task answers in both runners alike.
+#[test]
+fn nrb_run_and_the_in_process_runner_agree_when_replanning() {
+    let end = run_equals_in_process(
+        "tests/fixtures/plan_small.toml",
+        &["--replan-deviation", "0.002"],
+        |c| Config {
+            replan_deviation: Some(0.002),
+            ..c
+        },
+    );
+    assert_eq!(end.outcome, Outcome::GoalReached);
 }

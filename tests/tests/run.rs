@@ -5,6 +5,7 @@
 //! naming it, with a readable recording and nothing left in shared memory; the zenoh bridge
 //! streams estimates to a subscriber (and to `nrb monitor`) while the run goes.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -26,39 +27,24 @@ fn read(dir: &Path) -> Recorded {
     playback::read(&bytes).expect("the recording is MCAP")
 }
 
-/// Every `required` property of the channel's JSON schema is present, with the declared JSON
-/// type where the schema names one.
-fn check_schema(m: &playback::Message) {
-    let schema: Value = serde_json::from_str(&m.schema_data).expect("schema is JSON");
-    let props = schema["properties"]
-        .as_object()
-        .expect("schema has properties");
-    for key in schema["required"]
-        .as_array()
-        .expect("schema lists required keys")
-    {
-        let key = key.as_str().unwrap();
-        let v = m
-            .json
-            .get(key)
-            .unwrap_or_else(|| panic!("{}: message lacks required {key}", m.topic));
-        let ty = &props[key]["type"];
-        let types: Vec<&str> = match ty {
-            Value::String(t) => vec![t.as_str()],
-            Value::Array(a) => a.iter().filter_map(Value::as_str).collect(),
-            _ => continue,
-        };
-        let ok = types.iter().any(|t| match *t {
-            "integer" => v.is_u64() || v.is_i64(),
-            "number" => v.is_number(),
-            "null" => v.is_null(),
-            "string" => v.is_string(),
-            "boolean" => v.is_boolean(),
-            "array" => v.is_array(),
-            "object" => v.is_object(),
-            _ => true,
-        });
-        assert!(ok, "{}: {key} = {v} is not {types:?}", m.topic);
+/// The message is valid against its channel's JSON Schema (a real validator, draft 2020-12), and
+/// decodes through its topic's type.
+fn check_schema(m: &playback::Message, validators: &mut BTreeMap<String, jsonschema::Validator>) {
+    let v = validators.entry(m.topic.clone()).or_insert_with(|| {
+        let schema: Value = serde_json::from_str(&m.schema_data).expect("schema is JSON");
+        jsonschema::validator_for(&schema)
+            .unwrap_or_else(|e| panic!("{}: the schema does not compile: {e}", m.topic))
+    });
+    let errors: Vec<String> = v.iter_errors(&m.json).map(|e| e.to_string()).collect();
+    assert!(
+        errors.is_empty(),
+        "{} at {}: {errors:?}\n{}",
+        m.topic,
+        m.log_time,
+        m.json
+    );
+    if let Some(decoded) = nrb_bus::Message::decode(&m.topic, &m.json) {
+        decoded.unwrap_or_else(|e| panic!("{}: {e}", m.topic));
     }
 }
 
@@ -148,12 +134,18 @@ fn a_run_reaches_the_goal_and_records_every_message() {
     }
     let last = rec.on("/sim/event").last().unwrap();
     assert_eq!(last.json["kind"], "goal_reached");
+    let mut validators = BTreeMap::new();
     for m in &rec.messages {
         assert_eq!(m.encoding, "json/jsonschema", "{}", m.topic);
         if m.topic != "/foxglove/scene" {
-            check_schema(m);
+            check_schema(m, &mut validators);
         }
     }
+    // The validator is not vacuous: a message with a field of the wrong type fails it.
+    let estimate = rec.on("/perception/estimate").next().unwrap();
+    let mut broken = estimate.json.clone();
+    broken["mean"] = Value::from("not numbers");
+    assert!(!validators["/perception/estimate"].is_valid(&broken));
     let scene = rec.on("/foxglove/scene").next().unwrap();
     assert_eq!(scene.schema, "foxglove.SceneUpdate");
     assert!(scene.json["entities"].as_array().unwrap().len() >= 3);

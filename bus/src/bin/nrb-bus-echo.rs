@@ -4,17 +4,17 @@
 
 use std::time::Duration;
 
-use nrb_bus::Bus;
-use nrb_bus::msg::{Heartbeat, StateEstimate};
+use nrb_bus::msg::Heartbeat;
+use nrb_bus::{Bus, topic};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let run = std::env::args()
         .nth(1)
         .ok_or("usage: nrb-bus-echo RUN_ID")?;
     let bus = Bus::join(&run, "echo")?;
-    let rx = bus.receiver::<StateEstimate>("estimate")?;
-    let tx = bus.sender::<StateEstimate>("echo")?;
-    let ready = bus.sender::<Heartbeat>("ready")?;
+    let rx = bus.receiver(topic::ECHO_IN)?;
+    let tx = bus.sender(topic::ECHO_OUT)?;
+    let ready = bus.sender(topic::READY)?;
     ready.send(&Heartbeat {
         process: std::process::id(),
         _reserved: 0,

@@ -9,10 +9,10 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
-use nrb_bus::Bus;
 use nrb_bus::msg::{
     Heartbeat, MAX_REFERENCE, MAX_STATE, ReferencePoint, StateEstimate, Trajectory,
 };
+use nrb_bus::{Bus, Topic, topic};
 use zenoh::Wait;
 
 const TIMEOUT: Duration = Duration::from_secs(20);
@@ -86,9 +86,9 @@ macro_rules! iceoryx2_bench {
             for &mode in modes {
                 let run = format!("ipcbench{}-{}", std::process::id(), mode);
                 let bus = Bus::join(&run, "bench")?;
-                let tx = bus.sender::<$ty>("ping")?;
-                let rx = bus.receiver::<$ty>("pong")?;
-                let ready = bus.receiver::<Heartbeat>("ready")?;
+                let tx = bus.sender(Topic::<$ty>::new("ping", "/ping"))?;
+                let rx = bus.receiver(Topic::<$ty>::new("pong", "/pong"))?;
+                let ready = bus.receiver(topic::READY)?;
                 let n = if mode == "throughput" { count } else { rounds };
                 let mut child = spawn(&[
                     "iceoryx2".into(),
@@ -132,10 +132,10 @@ macro_rules! iceoryx2_bench {
         fn $echo(run: &str, mode: &str, n: usize) -> anyhow::Result<()> {
             let make = $make;
             let bus = Bus::join(run, "echo")?;
-            let rx = bus.receiver::<$ty>("ping")?;
-            let tx = bus.sender::<$ty>("pong")?;
+            let rx = bus.receiver(Topic::<$ty>::new("ping", "/ping"))?;
+            let tx = bus.sender(Topic::<$ty>::new("pong", "/pong"))?;
             // Kept alive: a publisher dropped before the subscriber connected loses its samples.
-            let ready = bus.sender::<Heartbeat>("ready")?;
+            let ready = bus.sender(topic::READY)?;
             ready.send(&Heartbeat {
                 process: 0,
                 _reserved: 0,
