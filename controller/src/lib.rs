@@ -8,6 +8,7 @@
 #![forbid(unsafe_code)]
 
 mod boxes;
+mod convexify;
 mod nmpc;
 pub mod qp;
 mod tracking;
