@@ -320,11 +320,67 @@ fn contained(outer: &Rect, inner: &Rect) -> bool {
         && inner.y[1] <= outer.y[1]
 }
 
+/// The checks, one scenario section at a time in the order of the file, so that the first
+/// problem in the file is the one reported.
 fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let dt_s = positive(cx, "dt_s", raw.dt_s)?;
-    let world = rect(cx, "world", &raw.world)?;
+    let world = validate_world(cx, &raw.world)?;
+    let (radius, robot) = validate_robot(cx, &raw.robot, raw.model, &world)?;
+    let (obstacles, velocities) = validate_obstacles(cx, &raw.obstacles, radius)?;
+    let model = JointModel {
+        robot,
+        dt_s,
+        obstacle_velocities_mps: velocities,
+    };
+    let start = validate_start(cx, &raw.start, &model, &world, radius, &obstacles)?;
+    let goal = validate_goal(cx, &raw.goal, &world, radius, &obstacles)?;
+    let sensor = validate_sensor(raw.sensor);
+    let p = sensor.output_dim(model.state_dim(), robot.state_dim());
+    let noise = validate_noise(cx, raw.noise, &model, p)?;
+    let ukf = validate_ukf(cx, &raw.ukf, model.state_dim())?;
+    let inputs = validate_inputs(cx, raw.inputs, robot)?;
+    let steering = validate_nmpc(cx, "steering", &raw.steering, robot)?;
+    let tracking = validate_nmpc(cx, "tracking", &raw.tracking, robot)?;
+    let planner = validate_planner(cx, &raw.planner, &world)?;
+    let risk = validate_risk(cx, &raw.risk, &obstacles)?;
+    let sim = validate_sim(cx, &raw.sim)?;
 
-    let radius = raw.robot.radius_m;
+    Ok(Scenario {
+        name: raw.name,
+        description: raw.description,
+        model,
+        world,
+        robot_radius_m: radius,
+        obstacles,
+        start,
+        goal,
+        sensor,
+        output_dim: p,
+        noise,
+        ukf,
+        inputs,
+        steering,
+        tracking,
+        planner,
+        risk,
+        sim,
+    })
+}
+
+/// `world`: the rectangle the robot moves in.
+fn validate_world(cx: &Ctx, world: &RawRect) -> Result<Rect> {
+    rect(cx, "world", world)
+}
+
+/// `robot` and `model`: the robot radius (which must fit in the world) and the kinematic model
+/// with its wheelbase.
+fn validate_robot(
+    cx: &Ctx,
+    raw: &RawRobot,
+    kind: RawModelKind,
+    world: &Rect,
+) -> Result<(f64, RobotModel)> {
+    let radius = raw.radius_m;
     if radius < 0.0 {
         return Err(cx.err(
             "robot.radius_m",
@@ -339,7 +395,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             "the robot does not fit in the world",
         ));
     }
-    let robot = match (raw.model, raw.robot.wheelbase_m) {
+    let robot = match (kind, raw.wheelbase_m) {
         (RawModelKind::Unicycle, None) => RobotModel::Unicycle,
         (RawModelKind::Unicycle, Some(_)) => {
             return Err(cx.err(
@@ -359,13 +415,19 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             ));
         }
     };
-    let n = robot.state_dim();
-    let m = robot.input_dim();
+    Ok((radius, robot))
+}
 
-    // Obstacles.
-    let mut obstacles = Vec::with_capacity(raw.obstacles.len());
+/// `obstacles`: each one's polygon (inflated by the robot radius), covariance and velocity, and
+/// the velocities of the tracked ones in joint-state order.
+fn validate_obstacles(
+    cx: &Ctx,
+    raw: &[RawObstacle],
+    radius: f64,
+) -> Result<(Vec<Obstacle>, Vec<[f64; 2]>)> {
+    let mut obstacles = Vec::with_capacity(raw.len());
     let mut velocities = Vec::new();
-    for (i, o) in raw.obstacles.iter().enumerate() {
+    for (i, o) in raw.iter().enumerate() {
         let p = format!("obstacles[{i}]");
         let polygon = match (&o.rect, &o.vertices) {
             (Some(r), None) => {
@@ -421,15 +483,23 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             tracked,
         });
     }
-    let model = JointModel {
-        robot,
-        dt_s,
-        obstacle_velocities_mps: velocities,
-    };
-    let nz = model.state_dim();
+    Ok((obstacles, velocities))
+}
 
-    // Start.
-    if raw.start.state.len() != n {
+/// `start`: the robot's initial state (the tracked obstacles' means are their centroids) and the
+/// joint covariance; the start position must be free.
+fn validate_start(
+    cx: &Ctx,
+    raw: &RawStart,
+    model: &JointModel,
+    world: &Rect,
+    radius: f64,
+    obstacles: &[Obstacle],
+) -> Result<StateDistribution> {
+    let robot = model.robot;
+    let n = robot.state_dim();
+    let nz = model.state_dim();
+    if raw.state.len() != n {
         return Err(cx.err(
             "start.state",
             ErrorKind::WrongLength,
@@ -437,13 +507,13 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
                 "expected {n} values ({}) for model \"{}\", found {}",
                 robot.state_names().join(", "),
                 robot.name(),
-                raw.start.state.len()
+                raw.state.len()
             ),
         ));
     }
     let mut mean = DVector::zeros(nz);
-    mean.rows_mut(0, n).copy_from_slice(&raw.start.state);
-    for o in &obstacles {
+    mean.rows_mut(0, n).copy_from_slice(&raw.state);
+    for o in obstacles {
         if let Some(k) = o.tracked {
             let c = o.polygon.centroid();
             mean[n + 2 * k] = c[0];
@@ -453,11 +523,11 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let start_cov = covariance(
         cx,
         "start.covariance",
-        &raw.start.covariance,
+        &raw.covariance,
         nz,
         Need::PositiveDefinite,
     )
-    .map_err(|e| with_size_hint(e, nz, &model))?;
+    .map_err(|e| with_size_hint(e, nz, model))?;
     let start_p = [mean[0], mean[1]];
     let free = world.shrunk(radius);
     if !free.contains(start_p) {
@@ -475,9 +545,22 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             )));
         }
     }
+    Ok(StateDistribution {
+        mean,
+        covariance: start_cov,
+    })
+}
 
-    // Goal.
-    let goal = rect(cx, "goal", &raw.goal)?;
+/// `goal`: a region inside the world shrunk by the robot radius, its centre free.
+fn validate_goal(
+    cx: &Ctx,
+    raw: &RawRect,
+    world: &Rect,
+    radius: f64,
+    obstacles: &[Obstacle],
+) -> Result<Rect> {
+    let free = world.shrunk(radius);
+    let goal = rect(cx, "goal", raw)?;
     if !contained(&free, &goal) {
         return Err(cx.err(
             "goal",
@@ -492,32 +575,35 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             "the centre of the goal region is inside an (inflated) obstacle",
         ));
     }
+    Ok(goal)
+}
 
-    // Sensor and noise.
-    let sensor = match raw.sensor {
+/// `sensor`: the measurement model (nothing in it can be out of range).
+fn validate_sensor(raw: RawSensor) -> SensorModel {
+    match raw {
         RawSensor::FullState {} => SensorModel::FullState,
         RawSensor::RangeBearing {
             landmark,
             distortion_rad,
         } => SensorModel::range_bearing(landmark, distortion_rad),
-    };
-    let p = sensor.output_dim(nz, n);
-    let process = covariance(
-        cx,
-        "noise.process",
-        &raw.noise.process,
-        nz,
-        Need::SemiDefinite,
-    )
-    .map_err(|e| with_size_hint(e, nz, &model))?;
+    }
+}
+
+/// `noise`: the process, measurement and cross covariances (`p` measurement outputs), which
+/// must make a joint covariance of (w, v), and the process gain.
+fn validate_noise(cx: &Ctx, raw: RawNoise, model: &JointModel, p: usize) -> Result<NoiseSpec> {
+    let nz = model.state_dim();
+    let dt_s = model.dt_s;
+    let process = covariance(cx, "noise.process", &raw.process, nz, Need::SemiDefinite)
+        .map_err(|e| with_size_hint(e, nz, model))?;
     let measurement = covariance(
         cx,
         "noise.measurement",
-        &raw.noise.measurement,
+        &raw.measurement,
         p,
         Need::PositiveDefinite,
     )?;
-    let cross = matrix(cx, "noise.cross", &raw.noise.cross, nz, p)?;
+    let cross = matrix(cx, "noise.cross", &raw.cross, nz, p)?;
     let sv_inv = measurement
         .clone()
         .cholesky()
@@ -536,25 +622,27 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             "Σw − M Σv⁻¹ Mᵀ must be positive semi-definite (the joint covariance of (w, v) must be a covariance); its smallest eigenvalue is {l:.3e}"
         )));
     }
-    let (process_gain, g) = match raw.noise.process_gain {
+    let (process_gain, g) = match raw.process_gain {
         RawProcessGain::Dt => (ProcessGain::Dt, dt_s),
         RawProcessGain::Unit => (ProcessGain::Unit, 1.0),
     };
-    let noise = NoiseSpec {
-        distribution: raw.noise.distribution,
+    Ok(NoiseSpec {
+        distribution: raw.distribution,
         process_gain,
         effective_process: &process * (g * g),
         effective_cross: &cross * g,
         process,
         measurement,
         cross,
-    };
+    })
+}
 
-    // UKF.
+/// `ukf`: the sigma-point parameters for a joint state of `nz` components.
+fn validate_ukf(cx: &Ctx, raw: &RawUkf, nz: usize) -> Result<UkfParams> {
     let ukf = UkfParams {
-        alpha: raw.ukf.alpha,
-        beta: raw.ukf.beta,
-        kappa: raw.ukf.kappa,
+        alpha: raw.alpha,
+        beta: raw.beta,
+        kappa: raw.kappa,
     };
     positive(cx, "ukf.alpha", ukf.alpha)?;
     if nz as f64 + ukf.kappa <= 0.0 {
@@ -567,12 +655,13 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             ),
         ));
     }
+    Ok(ukf)
+}
 
-    // Inputs.
-    for (key, v) in [
-        ("inputs.min", &raw.inputs.min),
-        ("inputs.max", &raw.inputs.max),
-    ] {
+/// `inputs`: the input box, one interval per input of the robot model.
+fn validate_inputs(cx: &Ctx, raw: RawInputs, robot: RobotModel) -> Result<InputBounds> {
+    let m = robot.input_dim();
+    for (key, v) in [("inputs.min", &raw.min), ("inputs.max", &raw.max)] {
         if v.len() != m {
             return Err(cx.err(
                 key,
@@ -586,7 +675,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         }
     }
     for j in 0..m {
-        if raw.inputs.min[j] >= raw.inputs.max[j] {
+        if raw.min[j] >= raw.max[j] {
             return Err(cx.err(
                 format!("inputs.min[{j}]"),
                 ErrorKind::InvalidValue,
@@ -599,10 +688,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     }
     if let RobotModel::Bicycle { .. } = robot {
         let limit = std::f64::consts::FRAC_PI_2;
-        for (key, v) in [
-            ("inputs.min[1]", raw.inputs.min[1]),
-            ("inputs.max[1]", raw.inputs.max[1]),
-        ] {
+        for (key, v) in [("inputs.min[1]", raw.min[1]), ("inputs.max[1]", raw.max[1])] {
             if v.abs() >= limit {
                 return Err(cx.err(key, ErrorKind::InvalidValue, format!(
                     "the steering angle bound must lie in (−π/2, π/2), where tan δ is finite; found {v}"
@@ -610,37 +696,39 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             }
         }
     }
-    let inputs = InputBounds {
-        min: raw.inputs.min,
-        max: raw.inputs.max,
-    };
+    Ok(InputBounds {
+        min: raw.min,
+        max: raw.max,
+    })
+}
 
-    let nmpc = |key: &str, r: &RawNmpc| -> Result<NmpcWeights> {
-        if r.horizon == 0 {
-            return Err(cx.err(
-                format!("{key}.horizon"),
-                ErrorKind::InvalidValue,
-                "expected a horizon ≥ 1",
-            ));
-        }
-        Ok(NmpcWeights {
-            horizon: r.horizon,
-            q: covariance(cx, &format!("{key}.q"), &r.q, n, Need::SemiDefinite)?,
-            r: covariance(cx, &format!("{key}.r"), &r.r, m, Need::PositiveDefinite)?,
-            q_terminal: covariance(
-                cx,
-                &format!("{key}.q_terminal"),
-                &r.q_terminal,
-                n,
-                Need::SemiDefinite,
-            )?,
-        })
-    };
-    let steering = nmpc("steering", &raw.steering)?;
-    let tracking = nmpc("tracking", &raw.tracking)?;
+/// `steering` and `tracking` (the section named `key`): an NMPC's horizon and weights.
+fn validate_nmpc(cx: &Ctx, key: &str, r: &RawNmpc, robot: RobotModel) -> Result<NmpcWeights> {
+    let n = robot.state_dim();
+    let m = robot.input_dim();
+    if r.horizon == 0 {
+        return Err(cx.err(
+            format!("{key}.horizon"),
+            ErrorKind::InvalidValue,
+            "expected a horizon ≥ 1",
+        ));
+    }
+    Ok(NmpcWeights {
+        horizon: r.horizon,
+        q: covariance(cx, &format!("{key}.q"), &r.q, n, Need::SemiDefinite)?,
+        r: covariance(cx, &format!("{key}.r"), &r.r, m, Need::PositiveDefinite)?,
+        q_terminal: covariance(
+            cx,
+            &format!("{key}.q_terminal"),
+            &r.q_terminal,
+            n,
+            Need::SemiDefinite,
+        )?,
+    })
+}
 
-    // Planner.
-    let rp = &raw.planner;
+/// `planner`: the NRB-RRT* settings; the sample region must lie in the world.
+fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSettings> {
     if rp.iterations == 0 {
         return Err(cx.err(
             "planner.iterations",
@@ -669,7 +757,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         x: interval(cx, "planner.sample.x", rp.sample.x)?,
         y: interval(cx, "planner.sample.y", rp.sample.y)?,
     };
-    if !contained(&world, &sample_region) {
+    if !contained(world, &sample_region) {
         return Err(cx.err(
             "planner.sample",
             ErrorKind::OutsideWorld,
@@ -693,7 +781,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     if let Some(t) = rp.time_budget_s {
         positive(cx, "planner.time_budget_s", t)?;
     }
-    let planner = PlannerSettings {
+    Ok(PlannerSettings {
         iterations: rp.iterations,
         gamma: rp.gamma,
         mu_max: rp.mu_max,
@@ -708,10 +796,12 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         },
         goal_nodes: rp.goal_nodes,
         time_budget_s: rp.time_budget_s,
-    };
+    })
+}
 
-    // Risk.
-    let rr = &raw.risk;
+/// `risk`: a risk per step `alpha`, or a plan risk `beta` spread over `steps`, allocated over the
+/// obstacles' faces.
+fn validate_risk(cx: &Ctx, rr: &RawRisk, obstacles: &[Obstacle]) -> Result<RiskAllocation> {
     let (alpha_step, beta, steps) = match (rr.alpha, rr.beta, rr.steps) {
         (Some(a), None, None) => (
             risk_level(cx, "risk.alpha", a, "the step risk α")?,
@@ -735,42 +825,27 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         }
     };
     let faces: Vec<usize> = obstacles.iter().map(|o| o.polygon.face_count()).collect();
-    let risk = RiskAllocation::new(alpha_step, beta, steps, &faces, rr.world_probabilistic);
+    Ok(RiskAllocation::new(
+        alpha_step,
+        beta,
+        steps,
+        &faces,
+        rr.world_probabilistic,
+    ))
+}
 
-    if raw.sim.max_steps == 0 {
+/// `sim`: the simulation's seed and step cap.
+fn validate_sim(cx: &Ctx, raw: &RawSim) -> Result<SimSettings> {
+    if raw.max_steps == 0 {
         return Err(cx.err(
             "sim.max_steps",
             ErrorKind::InvalidValue,
             "expected at least 1 step",
         ));
     }
-    let sim = SimSettings {
-        seed: raw.sim.seed,
-        max_steps: raw.sim.max_steps,
-    };
-
-    Ok(Scenario {
-        name: raw.name,
-        description: raw.description,
-        model,
-        world,
-        robot_radius_m: radius,
-        obstacles,
-        start: StateDistribution {
-            mean,
-            covariance: start_cov,
-        },
-        goal,
-        sensor,
-        output_dim: p,
-        noise,
-        ukf,
-        inputs,
-        steering,
-        tracking,
-        planner,
-        risk,
-        sim,
+    Ok(SimSettings {
+        seed: raw.seed,
+        max_steps: raw.max_steps,
     })
 }
 
