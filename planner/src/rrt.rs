@@ -337,24 +337,29 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.pool.own.cost_lower_bound(from.as_slice(), target)
     }
 
-    /// NearestNode of `sample`, and the target: the sample, saturated to `saturation` from the
-    /// nearest node.
-    fn aim(&self, mut target: SVector<f64, NX>) -> Option<(usize, SVector<f64, NX>)> {
-        let nearest = self.grid.nearest([target[0], target[1]], |id| {
+    /// NearestNode(sample): the live node nearest to `sample` in the planner's metric (`None`
+    /// only for a tree without live nodes).
+    fn nearest_node(&self, sample: &SVector<f64, NX>) -> Option<usize> {
+        self.grid.nearest([sample[0], sample[1]], |id| {
             if self.alive(id) {
-                self.distance(id, &target)
+                self.distance(id, sample)
             } else {
                 f64::INFINITY
             }
-        })?;
-        let p = self.position(nearest);
+        })
+    }
+
+    /// The steering target for `sample` from node `from`: the sample, its position saturated to
+    /// `saturation` from the node's (its heading is the sample's).
+    fn saturate(&self, from: usize, mut target: SVector<f64, NX>) -> SVector<f64, NX> {
+        let p = self.position(from);
         let d = ((target[0] - p[0]).powi(2) + (target[1] - p[1]).powi(2)).sqrt();
         if d > self.saturation {
             let s = self.saturation / d;
             target[0] = p[0] + s * (target[0] - p[0]);
             target[1] = p[1] + s * (target[1] - p[1]);
         }
-        Some((nearest, target))
+        target
     }
 
     /// Queues the next iteration's nearest-node steer on the tree as it is now, for an idle
@@ -366,22 +371,25 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         }
         let sample = self.sample();
         self.next_sample = Some(sample);
-        if let Some((nearest, target)) = self.aim(sample) {
+        if let Some(nearest) = self.nearest_node(&sample) {
+            let target = self.saturate(nearest, sample);
             let job = self.job(0, nearest, target, f64::INFINITY);
             self.pool.speculate(job);
         }
     }
 
-    /// One tree expansion (paper Algorithm 1).
+    /// One tree expansion (paper Algorithm 1): Sample, NearestNode and saturation, NearNodes,
+    /// Steer from the nearest node (and DR-Feasible), ChooseParent, then Rewire.
     pub fn iterate(&mut self) {
         self.stats.iterations += 1;
         let sample = match self.next_sample.take() {
             Some(sample) => sample,
             None => self.sample(),
         };
-        let Some((nearest, target)) = self.aim(sample) else {
+        let Some(nearest) = self.nearest_node(&sample) else {
             return;
         };
+        let target = self.saturate(nearest, sample);
         let radius = self.radius();
         // All near nodes are rewiring candidates (the nearest too, unless it becomes the parent);
         // the nearest is steered first for choose-parent, the others after it.
@@ -433,6 +441,25 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 return;
             }
         };
+        let (parent, edge, cost) = self.choose_parent(nearest, edge, c, target, &near, speculative);
+        let id = self.add_node(parent, edge, cost);
+        self.rewire(id, &all_near);
+    }
+
+    /// ChooseParent (lines 10–14): the parent of the new node at `target`, among the nearest node
+    /// (steered already: a feasible `edge`, total cost `c`) and the other near nodes `near` (each
+    /// with its cost and the lower bound of its connection's cost), which are steered here or,
+    /// when `speculative`, were submitted to the workers before the nearest was steered. The
+    /// cheapest feasible connection wins; returns the parent, its edge and the new node's cost.
+    fn choose_parent(
+        &mut self,
+        nearest: usize,
+        edge: Edge<NX, NZ>,
+        c: f64,
+        target: SVector<f64, NX>,
+        near: &[(usize, f64, f64)],
+        speculative: bool,
+    ) -> (usize, Edge<NX, NZ>, f64) {
         let candidates: Vec<usize> = (0..near.len())
             .filter(|&k| {
                 let (_, cost, lower) = near[k];
@@ -488,9 +515,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             }
             self.stats.infeasible_edges += 1;
         }
-        let (parent, edge, cost) = best;
-        let id = self.add_node(parent, edge, cost);
-        self.rewire(id, &all_near);
+        best
     }
 
     fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, cost: f64) -> usize {
