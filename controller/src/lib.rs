@@ -1,6 +1,10 @@
 //! `nrb-controller`: nonlinear MPC for steering (the planner's steering law) and tracking (the
-//! controller process) — [`Nmpc`], a multiple-shooting SQP over a Riccati interior-point QP
-//! ([`qp::RiccatiQp`]), and [`Tracker`], the receding-horizon tracking law with its safe stop.
+//! controller process) — [`Nmpc`], multiple-shooting NMPC solved by a line-search SQP (ℓ1 merit,
+//! non-monotone, with a second-order correction) on the exact Hessian of the Lagrangian, pivots
+//! that are not positive definite shifted and the stage blocks convexified only when that QP
+//! cannot be solved; its QPs go to [`qp::RiccatiQp`], a primal-dual active-set phase on the input
+//! boxes and then, if needed, a Mehrotra interior point, both on Riccati recursions; and
+//! [`Tracker`], the receding-horizon tracking law with its safe stop.
 //!
 //! Nothing here reads a clock, a file or the environment: the initial state, the reference, the
 //! step index and an optional deadline closure are arguments, and every outcome (converged,

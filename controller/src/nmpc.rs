@@ -1,5 +1,9 @@
-//! `Nmpc`: multiple-shooting nonlinear MPC (paper eq. nmpc_defn) solved by a line-search SQP on
-//! the exact Hessian of the Lagrangian, whose QPs are solved by [`RiccatiQp`].
+//! `Nmpc`: multiple-shooting nonlinear MPC (paper eq. nmpc_defn) solved by a line-search SQP (ℓ1
+//! merit, non-monotone, with a second-order correction) on the exact Hessian of the Lagrangian.
+//! Each iteration's QP goes to [`RiccatiQp`]: first to its active-set phase alone, with pivots
+//! that are not positive definite shifted; only if that QP cannot be solved are the stage blocks
+//! convexified (`crate::convexify`) and the QP solved in full (the active-set phase, then the
+//! Mehrotra interior point).
 //!
 //! ```text
 //! min  Σ_{k<N} ‖x_k − r_k‖²_Q + ‖u_k − ū_k‖²_R + ‖x_N − r_N‖²_{Q_T}
@@ -18,12 +22,15 @@
 //! solved in full (active set, then interior point). Pivot shifts halved the bicycle's SQP
 //! iterations against convexifying at once; small multiples of the identity on the whole
 //! Hessian (IPOPT's inertia correction) rarely rescued a QP and cost a third of the time.
-//! Convergence is judged on the KKT conditions (stationarity with the QP's
-//! multipliers relative to the gradient, feasibility absolute), and the line search is
-//! non-monotone over the last four merit values, so that full steps are not refused near the
-//! solution for a transient increase of the defects (the Maratos effect). Bounds are linear, so every iterate satisfies them exactly; the dynamics
-//! defects are driven to zero through an ℓ1 merit function with Armijo backtracking. Exact
-//! derivatives come from the model; nothing is differentiated numerically.
+//!
+//! Convergence is judged on the KKT conditions (stationarity with the QP's multipliers relative
+//! to the gradient, feasibility absolute). Bounds are linear, so every iterate satisfies them
+//! exactly; the dynamics defects are driven to zero through an ℓ1 merit function with Armijo
+//! backtracking. The line search is non-monotone over the last four merit values, a refused full
+//! step is retried once with a second-order correction, and a stationary iterate with tiny
+//! defects is made feasible by the rollout of its inputs, so that full steps are not refused near
+//! the solution for a transient increase of the defects (the Maratos effect). Exact derivatives
+//! come from the model; nothing is differentiated numerically.
 //!
 //! The solver reads no clock: a time cap is a caller-supplied `deadline` closure, checked once per
 //! iteration, and running out of time is a status like any other.
