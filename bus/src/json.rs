@@ -61,6 +61,12 @@ fn rows(v: &[f64], n: usize) -> Vec<Vec<Num>> {
     (0..n).map(|i| nums(&v[i * n..(i + 1) * n])).collect()
 }
 
+/// `len` as a count of at most `cap` entries: a message from shared memory may hold any bits,
+/// and writing it out must not index past its arrays.
+fn count(len: u32, cap: usize) -> usize {
+    (len as usize).min(cap)
+}
+
 fn values<const N: usize>(v: &[Num; N]) -> [f64; N] {
     v.map(|x| x.0)
 }
@@ -163,7 +169,7 @@ impl Wire for Truth {
     fn to_json(&self) -> TruthJson {
         TruthJson {
             t: self.t,
-            z: nums(&self.z[..self.len as usize]),
+            z: nums(&self.z[..count(self.len, MAX_STATE)]),
         }
     }
     fn from_json(j: TruthJson) -> Result<Box<Self>, FieldError> {
@@ -190,7 +196,7 @@ impl Wire for Measurement {
     fn to_json(&self) -> MeasurementJson {
         MeasurementJson {
             t: self.t,
-            y: nums(&self.y[..self.len as usize]),
+            y: nums(&self.y[..count(self.len, MAX_OUTPUTS)]),
         }
     }
     fn from_json(j: MeasurementJson) -> Result<Box<Self>, FieldError> {
@@ -258,7 +264,7 @@ impl Wire for StateEstimate {
     type Json = StateEstimateJson;
     const SCHEMA_NAME: &'static str = "nrb.StateEstimate";
     fn to_json(&self) -> StateEstimateJson {
-        let n = self.len as usize;
+        let n = count(self.len, MAX_STATE);
         StateEstimateJson {
             t: self.t,
             status: self.status,
@@ -353,7 +359,7 @@ impl Wire for Trajectory {
     type Json = TrajectoryJson;
     const SCHEMA_NAME: &'static str = "nrb.Trajectory";
     fn to_json(&self) -> TrajectoryJson {
-        let points = &self.points[..self.len as usize];
+        let points = &self.points[..count(self.len, MAX_REFERENCE)];
         TrajectoryJson {
             found: self.found == 1,
             cost: Num(self.cost),
@@ -422,7 +428,7 @@ impl Wire for Tree {
             iterations: self.iterations,
             goal_nodes: self.goal_nodes,
             truncated: self.truncated == 1,
-            nodes: self.nodes[..self.len as usize]
+            nodes: self.nodes[..count(self.len, MAX_TREE)]
                 .iter()
                 .map(|n| TreeNodeJson {
                     parent: n.parent,
@@ -510,7 +516,7 @@ impl Wire for PlanRequest {
     type Json = PlanRequestJson;
     const SCHEMA_NAME: &'static str = "nrb.PlanRequest";
     fn to_json(&self) -> PlanRequestJson {
-        let n = self.len as usize;
+        let n = count(self.len, MAX_STATE);
         PlanRequestJson {
             t: self.t,
             mean: nums(&self.mean[..n]),
@@ -598,6 +604,20 @@ mod tests {
         t.points[1].x = [1.0, 2.0, 0.5, 0.0];
         t.len = 2;
         assert_eq!(*decode::<Trajectory>(&encode(&*t)).unwrap(), *t);
+    }
+
+    #[test]
+    fn a_message_with_an_impossible_len_is_written_without_reading_past_its_arrays() {
+        let m = Truth {
+            t: 1,
+            len: u32::MAX,
+            _reserved: 0,
+            z: [0.5; MAX_STATE],
+        };
+        assert_eq!(m.to_json().z.len(), MAX_STATE);
+        let mut t = Trajectory::empty(true, 1.0);
+        t.len = u32::MAX;
+        assert_eq!(t.to_json().points.len(), MAX_REFERENCE);
     }
 
     #[test]

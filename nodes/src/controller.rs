@@ -19,7 +19,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut controller = ControllerTask::new(&s, args.replan_deviation)?;
     announce_until_go(&bus, Role::Controller)?;
     let planner = [Role::Planner, Role::Sim];
-    controller.set_reference(&references.recv(&bus, &planner)?, 0);
+    controller.set_reference(&references.recv(&bus, &planner)?, 0)?;
     loop {
         let e = estimates.recv(&bus, &[Role::Perception])?;
         if e.t == END {
@@ -27,7 +27,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }
         if let Some(r) = controller.request(&e) {
             requests.send(&r)?;
-            controller.set_reference(&references.recv(&bus, &planner)?, e.t);
+            controller.set_reference(&references.recv(&bus, &planner)?, e.t)?;
         }
         let started = Instant::now();
         let mut u = controller.control(&e)?;

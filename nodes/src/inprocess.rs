@@ -63,14 +63,14 @@ pub fn run(
     let mut perception = PerceptionTask::new(s, c.estimator)?;
     let mut controller = ControllerTask::new(s, c.replan_deviation)?;
     match reference {
-        Some(r) => controller.set_reference(r, 0),
+        Some(r) => controller.set_reference(r, 0)?,
         None => {
             let plan = planner
                 .get_or_insert_with(|| PlannerTask::new(s, c.iterations))
                 .plan(None, &mut |_, _, _| false)?;
             let r = plan.trajectory();
             observe(&Message::Tree(plan.tree()));
-            controller.set_reference(&r, 0);
+            controller.set_reference(&r, 0)?;
             observe(&Message::Trajectory(r));
         }
     }
@@ -89,7 +89,7 @@ pub fn run(
                 .plan(Some(&request), &mut |_, _, _| false)?;
             let r = plan.trajectory();
             observe(&Message::Tree(plan.tree()));
-            controller.set_reference(&r, e.t);
+            controller.set_reference(&r, e.t)?;
             observe(&Message::Trajectory(r));
         }
         let started = Instant::now();

@@ -5,7 +5,7 @@
 //! mission.
 
 use nrb_bus::msg::{ControlInput, StateEstimate};
-use nrb_bus::{EventKind, Message, topic};
+use nrb_bus::{Message, topic};
 use nrb_nodes::inprocess::{self, Config};
 use nrb_nodes::mission::{self, Estimator, Reference};
 use nrb_nodes::playback;
@@ -119,7 +119,7 @@ fn run_equals_in_process(
     assert_eq!(recorded.inputs, ours.inputs, "{rel}: input streams differ");
     let last = rec.decoded(topic::EVENT).unwrap().pop().unwrap();
     assert_eq!(last.t, end.steps);
-    assert_eq!(last.kind(), Some(event_kind(end.outcome)));
+    assert_eq!(last.kind(), Some(nrb_nodes::task::event_kind(end.outcome)));
 
     // The Monte Carlo's trial along the reference the run tracked (it never replans): the same
     // mission.
@@ -150,16 +150,6 @@ fn run_equals_in_process(
     assert_eq!(trial.input_cost.to_bits(), cost.to_bits());
     let _ = std::fs::remove_dir_all(&dir);
     end
-}
-
-fn event_kind(o: Outcome) -> EventKind {
-    match o {
-        Outcome::Running => EventKind::Running,
-        Outcome::Collision { .. } => EventKind::Collision,
-        Outcome::LeftWorld => EventKind::LeftWorld,
-        Outcome::GoalReached => EventKind::GoalReached,
-        Outcome::Timeout => EventKind::Timeout,
-    }
 }
 
 /// The paper's unicycle scenario (Laplace noise at 1e-7), with a 300-iteration plan to keep the

@@ -4,7 +4,7 @@
 
 use nalgebra::SVector;
 use nrb_bus::InputStatus;
-use nrb_bus::msg::{ControlInput, PlanRequest, StateEstimate, Trajectory};
+use nrb_bus::msg::{ControlInput, MAX_REFERENCE, PlanRequest, StateEstimate, Trajectory};
 use nrb_controller::{NmpcConfig, SolveStatus, Terminal, Tracker};
 use nrb_core::Scenario;
 
@@ -124,11 +124,21 @@ impl ControllerTask {
 
     /// Tracks `r` from now on (step `now`); a plan that found no path leaves the old reference
     /// (or none, and the controller stops the robot safely).
-    pub fn set_reference(&mut self, r: &Trajectory, now: u64) {
+    pub fn set_reference(&mut self, r: &Trajectory, now: u64) -> Result<(), TaskError> {
+        if r.len as usize > MAX_REFERENCE {
+            return Err(TaskError::Mismatch {
+                role: "controller",
+                message: format!(
+                    "a reference of {} points; a message holds at most {MAX_REFERENCE}",
+                    r.len
+                ),
+            });
+        }
         match &mut self.model {
             Model::Unicycle(c) => c.set_reference(r, now),
             Model::Bicycle(c) => c.set_reference(r, now),
         }
+        Ok(())
     }
 
     /// A plan request from `e` when the estimate is farther than the replanning deviation from
@@ -172,5 +182,28 @@ impl ControllerTask {
             Model::Unicycle(c) => c.control(e),
             Model::Bicycle(c) => c.control(e),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_reference_longer_than_a_message_holds_is_refused() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/fixtures/plan_small.toml"
+        );
+        let s = crate::load_scenario(std::path::Path::new(path)).unwrap();
+        let mut c = ControllerTask::new(&s, None).unwrap();
+        let mut r = Trajectory::empty(true, 1.0);
+        r.len = MAX_REFERENCE as u32 + 1;
+        assert!(matches!(
+            c.set_reference(&r, 0),
+            Err(TaskError::Mismatch { .. })
+        ));
+        r.len = 1;
+        c.set_reference(&r, 0).unwrap();
     }
 }

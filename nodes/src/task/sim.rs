@@ -8,19 +8,26 @@ use nrb_sim::{Outcome, Plant};
 
 use super::{END, TaskError};
 
+/// The event kind of an outcome.
+pub fn event_kind(o: Outcome) -> EventKind {
+    match o {
+        Outcome::Running => EventKind::Running,
+        Outcome::Collision { .. } => EventKind::Collision,
+        Outcome::LeftWorld => EventKind::LeftWorld,
+        Outcome::GoalReached => EventKind::GoalReached,
+        Outcome::Timeout => EventKind::Timeout,
+    }
+}
+
 /// The event of an outcome at step `t`.
 fn event(t: u64, o: Outcome, clearance: f64) -> SimEvent {
-    let (kind, obstacle) = match o {
-        Outcome::Running => (EventKind::Running, -1),
-        Outcome::Collision { obstacle } => (EventKind::Collision, obstacle as i32),
-        Outcome::LeftWorld => (EventKind::LeftWorld, -1),
-        Outcome::GoalReached => (EventKind::GoalReached, -1),
-        Outcome::Timeout => (EventKind::Timeout, -1),
-    };
     SimEvent {
         t,
-        kind: kind.code(),
-        obstacle,
+        kind: event_kind(o).code(),
+        obstacle: match o {
+            Outcome::Collision { obstacle } => obstacle as i32,
+            _ => -1,
+        },
         clearance,
     }
 }
