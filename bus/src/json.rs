@@ -478,6 +478,10 @@ pub struct PlanProgressJson {
     /// Cheapest goal cost so far (`null` while none).
     pub best_cost: Num,
     pub elapsed_seconds: f64,
+    /// The steps of the plan's reference (0 while planning or when none was found; absent in
+    /// recordings made before it existed).
+    #[serde(default)]
+    pub reference_steps: u32,
 }
 
 impl Wire for PlanProgress {
@@ -491,6 +495,7 @@ impl Wire for PlanProgress {
             done: self.done == 1,
             best_cost: Num(self.best_cost),
             elapsed_seconds: self.elapsed_ns as f64 * 1e-9,
+            reference_steps: self.reference_steps,
         }
     }
     fn from_json(j: PlanProgressJson) -> Result<Box<Self>, FieldError> {
@@ -501,6 +506,8 @@ impl Wire for PlanProgress {
             done: u32::from(j.done),
             best_cost: j.best_cost.0,
             elapsed_ns: (j.elapsed_seconds * 1e9).round() as u64,
+            reference_steps: j.reference_steps,
+            _reserved: 0,
         }))
     }
 }

@@ -172,7 +172,7 @@ pub struct Tree {
 /// The planner's progress while it plans (about every 100 ms, and once when it is done).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("nrb::PlanProgress")]
+#[type_name("nrb::PlanProgress/2")]
 pub struct PlanProgress {
     pub iterations: u32,
     pub nodes: u32,
@@ -182,6 +182,10 @@ pub struct PlanProgress {
     /// Cheapest goal cost so far (NaN while none).
     pub best_cost: f64,
     pub elapsed_ns: u64,
+    /// The steps of the plan's reference (0 while planning or when none was found), so that a
+    /// launcher can warn when it is longer than the sim runs.
+    pub reference_steps: u32,
+    pub _reserved: u32,
 }
 
 /// The controller asks the planner for a new reference from the estimate at step `t` (and waits
@@ -279,7 +283,7 @@ mod tests {
         assert_eq!(offset_of!(Tree, nodes), 16);
         assert_eq!(
             (size_of::<PlanProgress>(), align_of::<PlanProgress>()),
-            (32, 8)
+            (40, 8)
         );
         assert_eq!(
             (size_of::<PlanRequest>(), align_of::<PlanRequest>()),

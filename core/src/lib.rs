@@ -22,8 +22,8 @@ pub mod sensor;
 
 pub use geometry::{ConvexPolygon, Point, PolygonError, Rect};
 pub use model::{ContractedHessian, JointModel, Linearization, PreparedInput, RobotModel};
-pub use noise::{Distribution, JointNoise, NoiseSampler};
-pub use risk::{CheckKind, RiskAllocation};
+pub use noise::{Distribution, Family, JointNoise, NoiseSampler};
+pub use risk::{Allocation, CheckKind, RiskAllocation};
 pub use rng::Rng;
 pub use scenario::{ErrorKind, Scenario, ScenarioError};
 pub use sensor::{SensorError, SensorModel};

@@ -1,8 +1,15 @@
-//! Noise sampling: `NoiseSampler` draws zero-mean vectors with a given covariance from a Gaussian or
-//! a multivariate Laplace distribution; `JointNoise` draws the cross-correlated pair `(w, v)`.
-//!
-//! Multivariate Laplace with covariance Σ is `sqrt(E) · L n` with `E ~ Exp(1)`, `n ~ N(0, I)` and
-//! `L Lᵀ = Σ` (docs/design.md §2): `E[E] = 1`, so the covariance is exactly Σ, with heavier tails.
+//! Noise sampling: `NoiseSampler` draws zero-mean vectors with a given covariance Σ from one of
+//! the noise families, `JointNoise` the cross-correlated pair `(w, v)`. Every family has
+//! covariance exactly Σ (docs/design.md §7); they differ in shape:
+//! - Gaussian `L n`, `n ~ N(0, I)`, `L Lᵀ = Σ`;
+//! - multivariate Laplace `sqrt(E) L n`, `E ~ Exp(1)` (`E[E] = 1`), heavier tails;
+//! - uniform `L u`, `u` with independent entries uniform on `[−√3, √3]` (bounded);
+//! - Student-t `sqrt((ν − 2) / W) L n`, `W ~ χ²_ν`, ν > 2 (`E[1/W] = 1/(ν − 2)`): polynomial
+//!   tails, the heavier the smaller ν;
+//! - two-point `L s`, `s` with independent entries ±1;
+//! - three-point `L s`, `s` with independent entries `±1/√p` with probability `p/2` each and 0
+//!   otherwise: rare large deviations, the shape that brings Chebyshev-type bounds close to
+//!   tight as `p` shrinks.
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -10,37 +17,139 @@ use serde::{Deserialize, Serialize};
 use crate::linalg::psd_factor;
 use crate::rng::Rng;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Distribution {
-    Gaussian,
-    Laplace,
+/// The noise families, one row each: (variant, name).
+macro_rules! distributions {
+    ($($variant:ident => $name:literal),* $(,)?) => {
+        /// The shape of a noise family (its parameter, if any, is in [`Family`]).
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+        #[serde(rename_all = "snake_case")]
+        pub enum Distribution {
+            $($variant,)*
+        }
+
+        impl Distribution {
+            pub const ALL: &'static [Distribution] = &[$(Distribution::$variant,)*];
+
+            pub const fn name(self) -> &'static str {
+                match self {
+                    $(Distribution::$variant => $name,)*
+                }
+            }
+
+            pub fn from_name(name: &str) -> Option<Self> {
+                match name {
+                    $($name => Some(Distribution::$variant),)*
+                    _ => None,
+                }
+            }
+        }
+    };
 }
 
-impl Distribution {
-    pub const fn name(self) -> &'static str {
-        match self {
-            Distribution::Gaussian => "gaussian",
-            Distribution::Laplace => "laplace",
+distributions! {
+    Gaussian => "gaussian",
+    Laplace => "laplace",
+    Uniform => "uniform",
+    StudentT => "student_t",
+    TwoPoint => "two_point",
+    ThreePoint => "three_point",
+}
+
+/// A noise family: the distribution and its parameter — `nu` (ν > 2) for Student-t,
+/// `outer_mass` (p ∈ (0, 1]) for three-point; `None` for the others.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Family {
+    pub distribution: Distribution,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub nu: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outer_mass: Option<f64>,
+}
+
+impl Family {
+    /// A family without a parameter (`gaussian`, `laplace`, `uniform`, `two_point`).
+    pub const fn plain(distribution: Distribution) -> Self {
+        Self {
+            distribution,
+            nu: None,
+            outer_mass: None,
+        }
+    }
+
+    pub const GAUSSIAN: Family = Family::plain(Distribution::Gaussian);
+    pub const LAPLACE: Family = Family::plain(Distribution::Laplace);
+
+    /// The family with its parameter checked: `Err` says which is missing or out of range.
+    pub fn new(
+        distribution: Distribution,
+        nu: Option<f64>,
+        outer_mass: Option<f64>,
+    ) -> Result<Self, String> {
+        match (distribution, nu, outer_mass) {
+            (Distribution::StudentT, Some(nu), None) if nu.is_finite() && nu > 2.0 => {}
+            (Distribution::StudentT, Some(nu), None) => {
+                return Err(format!(
+                    "ν must be a finite number above 2 (the variance is infinite at ν ≤ 2), got {nu}"
+                ));
+            }
+            (Distribution::StudentT, None, _) => {
+                return Err("student_t needs its degrees of freedom `nu` (e.g. 3)".into());
+            }
+            (Distribution::ThreePoint, None, Some(p)) if p > 0.0 && p <= 1.0 => {}
+            (Distribution::ThreePoint, None, Some(p)) => {
+                return Err(format!("the outer mass p must be in (0, 1], got {p}"));
+            }
+            (Distribution::ThreePoint, _, None) => {
+                return Err(
+                    "three_point needs `outer_mass` p, the probability of a deviation (e.g. 0.01)"
+                        .into(),
+                );
+            }
+            (d, Some(_), _) if d != Distribution::StudentT => {
+                return Err(format!("`nu` belongs to student_t, not {}", d.name()));
+            }
+            (d, _, Some(_)) => {
+                return Err(format!(
+                    "`outer_mass` belongs to three_point, not {}",
+                    d.name()
+                ));
+            }
+            _ => {}
+        }
+        Ok(Self {
+            distribution,
+            nu,
+            outer_mass,
+        })
+    }
+
+    /// `gaussian`, `student_t(nu=3)`, `three_point(p=0.01)`.
+    pub fn label(&self) -> String {
+        match (self.nu, self.outer_mass) {
+            (Some(nu), _) => format!("{}(nu={nu})", self.distribution.name()),
+            (_, Some(p)) => format!("{}(p={p})", self.distribution.name()),
+            _ => self.distribution.name().to_string(),
         }
     }
 }
 
-/// Draws `x = s · L n` with `s = 1` (Gaussian) or `s = sqrt(E)` (Laplace). The factor is computed
-/// once; a draw allocates nothing.
+/// Draws `x = s · L n` for the families with a common scale `s` (Gaussian 1, Laplace `√E`,
+/// Student-t `√((ν−2)/W)`), `x = L u` for those with independent non-Gaussian entries. The factor
+/// is computed once; a draw allocates nothing.
 #[derive(Debug, Clone)]
 pub struct NoiseSampler {
-    distribution: Distribution,
+    family: Family,
     factor: DMatrix<f64>,
     normal: DVector<f64>,
 }
 
 impl NoiseSampler {
-    /// `covariance` must be symmetric positive semi-definite (validated scenarios guarantee it).
-    pub fn new(distribution: Distribution, covariance: &DMatrix<f64>) -> Self {
+    /// `covariance` must be symmetric positive semi-definite (validated scenarios guarantee it),
+    /// and `family` checked ([`Family::new`]).
+    pub fn new(family: Family, covariance: &DMatrix<f64>) -> Self {
         let n = covariance.nrows();
         Self {
-            distribution,
+            family,
             factor: psd_factor(covariance),
             normal: DVector::zeros(n),
         }
@@ -52,12 +161,50 @@ impl NoiseSampler {
 
     /// Writes one draw into `out` (length `dim`).
     pub fn sample_into(&mut self, rng: &mut Rng, out: &mut [f64]) {
-        for v in self.normal.iter_mut() {
-            *v = rng.standard_normal();
-        }
-        let scale = match self.distribution {
-            Distribution::Gaussian => 1.0,
-            Distribution::Laplace => rng.exponential().sqrt(),
+        let sqrt3 = 3.0_f64.sqrt();
+        let scale = match self.family.distribution {
+            Distribution::Gaussian | Distribution::Laplace | Distribution::StudentT => {
+                for v in self.normal.iter_mut() {
+                    *v = rng.standard_normal();
+                }
+                match self.family.distribution {
+                    Distribution::Laplace => rng.exponential().sqrt(),
+                    Distribution::StudentT => {
+                        let nu = self.family.nu.unwrap_or(f64::INFINITY);
+                        // W ~ χ²_ν = 2 Gamma(ν/2); ν > 2 keeps the shape above 1.
+                        let w = 2.0 * rng.gamma(0.5 * nu);
+                        ((nu - 2.0) / w).sqrt()
+                    }
+                    _ => 1.0,
+                }
+            }
+            Distribution::Uniform => {
+                for v in self.normal.iter_mut() {
+                    *v = rng.uniform_in(-sqrt3, sqrt3);
+                }
+                1.0
+            }
+            Distribution::TwoPoint => {
+                for v in self.normal.iter_mut() {
+                    *v = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+                }
+                1.0
+            }
+            Distribution::ThreePoint => {
+                let p = self.family.outer_mass.unwrap_or(1.0);
+                let a = 1.0 / p.sqrt();
+                for v in self.normal.iter_mut() {
+                    let u = rng.uniform();
+                    *v = if u < 0.5 * p {
+                        -a
+                    } else if u < p {
+                        a
+                    } else {
+                        0.0
+                    };
+                }
+                1.0
+            }
         };
         let n = self.dim();
         for (i, o) in out.iter_mut().enumerate().take(n) {
@@ -97,7 +244,7 @@ enum JointKind {
 
 impl JointNoise {
     pub fn new(
-        distribution: Distribution,
+        distribution: Family,
         process: &DMatrix<f64>,
         measurement: &DMatrix<f64>,
         cross: &DMatrix<f64>,
@@ -173,19 +320,25 @@ mod tests {
         #[test]
         fn samplers_reproduce_the_requested_covariance(
             entries in prop::collection::vec(-1.0f64..1.0, 9),
-            laplace in any::<bool>(),
+            which in 0usize..6,
             seed in any::<u64>(),
         ) {
             let d = 3;
             let sigma = random_covariance(&entries, d);
-            let dist = if laplace { Distribution::Laplace } else { Distribution::Gaussian };
+            let dist = families()[which];
             let mut s = NoiseSampler::new(dist, &sigma);
             let mut rng = Rng::seed_from_u64(seed);
             let n = 60_000;
             let est = sample_covariance(&mut s, &mut rng, n);
             // Standard error of a covariance entry is ~ sqrt(Σii Σjj (1 + kurtosis excess)/n);
-            // Laplace's fourth moment is twice the Gaussian one.
-            let k = if laplace { 2.0 } else { 1.0 };
+            // the bound below allows the fourth moment of each family (Student-t with ν = 5 has
+            // kurtosis 9; the three-point entries with p = 0.1 have 1/p = 10).
+            let k = match dist.distribution {
+                Distribution::Laplace => 2.0,
+                Distribution::StudentT => 4.0,
+                Distribution::ThreePoint => 5.0,
+                _ => 1.0,
+            };
             for i in 0..d {
                 for j in 0..d {
                     let se = (k * 2.0 * sigma[(i, i)] * sigma[(j, j)] / n as f64).sqrt();
@@ -196,12 +349,86 @@ mod tests {
         }
     }
 
+    /// One of each family (Student-t with ν = 5, three-point with p = 0.1).
+    fn families() -> Vec<Family> {
+        Distribution::ALL
+            .iter()
+            .map(|&d| match d {
+                Distribution::StudentT => Family::new(d, Some(5.0), None).unwrap(),
+                Distribution::ThreePoint => Family::new(d, None, Some(0.1)).unwrap(),
+                _ => Family::plain(d),
+            })
+            .collect()
+    }
+
+    /// Each family's covariance, by a large sample of the scalar case, and its kurtosis (the
+    /// shape: 3 Gaussian, 6 Laplace, 1.8 uniform, 1 two-point, 1/p three-point, 3 + 6/(ν−4)
+    /// Student-t, here with ν = 10).
+    #[test]
+    fn each_family_has_unit_variance_and_its_own_kurtosis() {
+        let sigma = DMatrix::identity(1, 1) * 4.0;
+        // ν = 10 for Student-t: its sample kurtosis converges only when the 8th moment exists.
+        let t10 = Family::new(Distribution::StudentT, Some(10.0), None).unwrap();
+        let mut all = families();
+        all.retain(|f| f.distribution != Distribution::StudentT);
+        all.push(t10);
+        for family in all {
+            let mut rng = Rng::seed_from_u64(21);
+            let mut s = NoiseSampler::new(family, &sigma);
+            let n = 400_000;
+            let (mut m1, mut m2, mut m4) = (0.0, 0.0, 0.0);
+            let mut x = [0.0];
+            for _ in 0..n {
+                s.sample_into(&mut rng, &mut x);
+                m1 += x[0];
+                m2 += x[0] * x[0];
+                m4 += x[0].powi(4);
+            }
+            let (m1, m2, m4) = (m1 / n as f64, m2 / n as f64, m4 / n as f64);
+            let kurtosis = m4 / (m2 * m2);
+            let want = match family.distribution {
+                Distribution::Gaussian => 3.0,
+                Distribution::Laplace => 6.0,
+                Distribution::Uniform => 1.8,
+                Distribution::TwoPoint => 1.0,
+                Distribution::ThreePoint => 10.0,
+                Distribution::StudentT => 4.0,
+            };
+            assert!(m1.abs() < 0.02, "{}: mean {m1}", family.label());
+            assert!((m2 - 4.0).abs() < 0.06, "{}: variance {m2}", family.label());
+            let tolerance = if family.distribution == Distribution::StudentT {
+                0.1
+            } else {
+                0.05
+            };
+            assert!(
+                (kurtosis / want - 1.0).abs() < tolerance,
+                "{}: kurtosis {kurtosis}, expected {want}",
+                family.label()
+            );
+        }
+    }
+
+    #[test]
+    fn family_parameters_are_checked() {
+        assert!(Family::new(Distribution::StudentT, None, None).is_err());
+        assert!(Family::new(Distribution::StudentT, Some(2.0), None).is_err());
+        assert!(Family::new(Distribution::StudentT, Some(3.0), None).is_ok());
+        assert!(Family::new(Distribution::ThreePoint, None, Some(0.0)).is_err());
+        assert!(Family::new(Distribution::ThreePoint, None, Some(0.01)).is_ok());
+        assert!(Family::new(Distribution::Gaussian, Some(3.0), None).is_err());
+        assert!(Family::new(Distribution::Uniform, None, Some(0.5)).is_err());
+        for d in Distribution::ALL {
+            assert_eq!(Distribution::from_name(d.name()), Some(*d));
+        }
+    }
+
     #[test]
     fn laplace_has_heavier_tails_than_gaussian() {
         let sigma = DMatrix::identity(1, 1);
         let mut rng = Rng::seed_from_u64(3);
         let mut kurt = |dist| {
-            let mut s = NoiseSampler::new(dist, &sigma);
+            let mut s = NoiseSampler::new(Family::plain(dist), &sigma);
             let mut x = [0.0];
             let (mut m2, mut m4) = (0.0, 0.0);
             for _ in 0..200_000 {
@@ -222,7 +449,7 @@ mod tests {
         let sw = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 2.0]));
         let sv = DMatrix::from_diagonal(&DVector::from_vec(vec![1.5, 1.0]));
         let m = DMatrix::from_row_slice(2, 2, &[0.5, 0.0, 0.0, -0.4]);
-        let mut j = JointNoise::new(Distribution::Laplace, &sw, &sv, &m);
+        let mut j = JointNoise::new(Family::LAPLACE, &sw, &sv, &m);
         let mut rng = Rng::seed_from_u64(11);
         let (mut w, mut v) = ([0.0; 2], [0.0; 2]);
         let mut acc = DMatrix::<f64>::zeros(2, 2);
@@ -238,7 +465,7 @@ mod tests {
     #[test]
     fn same_seed_same_draws() {
         let sigma = DMatrix::identity(4, 4) * 1e-3;
-        let mut a = NoiseSampler::new(Distribution::Laplace, &sigma);
+        let mut a = NoiseSampler::new(Family::LAPLACE, &sigma);
         let mut b = a.clone();
         let (mut ra, mut rb) = (Rng::seed_from_u64(5), Rng::seed_from_u64(5));
         for _ in 0..10 {

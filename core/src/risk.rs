@@ -1,6 +1,8 @@
 //! Risk: the tightening factors (distributionally robust `sqrt((1−α)/α)`, Gaussian `Φ⁻¹(1−α)`), the
-//! Boole allocation of the plan risk β over steps and constraints, and the per-step check of paper
-//! eq. (dr_constraint_tightening) with the obstacle's own covariance `Σc`.
+//! Boole allocation of the plan risk β over steps and constraints (uniform as in the paper, over
+//! the path's own steps, or iterative: each constraint the risk it needs), the per-step check of
+//! paper eq. (dr_constraint_tightening) with the obstacle's own covariance `Σc`, and its inverse,
+//! the least risk at which a step passes (docs/risk.md).
 
 use serde::{Deserialize, Serialize};
 
@@ -38,9 +40,46 @@ pub fn dr_factor(alpha: f64) -> f64 {
     ((1.0 - alpha) / alpha).sqrt()
 }
 
-/// `Φ⁻¹(1 − α)`.
+/// `Φ⁻¹(1 − α)`, computed as `−Φ⁻¹(α)`: `1 − α` rounds to 1 for the α below 1e-16 that an
+/// iterative allocation gives slack constraints.
 pub fn gaussian_factor(alpha: f64) -> f64 {
-    normal_quantile(1.0 - alpha).max(0.0)
+    (-normal_quantile(alpha)).max(0.0)
+}
+
+/// The margin is shrunk by this relative amount before its risk is computed, so that the factor
+/// of the risk returned by [`face_risk`] leaves a strictly positive margin after rounding.
+const RISK_MARGIN_SHRINK: f64 = 1e-9;
+
+/// The smallest risk [`face_risk`] returns for an uncertain constraint: its factor stays finite
+/// (a risk that underflowed to 0 would have an infinite one).
+pub const MIN_RISK: f64 = 1e-290;
+
+/// The least risk `α` at which the half-plane constraint with mean margin `margin` and standard
+/// deviation `sigma` along its normal passes the `kind` check, i.e. `margin ≥ k(α) sigma`:
+/// Cantelli's `σ² / (σ² + m²)` (DR) or `Φ(−m/σ)` (Gaussian), at the margin shrunk by 1e-9.
+/// 1 when the mean itself violates it, 0 when it is certain (`sigma = 0`).
+pub fn face_risk(kind: CheckKind, margin: f64, sigma: f64) -> f64 {
+    if margin.is_nan() || sigma.is_nan() || margin <= 0.0 {
+        return 1.0;
+    }
+    if sigma <= 0.0 {
+        return 0.0;
+    }
+    let ratio = margin * (1.0 - RISK_MARGIN_SHRINK) / sigma;
+    let risk = match kind {
+        CheckKind::Dr => 1.0 / (1.0 + ratio * ratio),
+        CheckKind::Gaussian => 0.5 * libm::erfc(ratio / std::f64::consts::SQRT_2),
+    };
+    risk.max(MIN_RISK)
+}
+
+/// Whether a constraint with mean margin `margin` and deviation `sigma` passes at risk `alpha`
+/// (`alpha = 0` passes only a certain constraint).
+pub fn passes(kind: CheckKind, alpha: f64, margin: f64, sigma: f64) -> bool {
+    if alpha <= 0.0 {
+        return sigma <= 0.0 && is_safe(margin);
+    }
+    is_safe(margin - kind.factor(alpha) * sigma)
 }
 
 /// Standard normal CDF.
@@ -111,10 +150,39 @@ pub fn normal_quantile(p: f64) -> f64 {
     x - u / (1.0 + 0.5 * x * u)
 }
 
+/// How the plan risk β is spread over a path's steps and constraints. Every allocation keeps
+/// `Σ_{steps, constraints} α ≤ β` along the returned path (Boole's inequality).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Allocation {
+    /// The paper's: `α = β / (T + 1)` per step over a fixed `T` (`risk.steps`), then split over
+    /// the constraints by face count.
+    Uniform,
+    /// As `uniform`, with `T` the number of steps the path actually has (steps 1..T are
+    /// checked): every step and constraint of a T-step path gets `β share / T`.
+    Path,
+    /// Each step's constraints get the risk they need (the fixed point of iterative risk
+    /// allocation for the path), and the path is kept if the sum stays within β.
+    Iterative,
+}
+
+impl Allocation {
+    pub const fn name(self) -> &'static str {
+        match self {
+            Allocation::Uniform => "uniform",
+            Allocation::Path => "path",
+            Allocation::Iterative => "iterative",
+        }
+    }
+}
+
 /// How the plan risk is split (paper §"Risk Treatment"): `α = β / (T + 1)` per step, then
-/// `α / n_total` per constraint, so obstacle i with `n_i` faces gets `α n_i / n_total`.
+/// `α / n_total` per constraint, so obstacle i with `n_i` faces gets `α n_i / n_total`. With the
+/// `path` and `iterative` allocations the step risk is not fixed in advance: the planner uses
+/// `beta` and the `share_*` fields, and the uniform fields below hold the split of β itself.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RiskAllocation {
+    pub allocation: Allocation,
     /// Plan risk β (`None` when the scenario gives the step risk directly).
     pub beta: Option<f64>,
     /// Steps T the plan risk is spread over (`None` likewise).
@@ -129,6 +197,10 @@ pub struct RiskAllocation {
     /// probabilistically. The world check is a conjunction of its sides, so each side is tightened
     /// with its own share and the world as a whole spends `4 α / n_total`.
     pub alpha_world_side: Option<f64>,
+    /// `n_i / n_total` per obstacle: its share of a step's risk (the `path` allocation's split).
+    pub share_per_obstacle: Vec<f64>,
+    /// `1 / n_total` per world side, when the boundary is probabilistic.
+    pub share_world_side: Option<f64>,
 }
 
 impl RiskAllocation {
@@ -136,6 +208,7 @@ impl RiskAllocation {
     /// `world_probabilistic` (otherwise its boundary is checked on the mean alone, as the paper's
     /// bicycle scenario does).
     pub fn new(
+        allocation: Allocation,
         alpha_step: f64,
         beta: Option<f64>,
         steps: Option<usize>,
@@ -145,14 +218,58 @@ impl RiskAllocation {
         let world_faces = if world_probabilistic { 4 } else { 0 };
         let total: usize = faces.iter().sum::<usize>() + world_faces;
         let per = |n: usize| alpha_step * n as f64 / total as f64;
+        let share = |n: usize| n as f64 / total as f64;
         Self {
+            allocation,
             beta,
             steps,
             alpha_step,
             constraints: total,
             alpha_per_obstacle: faces.iter().map(|&n| per(n)).collect(),
             alpha_world_side: world_probabilistic.then(|| per(1)),
+            share_per_obstacle: faces.iter().map(|&n| share(n)).collect(),
+            share_world_side: world_probabilistic.then(|| share(1)),
         }
+    }
+}
+
+impl RiskAllocation {
+    /// The same plan risk under another allocation: `uniform` needs a horizon `steps` (a
+    /// scenario that gives β with `steps`, or the `alpha` alone, has one), `path` and
+    /// `iterative` need β. `Err` names what is missing.
+    pub fn reallocated(&self, allocation: Allocation) -> Result<Self, &'static str> {
+        if allocation == self.allocation {
+            return Ok(self.clone());
+        }
+        let alpha_step = match allocation {
+            Allocation::Uniform => match (self.beta, self.steps) {
+                (Some(b), Some(t)) => b / (t as f64 + 1.0),
+                _ => {
+                    return Err(
+                        "the uniform allocation needs `risk.beta` with `risk.steps`, or `risk.alpha`",
+                    );
+                }
+            },
+            Allocation::Path | Allocation::Iterative => self
+                .beta
+                .ok_or("this allocation needs the plan risk `risk.beta`")?,
+        };
+        let steps = if allocation == Allocation::Uniform {
+            self.steps
+        } else {
+            None
+        };
+        let mut out = self.clone();
+        out.allocation = allocation;
+        out.alpha_step = alpha_step;
+        out.steps = steps;
+        out.alpha_per_obstacle = self
+            .share_per_obstacle
+            .iter()
+            .map(|s| alpha_step * s)
+            .collect();
+        out.alpha_world_side = self.share_world_side.map(|s| alpha_step * s);
+        Ok(out)
     }
 }
 
@@ -253,6 +370,44 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// The risk a face needs is the least that passes it: its own factor passes, and a
+        /// tenth less does not (unless it is certain or hopeless).
+        #[test]
+        fn face_risk_is_the_least_risk_that_passes(
+            margin in 1e-6f64..10.0, sigma in 1e-6f64..3.0, gaussian in any::<bool>(),
+        ) {
+            // Below a hundredth of σ the risk is within 1e-4 of 1 (DR), where `1 − α` keeps
+            // too few digits for any factor; no budget β ≤ 0.5 gets there.
+            prop_assume!(margin >= 0.01 * sigma);
+            let kind = if gaussian { CheckKind::Gaussian } else { CheckKind::Dr };
+            let r = face_risk(kind, margin, sigma);
+            prop_assert!(r > 0.0 && r < 1.0);
+            prop_assert!(passes(kind, r, margin, sigma), "risk {r} fails its own constraint");
+            if r > 1e-280 {
+                prop_assert!(!passes(kind, 0.9 * r, margin, sigma));
+            }
+        }
+    }
+
+    #[test]
+    fn face_risk_edge_cases() {
+        assert_eq!(face_risk(CheckKind::Dr, -0.1, 1.0), 1.0);
+        assert_eq!(face_risk(CheckKind::Dr, 0.0, 1.0), 1.0);
+        assert_eq!(face_risk(CheckKind::Gaussian, 0.5, 0.0), 0.0);
+        assert!(passes(CheckKind::Gaussian, 0.0, 0.5, 0.0));
+        assert!(!passes(CheckKind::Gaussian, 0.0, 0.5, 1e-9));
+        // Far from the boundary the Gaussian tail underflows; the floor keeps its factor finite
+        // and still passing.
+        let r = face_risk(CheckKind::Gaussian, 100.0, 1.0);
+        assert_eq!(r, MIN_RISK);
+        assert!(passes(CheckKind::Gaussian, r, 100.0, 1.0));
+        // Cantelli: σ² / (σ² + m²).
+        assert!((face_risk(CheckKind::Dr, 3.0, 1.0) - 0.1).abs() < 1e-9);
+        // The Gaussian factor is accurate far in the tail.
+        assert!((gaussian_factor(1e-20) - 9.262_340_089_798_408).abs() < 1e-9);
+    }
+
     #[test]
     fn obstacle_covariance_tightens() {
         let poly = ConvexPolygon::rect(0.0, 0.0, 1.0, 1.0).unwrap();
@@ -269,12 +424,19 @@ mod tests {
     fn allocation_follows_boole() {
         let beta = 0.1;
         let alpha = beta / 1001.0;
-        let r = RiskAllocation::new(alpha, Some(beta), Some(1000), &[4, 4, 4, 4, 4], true);
+        let r = RiskAllocation::new(
+            Allocation::Uniform,
+            alpha,
+            Some(beta),
+            Some(1000),
+            &[4, 4, 4, 4, 4],
+            true,
+        );
         assert_eq!(r.constraints, 24);
         let sum: f64 = r.alpha_per_obstacle.iter().sum::<f64>() + 4.0 * r.alpha_world_side.unwrap();
         assert!((sum - alpha).abs() < 1e-18);
         assert!((r.alpha_per_obstacle[0] - alpha * 4.0 / 24.0).abs() < 1e-18);
-        let car = RiskAllocation::new(0.05, None, None, &[4], false);
+        let car = RiskAllocation::new(Allocation::Uniform, 0.05, None, None, &[4], false);
         assert_eq!(car.alpha_per_obstacle, vec![0.05]);
         assert_eq!(car.alpha_world_side, None);
     }

@@ -85,6 +85,26 @@ impl Rng {
     pub fn exponential(&mut self) -> f64 {
         -self.uniform_open0().ln()
     }
+
+    /// One draw of Gamma(shape, 1) for `shape ≥ 1` (Marsaglia and Tsang, 2000: exact by
+    /// rejection).
+    pub fn gamma(&mut self, shape: f64) -> f64 {
+        debug_assert!(shape >= 1.0);
+        let d = shape - 1.0 / 3.0;
+        let c = 1.0 / (9.0 * d).sqrt();
+        loop {
+            let x = self.standard_normal();
+            let v = 1.0 + c * x;
+            if v <= 0.0 {
+                continue;
+            }
+            let v = v * v * v;
+            let u = self.uniform_open0();
+            if u.ln() < 0.5 * x * x + d - d * v + d * v.ln() {
+                return d * v;
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::ValueEnum;
-use nrb_core::{Distribution, Scenario};
+use nrb_core::{Distribution, Family, Scenario};
 use nrb_nodes::mission::{self, Estimator, Reference, Trial};
 use nrb_sim::Outcome;
 use serde::Serialize;
@@ -23,14 +23,24 @@ pub type Run = (Vec<[f64; 2]>, bool);
 /// One row of the table.
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
-    pub noise: &'static str,
-    pub cov: f64,
+    /// The noise family (`student_t(nu=3)` with its parameter).
+    pub noise: String,
+    /// `Σw = Σv = cov · I` on the robot; `null` when the scenario's own noise was used.
+    pub cov: Option<f64>,
     pub estimator: &'static str,
     pub trials: usize,
     pub collisions: usize,
     pub goal_reached: usize,
     pub left_world: usize,
     pub timeouts: usize,
+    /// Trials that collided or left the world after step 0 (what a plan's risk bounds; the
+    /// start is drawn from the start distribution and not checked by the planner).
+    pub violations: usize,
+    /// Trials whose true start was already in collision or outside the world.
+    pub violations_at_start: usize,
+    /// `violations / trials`, with its 95% Wilson score interval.
+    pub violation_rate: f64,
+    pub violation_ci95: [f64; 2],
     /// Mean wall-clock time of one trial (the paper's "Avg. Run Time").
     pub mean_run_seconds: f64,
     /// Mean simulated duration of a trial.
@@ -46,11 +56,29 @@ pub struct Row {
     pub wall_seconds: f64,
 }
 
-pub fn noise_name(d: Distribution) -> &'static str {
-    match d {
-        Distribution::Gaussian => "gaussian",
-        Distribution::Laplace => "laplace",
+/// The 95% Wilson score interval of `k` successes in `n` trials (it stays inside [0, 1] and is
+/// not degenerate at k = 0, where a violation rate usually is).
+pub fn wilson_interval(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
     }
+    let z = 1.959_963_984_540_054_f64;
+    let (n, p) = (n as f64, k as f64 / n as f64);
+    let denom = 1.0 + z * z / n;
+    let centre = (p + z * z / (2.0 * n)) / denom;
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
+    // At k = 0 (k = n) the end is exactly 0 (1); rounding would leave a few ulps.
+    let lo = if k == 0 {
+        0.0
+    } else {
+        (centre - half).max(0.0)
+    };
+    let hi = if k as f64 == n {
+        1.0
+    } else {
+        (centre + half).min(1.0)
+    };
+    [lo, hi]
 }
 
 fn splitmix(mut z: u64) -> u64 {
@@ -67,8 +95,9 @@ pub fn trial_seed(base: u64, config: u64, k: u64) -> u64 {
 
 #[derive(Debug, Clone)]
 pub struct Config {
-    pub distribution: Distribution,
-    pub cov: f64,
+    pub distribution: Family,
+    /// `None`: the scenario's own noise covariances.
+    pub cov: Option<f64>,
     pub estimator: Estimator,
     pub trials: usize,
     pub seed: u64,
@@ -82,14 +111,24 @@ pub struct Config {
 /// Runs the trials of one configuration. Returns the row and the kept paths (with whether the
 /// trial collided).
 pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(Row, Vec<Run>)> {
-    let noisy = mission::with_noise(s, c.distribution, c.cov)?;
+    let noisy = match c.cov {
+        Some(level) => mission::with_noise(s, c.distribution, level)?,
+        None => {
+            let mut own = s.clone();
+            own.noise.distribution = c.distribution;
+            own
+        }
+    };
     let started = Instant::now();
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<(Trial, f64)>>> = Mutex::new(vec![None; c.trials]);
     let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let last_print = Mutex::new(Instant::now());
-    let label = format!("{} {:e}", noise_name(c.distribution), c.cov);
+    let label = match c.cov {
+        Some(level) => format!("{} {level:e}", c.distribution.label()),
+        None => format!("{} (scenario)", c.distribution.label()),
+    };
     crossbeam::thread::scope(|scope| {
         for _ in 0..c.threads.max(1) {
             scope.spawn(|_| {
@@ -146,7 +185,7 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         .map_err(|_| anyhow::anyhow!("poisoned"))?;
     let ref_cost = reference.input_cost(s);
     let mut row = Row {
-        noise: noise_name(c.distribution),
+        noise: c.distribution.label(),
         cov: c.cov,
         estimator: match c.estimator {
             Estimator::Ukf => "ukf",
@@ -157,6 +196,10 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         goal_reached: 0,
         left_world: 0,
         timeouts: 0,
+        violations: 0,
+        violations_at_start: 0,
+        violation_rate: 0.0,
+        violation_ci95: [0.0, 1.0],
         mean_run_seconds: 0.0,
         mean_sim_seconds: 0.0,
         mean_cost_ratio: 0.0,
@@ -177,6 +220,16 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
             Outcome::LeftWorld => row.left_world += 1,
             _ => row.timeouts += 1,
         }
+        if matches!(
+            trial.outcome,
+            Outcome::Collision { .. } | Outcome::LeftWorld
+        ) {
+            if trial.steps == 0 {
+                row.violations_at_start += 1;
+            } else {
+                row.violations += 1;
+            }
+        }
         row.mean_run_seconds += secs;
         row.mean_sim_seconds += trial.steps as f64 * s.model.dt_s;
         row.mean_cost_ratio += trial.input_cost / ref_cost;
@@ -190,6 +243,8 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         }
     }
     let n = c.trials.max(1) as f64;
+    row.violation_rate = row.violations as f64 / n;
+    row.violation_ci95 = wilson_interval(row.violations, c.trials);
     row.mean_run_seconds /= n;
     row.mean_sim_seconds /= n;
     row.mean_cost_ratio /= n;
@@ -200,7 +255,7 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
 
 pub fn print_table(rows: &[Row]) {
     println!(
-        "{:<9} {:>7} {:>4} {:>7} {:>10} {:>5} {:>5} {:>8} {:>12} {:>12} {:>10} {:>13}",
+        "{:<20} {:>7} {:>4} {:>7} {:>10} {:>5} {:>5} {:>8} {:>10} {:>17} {:>12} {:>12} {:>10} {:>13}",
         "noise",
         "cov",
         "est",
@@ -209,6 +264,8 @@ pub fn print_table(rows: &[Row]) {
         "goal",
         "left",
         "timeout",
+        "violations",
+        "95% CI",
         "mean run s",
         "mean sim s",
         "cost ratio",
@@ -216,15 +273,17 @@ pub fn print_table(rows: &[Row]) {
     );
     for r in rows {
         println!(
-            "{:<9} {:>7.0e} {:>4} {:>7} {:>10} {:>5} {:>5} {:>8} {:>12.4} {:>12.2} {:>10.3} {:>13.4}",
+            "{:<20} {:>7} {:>4} {:>7} {:>10} {:>5} {:>5} {:>8} {:>10} {:>17} {:>12.4} {:>12.2} {:>10.3} {:>13.4}",
             r.noise,
-            r.cov,
+            r.cov.map_or("scen.".to_string(), |c| format!("{c:.0e}")),
             r.estimator,
             r.trials,
             r.collisions,
             r.goal_reached,
             r.left_world,
             r.timeouts,
+            r.violations,
+            format!("[{:.4}, {:.4}]", r.violation_ci95[0], r.violation_ci95[1]),
             r.mean_run_seconds,
             r.mean_sim_seconds,
             r.mean_cost_ratio,
@@ -238,7 +297,7 @@ pub fn paper_markdown(rows: &[Row]) -> String {
     let mut out = String::from(
         "| Σw = Σv (× I) | Laplace: collisions | Laplace: goal | Laplace: mean run (s) | Gaussian: collisions | Gaussian: goal | Gaussian: mean run (s) |\n|---|---|---|---|---|---|---|\n",
     );
-    let mut levels: Vec<f64> = Vec::new();
+    let mut levels: Vec<Option<f64>> = Vec::new();
     for r in rows {
         if !levels.contains(&r.cov) {
             levels.push(r.cov);
@@ -255,8 +314,9 @@ pub fn paper_markdown(rows: &[Row]) -> String {
                     )
                 })
         };
+        let level = cov.map_or("scenario".to_string(), |c| format!("{c:.0e}"));
         out.push_str(&format!(
-            "| {cov:.0e} {}{}|\n",
+            "| {level} {}{}|\n",
             cell("laplace"),
             cell("gaussian")
         ));
@@ -266,19 +326,24 @@ pub fn paper_markdown(rows: &[Row]) -> String {
 
 pub fn csv(rows: &[Row]) -> String {
     let mut out = String::from(
-        "noise,cov,estimator,trials,collisions,goal_reached,left_world,timeouts,mean_run_seconds,mean_sim_seconds,mean_cost_ratio,min_clearance,mean_nmpc_iterations,unconverged_share,seed,wall_seconds\n",
+        "noise,cov,estimator,trials,collisions,goal_reached,left_world,timeouts,violations,violations_at_start,violation_rate,violation_ci95_low,violation_ci95_high,mean_run_seconds,mean_sim_seconds,mean_cost_ratio,min_clearance,mean_nmpc_iterations,unconverged_share,seed,wall_seconds\n",
     );
     for r in rows {
         out.push_str(&format!(
-            "{},{:e},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.noise,
-            r.cov,
+            r.cov.map_or(String::new(), |c| format!("{c:e}")),
             r.estimator,
             r.trials,
             r.collisions,
             r.goal_reached,
             r.left_world,
             r.timeouts,
+            r.violations,
+            r.violations_at_start,
+            r.violation_rate,
+            r.violation_ci95[0],
+            r.violation_ci95[1],
             r.mean_run_seconds,
             r.mean_sim_seconds,
             r.mean_cost_ratio,
@@ -297,10 +362,28 @@ pub fn paper_files(dir: &Path) -> (PathBuf, PathBuf) {
     (dir.join("table.md"), dir.join("table.csv"))
 }
 
+/// `--noise`: one value per noise family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum NoiseArg {
     Gaussian,
     Laplace,
+    Uniform,
+    StudentT,
+    TwoPoint,
+    ThreePoint,
+}
+
+impl From<NoiseArg> for Distribution {
+    fn from(a: NoiseArg) -> Self {
+        match a {
+            NoiseArg::Gaussian => Distribution::Gaussian,
+            NoiseArg::Laplace => Distribution::Laplace,
+            NoiseArg::Uniform => Distribution::Uniform,
+            NoiseArg::StudentT => Distribution::StudentT,
+            NoiseArg::TwoPoint => Distribution::TwoPoint,
+            NoiseArg::ThreePoint => Distribution::ThreePoint,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -317,12 +400,21 @@ pub struct Args {
     /// Trials per configuration.
     #[arg(long, default_value_t = 1000)]
     pub trials: usize,
-    /// Noise distribution of w and v.
-    #[arg(long, value_enum, default_value_t = NoiseArg::Laplace)]
-    pub noise: NoiseArg,
+    /// Noise family of w, v and the start's draw (default: the scenario's
+    /// `noise.distribution`).
+    #[arg(long, value_enum)]
+    pub noise: Option<NoiseArg>,
+    /// Degrees of freedom ν > 2 of `--noise student-t`.
+    #[arg(long)]
+    pub nu: Option<f64>,
+    /// Outer mass p ∈ (0, 1] of `--noise three-point` (each entry is ±1/√p with probability
+    /// p/2 each).
+    #[arg(long)]
+    pub outer_mass: Option<f64>,
     /// Σw = Σv = COV · I (on the robot's states; tracked obstacles keep the scenario's).
-    #[arg(long, default_value_t = 1e-7)]
-    pub cov: f64,
+    /// Default: the scenario's own noise covariances.
+    #[arg(long)]
+    pub cov: Option<f64>,
     /// A plan from `nrb plan --out` (default: plan now with the scenario's settings).
     #[arg(long)]
     pub plan: Option<PathBuf>,
@@ -354,6 +446,8 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         scenario,
         trials,
         noise,
+        nu,
+        outer_mass,
         cov,
         plan,
         seed,
@@ -371,9 +465,19 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     if trials == 0 {
         return Err(bad("--trials must be at least 1".into()));
     }
-    if !(cov.is_finite() && cov > 0.0) {
+    if let Some(cov) = cov
+        && !(cov.is_finite() && cov > 0.0)
+    {
         return Err(bad(format!("--cov must be a positive number, got {cov}")));
     }
+    let family = match noise {
+        Some(n) => Family::new(n.into(), nu, outer_mass)
+            .map_err(|why| bad(format!("--noise {}: {why}", Distribution::from(n).name())))?,
+        None if nu.is_some() || outer_mass.is_some() => {
+            return Err(bad("--nu and --outer-mass go with --noise".into()));
+        }
+        None => s.noise.distribution,
+    };
     if threads == Some(0) {
         return Err(bad("--threads must be at least 1".into()));
     }
@@ -433,23 +537,16 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get)
     });
     let seed = seed.unwrap_or(s.sim.seed);
-    let configs: Vec<(nrb_core::Distribution, f64)> = if paper {
+    let configs: Vec<(Family, Option<f64>)> = if paper {
         let mut v = Vec::new();
-        for d in [
-            nrb_core::Distribution::Laplace,
-            nrb_core::Distribution::Gaussian,
-        ] {
+        for d in [Family::LAPLACE, Family::GAUSSIAN] {
             for c in [1e-7, 1e-3, 1e-2] {
-                v.push((d, c));
+                v.push((d, Some(c)));
             }
         }
         v
     } else {
-        let d = match noise {
-            NoiseArg::Gaussian => nrb_core::Distribution::Gaussian,
-            NoiseArg::Laplace => nrb_core::Distribution::Laplace,
-        };
-        vec![(d, cov)]
+        vec![(family, cov)]
     };
     if paper {
         std::fs::create_dir_all(&out)
@@ -473,8 +570,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         let (row, paths) = run(&s, &reference, &c).map_err(Failure::Internal)?;
         if paper {
             let png = out.join(format!(
-                "paths-{}-{level:.0e}.png",
-                noise_name(distribution)
+                "paths-{}-{:.0e}.png",
+                distribution.distribution.name(),
+                level.unwrap_or(0.0)
             ));
             plot::plot_runs(&s, &reference.states, &paths, &png).map_err(Failure::Internal)?;
         }
@@ -524,14 +622,18 @@ mod tests {
     #[test]
     fn csv_columns_are_the_row_fields_with_their_values() {
         let row = Row {
-            noise: "laplace",
-            cov: 1e-3,
+            noise: "laplace".into(),
+            cov: Some(1e-3),
             estimator: "ukf",
             trials: 10,
             collisions: 1,
             goal_reached: 8,
             left_world: 1,
             timeouts: 0,
+            violations: 2,
+            violations_at_start: 1,
+            violation_rate: 0.2,
+            violation_ci95: [0.05, 0.5],
             mean_run_seconds: 0.25,
             mean_sim_seconds: 70.5,
             mean_cost_ratio: 2.5,
@@ -546,8 +648,20 @@ mod tests {
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         let values: Vec<&str> = lines.next().unwrap().split(',').collect();
         assert_eq!(header.len(), values.len(), "{text}");
+        // A pair field (the interval) is two columns, `_low` and `_high`.
         let json = serde_json::to_value(&row).unwrap();
-        let fields = json.as_object().unwrap();
+        let mut fields = serde_json::Map::new();
+        for (name, v) in json.as_object().unwrap() {
+            match v.as_array() {
+                Some(pair) => {
+                    fields.insert(format!("{name}_low"), pair[0].clone());
+                    fields.insert(format!("{name}_high"), pair[1].clone());
+                }
+                None => {
+                    fields.insert(name.clone(), v.clone());
+                }
+            }
+        }
         assert_eq!(header.len(), fields.len(), "{text}");
         for (name, value) in header.iter().zip(&values) {
             let want = &fields[*name];
@@ -560,5 +674,25 @@ mod tests {
                 ),
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod interval_tests {
+    use super::wilson_interval;
+
+    #[test]
+    fn wilson_interval_known_values() {
+        // 0 of 1000: the upper end is z²/(n + z²).
+        let [lo, hi] = wilson_interval(0, 1000);
+        assert_eq!(lo, 0.0);
+        assert!((hi - 3.8415 / 1003.8415).abs() < 1e-5, "{hi}");
+        // 50 of 1000: about [0.0382, 0.0653].
+        let [lo, hi] = wilson_interval(50, 1000);
+        assert!(
+            (lo - 0.0382).abs() < 5e-4 && (hi - 0.0653).abs() < 5e-4,
+            "{lo} {hi}"
+        );
+        assert_eq!(wilson_interval(3, 3)[1], 1.0);
     }
 }

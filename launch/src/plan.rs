@@ -34,6 +34,42 @@ pub enum CheckArg {
     Gaussian,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum AllocationArg {
+    Uniform,
+    Path,
+    Iterative,
+}
+
+impl From<AllocationArg> for nrb_core::Allocation {
+    fn from(a: AllocationArg) -> Self {
+        match a {
+            AllocationArg::Uniform => nrb_core::Allocation::Uniform,
+            AllocationArg::Path => nrb_core::Allocation::Path,
+            AllocationArg::Iterative => nrb_core::Allocation::Iterative,
+        }
+    }
+}
+
+/// The scenario with its risk allocation replaced by `allocation` (if given); bad input when
+/// the scenario lacks what that allocation needs.
+pub fn with_allocation(
+    s: Scenario,
+    allocation: Option<AllocationArg>,
+) -> Result<Scenario, Failure> {
+    let Some(a) = allocation else {
+        return Ok(s);
+    };
+    let mut s = s;
+    s.risk = s.risk.reallocated(a.into()).map_err(|why| {
+        Failure::BadInput(anyhow::anyhow!(
+            "--allocation {}: {why}",
+            nrb_core::Allocation::from(a).name()
+        ))
+    })?;
+    Ok(s)
+}
+
 /// `nrb plan`'s flags.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -48,6 +84,9 @@ pub struct Args {
     /// Collision check (default: the scenario's `planner.check`).
     #[arg(long, value_enum)]
     pub check: Option<CheckArg>,
+    /// Risk allocation (default: the scenario's `risk.allocation`).
+    #[arg(long, value_enum)]
+    pub allocation: Option<AllocationArg>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -67,11 +106,12 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         iterations,
         seed,
         check,
+        allocation,
         threads,
         goal_nodes,
         out,
     } = a.clone();
-    let s = load_scenario(&scenario)?;
+    let s = with_allocation(load_scenario(&scenario)?, allocation)?;
     if !supported(&s) {
         return Err(unsupported(&scenario, &s));
     }
@@ -120,6 +160,13 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         report.goal_nodes,
         report.cost.map_or("-".to_string(), |c| format!("{c:.3}"))
     );
+    if let Some(d) = &report.diagnosis {
+        eprintln!("no path: {d}");
+    }
+    if let Some(w) = nrb_nodes::task::length_warning(&s, report.trajectory.len().saturating_sub(1))
+    {
+        eprintln!("{w}");
+    }
     let json = serde_json::to_string(&report)
         .context("cannot serialize the plan")
         .map_err(Failure::Internal)?;

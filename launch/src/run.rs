@@ -138,15 +138,27 @@ impl Live {
                 None => "planning: starting".to_string(),
             };
         }
-        let risk = (self.step as f64 * s.risk.alpha_step).min(s.risk.beta.unwrap_or(f64::INFINITY));
+        // The risk allotted to the steps so far: fixed per step (uniform), β/T per step over
+        // the reference's T steps (path); an iterative allocation's is in the plan JSON.
+        let beta = s.risk.beta.map_or(String::new(), |b| format!(" of β={b}"));
+        let risk = match s.risk.allocation {
+            nrb_core::Allocation::Uniform => format!(
+                "risk used {:.4}{beta}",
+                (self.step as f64 * s.risk.alpha_step).min(s.risk.beta.unwrap_or(f64::INFINITY))
+            ),
+            nrb_core::Allocation::Path => {
+                let steps = self.planned.map_or(0, |p| p.reference_steps).max(1) as f64;
+                let b = s.risk.beta.unwrap_or(0.0);
+                format!(
+                    "risk used {:.4}{beta}",
+                    (self.step as f64 * b / steps).min(b)
+                )
+            }
+            nrb_core::Allocation::Iterative => format!("iterative risk{beta}"),
+        };
         format!(
-            "step {:>4} | {:6.2} m to goal | tr(P) {:9.3e} | risk used {:.4}{} | clearance {:.3} m",
-            self.step,
-            self.dist_to_goal,
-            self.cov_trace,
-            risk,
-            s.risk.beta.map_or(String::new(), |b| format!(" of β={b}")),
-            self.min_clearance
+            "step {:>4} | {:6.2} m to goal | tr(P) {:9.3e} | {risk} | clearance {:.3} m",
+            self.step, self.dist_to_goal, self.cov_trace, self.min_clearance
         )
     }
 }
@@ -262,6 +274,11 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             || -> anyhow::Result<bool> {
                 while let Some(p) = progress.try_recv()? {
                     if p.done == 1 {
+                        if let Some(w) =
+                            nrb_nodes::task::length_warning(s, p.reference_steps as usize)
+                        {
+                            eprintln!("\r\x1b[2K{w}");
+                        }
                         live.planned = Some(p);
                     } else {
                         live.planning = Some(p);

@@ -7,7 +7,7 @@ use nalgebra::DMatrix;
 use nrb_bus::Message;
 use nrb_bus::msg::{MAX_REFERENCE, ReferencePoint, Trajectory};
 use nrb_core::scenario::ProcessGain;
-use nrb_core::{Distribution, Scenario};
+use nrb_core::{Family, Scenario};
 use nrb_planner::PlanReport;
 use nrb_sim::Outcome;
 
@@ -141,11 +141,7 @@ fn input_cost(s: &Scenario, u: &[f64; 2]) -> f64 {
 
 /// The scenario with `Σw = level·I` on the robot's states (a tracked obstacle keeps its
 /// scenario noise), `Σv = level·I`, no cross-correlation, and `distribution`.
-pub fn with_noise(
-    s: &Scenario,
-    distribution: Distribution,
-    level: f64,
-) -> anyhow::Result<Scenario> {
+pub fn with_noise(s: &Scenario, distribution: Family, level: f64) -> anyhow::Result<Scenario> {
     if !(level.is_finite() && level > 0.0) {
         bail!("--cov must be a positive number, got {level}");
     }

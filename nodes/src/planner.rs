@@ -60,6 +60,8 @@ fn plan_once(
                     done: 0,
                     best_cost: f64::NAN,
                     elapsed_ns: started.elapsed().as_nanos() as u64,
+                    reference_steps: 0,
+                    _reserved: 0,
                 })
             });
         match sent {

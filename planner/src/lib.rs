@@ -17,8 +17,8 @@ mod rrt;
 mod steer;
 
 pub use any::{PlanOptions, plan_scenario, supported};
-pub use check::{RiskChecker, Violation};
+pub use check::{Constraint, PathRisk, RiskChecker, StepRisk, Violation};
 pub use grid::Grid;
 pub use report::{PlanReport, TrajectoryPoint, TreeNode};
-pub use rrt::{Node, PlanError, PlanStats, Planner, StopReason, nonholonomic_distance};
+pub use rrt::{Node, PlanError, PlanStats, Planner, Rejections, StopReason, nonholonomic_distance};
 pub use steer::{Edge, SteerError, Steerer};

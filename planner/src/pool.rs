@@ -18,7 +18,7 @@ use crossbeam::channel::{Receiver, Sender, TryRecvError};
 use nalgebra::SVector;
 use nrb_perception::Gaussian;
 
-use crate::check::RiskChecker;
+use crate::check::{PathRisk, RiskChecker, Violation};
 use crate::steer::{Edge, Steerer};
 
 /// One steering problem: from `start` (the terminal distribution of a node with cost
@@ -31,6 +31,8 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     pub target: SVector<f64, NX>,
     pub base_cost: f64,
     pub step: usize,
+    /// The risk the path to the start node has used.
+    pub spent: PathRisk,
     /// The edge is propagated and checked only if `base_cost + ΔJ` is below this (otherwise it
     /// cannot win, and the propagation is most of a job's cost after the solve).
     pub propagate_below: f64,
@@ -52,6 +54,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
         target: SVector<f64, NX>,
         base_cost: f64,
         step: usize,
+        spent: PathRisk,
     ) -> Self {
         Self {
             index,
@@ -59,6 +62,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
             target,
             base_cost,
             step,
+            spent,
             propagate_below: f64::INFINITY,
             rank: f64::NEG_INFINITY,
             cutoff_is_cost: false,
@@ -74,20 +78,25 @@ pub(crate) enum Steered<const NX: usize, const NZ: usize> {
     Failed,
     /// Solved, not propagated (its cost could not win when it was solved).
     Solved(Edge<NX, NZ>),
-    /// Solved, propagated and checked: whether every step is DR-feasible.
-    Checked(Edge<NX, NZ>, bool),
+    /// Solved, propagated and checked: the risk it uses if every step is DR-feasible, else the
+    /// first violation.
+    Checked(Edge<NX, NZ>, Verdict),
     /// Not run: the cutoff said it could not win.
     Skipped,
 }
 
+/// What the check says of an edge: the risk it uses, or why it is infeasible.
+pub(crate) type Verdict = Result<PathRisk, Violation>;
+
 /// DR-Feasible (Algorithm 2) of a propagated edge leaving a node at absolute step `step` whose
-/// terminal mean is `from_mean`.
+/// terminal mean is `from_mean` and whose path has used `spent`.
 pub(crate) fn edge_feasible<const NX: usize, const NZ: usize>(
     checker: &RiskChecker,
     step: usize,
     from_mean: &[f64],
+    spent: PathRisk,
     edge: &Edge<NX, NZ>,
-) -> bool {
+) -> Verdict {
     let means: Vec<&[f64]> = edge
         .distributions
         .iter()
@@ -98,9 +107,7 @@ pub(crate) fn edge_feasible<const NX: usize, const NZ: usize>(
         .iter()
         .map(|g| g.covariance.as_slice())
         .collect();
-    checker
-        .check_edge(step + 1, from_mean, &means, &covs, NZ)
-        .is_ok()
+    checker.check_edge(step + 1, from_mean, &means, &covs, NZ, spent)
 }
 
 /// [`run`] for a job from the queue: a speculation ignores the cutoff and is skipped once
@@ -143,8 +150,14 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     if !steerer.propagate(&job.start, &mut edge) {
         return Steered::Failed;
     }
-    let feasible = edge_feasible(checker, job.step, job.start.mean.as_slice(), &edge);
-    Steered::Checked(edge, feasible)
+    let verdict = edge_feasible(
+        checker,
+        job.step,
+        job.start.mean.as_slice(),
+        job.spent,
+        &edge,
+    );
+    Steered::Checked(edge, verdict)
 }
 
 /// A result comes back under its job's batch index, or its speculation's id.
@@ -170,6 +183,7 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
         && bits(a.start.covariance.as_slice(), b.start.covariance.as_slice())
         && bits(a.target.as_slice(), b.target.as_slice())
         && a.step == b.step
+        && a.spent.bits() == b.spent.bits()
         && a.base_cost.to_bits() == b.base_cost.to_bits()
         && a.propagate_below.to_bits() == b.propagate_below.to_bits()
 }

@@ -1,21 +1,30 @@
 //! `PlanReport`: the JSON document of `nrb plan --out` (docs/design.md §4): the status and tree
 //! statistics, the risk allocation and the obstacles *as checked*, the reference trajectory to the
-//! cheapest goal node (means, covariances, inputs), and the tree. Matrices are arrays of rows.
+//! cheapest goal node (means, covariances, inputs, and the risk allocated to each step's
+//! constraints), the tree, and for a plan that found nothing, which constraints rejected the
+//! edges. Matrices are arrays of rows.
 
 use nalgebra::SMatrix;
-use nrb_core::Scenario;
+use nrb_core::{Allocation, Scenario};
 use serde::Serialize;
 
-use crate::rrt::Planner;
+use crate::check::{Constraint, StepRisk};
+use crate::rrt::{Planner, Rejections};
 
+/// The allocation of the plan risk. `alpha_step`, `alpha_per_obstacle`, `alpha_world_side` and
+/// `factor_per_obstacle` are the same at every step (`uniform`; `path` once the path and its
+/// length are known) or `null` (`iterative`: each step's are in `trajectory[k].risk`).
 #[derive(Debug, Clone, Serialize)]
 pub struct RiskReport {
+    pub allocation: &'static str,
     pub beta: Option<f64>,
-    pub alpha_step: f64,
-    pub alpha_per_obstacle: Vec<f64>,
+    pub alpha_step: Option<f64>,
+    pub alpha_per_obstacle: Option<Vec<f64>>,
     pub alpha_world_side: Option<f64>,
     /// The tightening factor `k(α_i)` used per obstacle.
-    pub factor_per_obstacle: Vec<f64>,
+    pub factor_per_obstacle: Option<Vec<f64>>,
+    /// Σ α over the returned path's checked steps (1..T) and constraints: at most β.
+    pub spent: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -38,6 +47,9 @@ pub struct TrajectoryPoint {
     pub covariance: Vec<Vec<f64>>,
     /// The input applied from this step (none at the last).
     pub input: Option<[f64; 2]>,
+    /// The risk allocated to this step's constraints, each passing the check at it (none at
+    /// step 0, which is not checked).
+    pub risk: Option<StepRisk>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -76,6 +88,12 @@ pub struct PlanReport {
     /// could not win.
     pub pruned_by_bound: usize,
     pub risk: RiskReport,
+    /// Per obstacle, then the world, then the uniform allocation's horizon: the candidate edges
+    /// each rejected.
+    pub rejections: Vec<Rejections>,
+    /// For a plan that found nothing: which constraints rejected how many edges, and the
+    /// clearance the risk factor asked for, in one line.
+    pub diagnosis: Option<String>,
     pub obstacles: Vec<ObstacleReport>,
     pub world: nrb_core::Rect,
     pub goal: nrb_core::Rect,
@@ -107,6 +125,7 @@ impl PlanReport {
                 mean: root.mean.iter().copied().collect(),
                 covariance: rows(&root.covariance),
                 input: None,
+                risk: None,
             });
             for &id in &path[1..] {
                 let node = &planner.nodes[id];
@@ -120,6 +139,12 @@ impl PlanReport {
                         mean: g.mean.iter().copied().collect(),
                         covariance: rows(&g.covariance),
                         input: None,
+                        risk: Some(planner.checker().step_risk(
+                            first + k,
+                            g.mean.as_slice(),
+                            g.covariance.as_slice(),
+                            NZ,
+                        )),
                     });
                 }
             }
@@ -148,6 +173,8 @@ impl PlanReport {
                 }
             })
             .collect();
+        let risk = allocate(s, planner, &mut trajectory);
+        let diagnosis = best.is_none().then(|| diagnose(s, planner));
         Self {
             status: if best.is_some() { "found" } else { "not_found" },
             iterations: planner.stats.iterations,
@@ -164,13 +191,9 @@ impl PlanReport {
             rejected_rewires: planner.stats.rejected_rewires,
             infeasible_edges: planner.stats.infeasible_edges,
             pruned_by_bound: planner.stats.pruned_by_bound,
-            risk: RiskReport {
-                beta: s.risk.beta,
-                alpha_step: s.risk.alpha_step,
-                alpha_per_obstacle: s.risk.alpha_per_obstacle.clone(),
-                alpha_world_side: s.risk.alpha_world_side,
-                factor_per_obstacle: planner.checker().factors().to_vec(),
-            },
+            risk,
+            rejections: planner.rejections.clone(),
+            diagnosis,
             obstacles: s
                 .obstacles
                 .iter()
@@ -205,4 +228,120 @@ impl PlanReport {
             tree,
         }
     }
+}
+
+/// The risk of each step of `trajectory` (which holds each step's needed risks) as allocated:
+/// the fixed split (`uniform`), `β share / T` (`path`), or the needed risks themselves
+/// (`iterative`); and the report's summary of it.
+fn allocate<const NX: usize, const NZ: usize, const P: usize>(
+    s: &Scenario,
+    planner: &Planner<NX, NZ, P>,
+    trajectory: &mut [TrajectoryPoint],
+) -> RiskReport {
+    let kind = planner.checker().kind;
+    let r = &s.risk;
+    let fixed = |alpha_step: f64| {
+        let obstacles: Vec<f64> = r
+            .share_per_obstacle
+            .iter()
+            .map(|share| alpha_step * share)
+            .collect();
+        let side = r.share_world_side.map(|share| alpha_step * share);
+        (obstacles, side)
+    };
+    let steps = trajectory.len().saturating_sub(1);
+    let alpha_step = match r.allocation {
+        Allocation::Uniform => Some(r.alpha_step),
+        Allocation::Path => r.beta.filter(|_| steps > 0).map(|b| b / steps as f64),
+        Allocation::Iterative => None,
+    };
+    let split = alpha_step.map(|a| match r.allocation {
+        // The scenario's own numbers, bit for bit.
+        Allocation::Uniform => (r.alpha_per_obstacle.clone(), r.alpha_world_side),
+        _ => fixed(a),
+    });
+    if let Some((obstacles, side)) = &split {
+        for p in trajectory.iter_mut().skip(1) {
+            p.risk = Some(StepRisk {
+                obstacles: obstacles.clone(),
+                world_sides: side.map(|a| [a; 4]),
+            });
+        }
+    }
+    let spent = (steps > 0).then(|| {
+        trajectory
+            .iter()
+            .filter_map(|p| p.risk.as_ref())
+            .map(|k| {
+                k.obstacles.iter().sum::<f64>() + k.world_sides.map_or(0.0, |w| w.iter().sum())
+            })
+            .sum()
+    });
+    RiskReport {
+        allocation: r.allocation.name(),
+        beta: r.beta,
+        alpha_step,
+        alpha_world_side: split.as_ref().and_then(|(_, side)| *side),
+        factor_per_obstacle: split
+            .as_ref()
+            .map(|(obstacles, _)| obstacles.iter().map(|a| kind.factor(*a)).collect()),
+        alpha_per_obstacle: split.map(|(obstacles, _)| obstacles),
+        spent,
+    }
+}
+
+/// One line naming the constraints that rejected edges, most first, with the clearance the
+/// factor asked for.
+fn diagnose<const NX: usize, const NZ: usize, const P: usize>(
+    s: &Scenario,
+    planner: &Planner<NX, NZ, P>,
+) -> String {
+    let mut rejections: Vec<&Rejections> = planner
+        .rejections
+        .iter()
+        .filter(|r| r.total() > 0)
+        .collect();
+    if rejections.is_empty() {
+        return format!(
+            "no edge was rejected by the risk check: {} steering solves, none reached the goal (try more iterations)",
+            planner.stats.steer_calls
+        );
+    }
+    rejections.sort_by_key(|r| std::cmp::Reverse(r.total()));
+    let parts: Vec<String> = rejections
+        .iter()
+        .map(|r| {
+            let name = match r.constraint {
+                Constraint::Obstacle(i) => format!("obstacle {i} \"{}\"", s.obstacles[i].name),
+                Constraint::World => "the world boundary".to_string(),
+                Constraint::Horizon => {
+                    format!("the horizon risk.steps = {}", s.risk.steps.unwrap_or(0))
+                }
+            };
+            let mut why = Vec::new();
+            if r.too_close > 0 {
+                why.push(match r.required_m {
+                    Some([lo, hi]) => format!(
+                        "{} too close (the factor asked for {lo:.3}–{hi:.3} m of clearance)",
+                        r.too_close
+                    ),
+                    None => format!("{} too close", r.too_close),
+                });
+            }
+            if r.crossed > 0 {
+                why.push(format!("{} crossing it", r.crossed));
+            }
+            if r.over_budget > 0 {
+                why.push(format!("{} over the risk budget", r.over_budget));
+            }
+            format!("{name}: {} edges ({})", r.total(), why.join(", "))
+        })
+        .collect();
+    format!(
+        "{} candidate edges rejected by the {} check with the {} allocation: {}",
+        planner.stats.infeasible_edges,
+        planner.checker().kind.name(),
+        s.risk.allocation.name(),
+        parts.join("; ")
+    )
 }

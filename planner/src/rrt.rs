@@ -20,9 +20,9 @@ use nrb_perception::Gaussian;
 
 use std::sync::Arc;
 
-use crate::check::RiskChecker;
+use crate::check::{Constraint, PathRisk, RiskChecker, Violation};
 use crate::grid::Grid;
-use crate::pool::{Job, Pool, Steered, edge_feasible};
+use crate::pool::{Job, Pool, Steered, Verdict, edge_feasible};
 use crate::steer::{Edge, SteerError, Steerer};
 
 /// A tree node (see the module docs for the invariant).
@@ -38,6 +38,8 @@ pub struct Node<const NX: usize, const NZ: usize> {
     /// The terminal distribution (the root's is the start distribution).
     pub terminal: Gaussian<NZ>,
     pub in_goal: bool,
+    /// The risk the path from the root to this node uses.
+    pub risk: PathRisk,
 }
 
 /// How planning stopped.
@@ -63,6 +65,53 @@ pub enum PlanError {
         expected: (usize, usize, usize),
         got: (usize, usize, usize),
     },
+}
+
+/// The edges one constraint rejected (for a `not_found` plan's diagnosis).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Rejections {
+    pub constraint: Constraint,
+    /// Edges whose mean came too close (or whose risk the constraint needed exceeded what the
+    /// allocation gives).
+    pub too_close: usize,
+    /// Edges whose segment between two means crossed the obstacle.
+    pub crossed: usize,
+    /// Edges whose path would exceed β, this constraint having needed the most risk on them
+    /// (for the horizon: edges that would make the path longer than `risk.steps`).
+    pub over_budget: usize,
+    /// The smallest and largest clearance `k(α) σ` the allocation's factor asked for at a
+    /// rejecting step (`uniform`; `None` otherwise or when no edge was too close).
+    pub required_m: Option<[f64; 2]>,
+}
+
+impl Rejections {
+    fn new(constraint: Constraint) -> Self {
+        Self {
+            constraint,
+            too_close: 0,
+            crossed: 0,
+            over_budget: 0,
+            required_m: None,
+        }
+    }
+
+    pub fn total(&self) -> usize {
+        self.too_close + self.crossed + self.over_budget
+    }
+
+    fn record(&mut self, v: &Violation) {
+        match *v {
+            Violation::Obstacle { required_m, .. } | Violation::World { required_m, .. } => {
+                self.too_close += 1;
+                if required_m > 0.0 {
+                    let [lo, hi] = self.required_m.unwrap_or([required_m, required_m]);
+                    self.required_m = Some([lo.min(required_m), hi.max(required_m)]);
+                }
+            }
+            Violation::Segment { .. } => self.crossed += 1,
+            Violation::Budget { .. } | Violation::Horizon { .. } => self.over_budget += 1,
+        }
+    }
 }
 
 /// Counters for reports and benchmarks.
@@ -99,6 +148,9 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     /// either way, which a test checks with it off).
     pub prune_by_bound: bool,
     pub stats: PlanStats,
+    /// Per obstacle, then the world, then the uniform allocation's horizon: the edges each
+    /// rejected (counted with `stats.infeasible_edges`).
+    pub rejections: Vec<Rejections>,
 }
 
 /// Paper eq. (nonhol_dist): from pose `from` to pose `to`, with the angles measured from the
@@ -151,7 +203,13 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             edge: None,
             terminal: start,
             in_goal: s.goal.contains([start.mean[0], start.mean[1]]),
+            risk: PathRisk::default(),
         };
+        let rejections = (0..s.obstacles.len())
+            .map(Constraint::Obstacle)
+            .chain([Constraint::World, Constraint::Horizon])
+            .map(Rejections::new)
+            .collect();
         Ok(Self {
             nodes: vec![root],
             pool,
@@ -168,6 +226,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             mu_max: p.mu_max,
             prune_by_bound: true,
             stats: PlanStats::default(),
+            rejections,
         })
     }
 
@@ -282,15 +341,29 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         out
     }
 
-    /// DR-Feasible (Algorithm 2) of an edge leaving node `from`.
-    pub fn feasible(&self, from: usize, edge: &Edge<NX, NZ>) -> bool {
+    /// DR-Feasible (Algorithm 2) of an edge leaving node `from`: the risk the edge uses, or the
+    /// first violation.
+    pub fn feasible(&self, from: usize, edge: &Edge<NX, NZ>) -> Result<PathRisk, Violation> {
         let parent = &self.nodes[from];
         edge_feasible(
             self.pool.checker(),
             parent.step,
             parent.terminal.mean.as_slice(),
+            parent.risk,
             edge,
         )
+    }
+
+    /// Counts an infeasible edge against the constraint that rejected it.
+    fn reject(&mut self, v: &Violation) {
+        self.stats.infeasible_edges += 1;
+        let n = self.rejections.len();
+        let k = match v.constraint() {
+            Constraint::Obstacle(i) => i,
+            Constraint::World => n - 2,
+            Constraint::Horizon => n - 1,
+        };
+        self.rejections[k].record(v);
     }
 
     /// A job steering from node `from` to `target`, propagated and checked only if its cost
@@ -305,15 +378,15 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let n = &self.nodes[from];
         Job {
             propagate_below,
-            ..Job::full(index, n.terminal, target, n.cost, n.step)
+            ..Job::full(index, n.terminal, target, n.cost, n.step, n.risk)
         }
     }
 
-    /// A job's edge, propagated and checked (on this thread if the worker did not), with whether
-    /// it is feasible; `None` when the steering or the propagation failed.
-    fn checked(&mut self, from: usize, result: Steered<NX, NZ>) -> Option<(Edge<NX, NZ>, bool)> {
+    /// A job's edge, propagated and checked (on this thread if the worker did not), with the
+    /// check's verdict; `None` when the steering or the propagation failed.
+    fn checked(&mut self, from: usize, result: Steered<NX, NZ>) -> Option<(Edge<NX, NZ>, Verdict)> {
         match result {
-            Steered::Checked(edge, feasible) => Some((edge, feasible)),
+            Steered::Checked(edge, verdict) => Some((edge, verdict)),
             Steered::Solved(mut edge) => {
                 let start = self.nodes[from].terminal;
                 if !self.pool.own.propagate(&start, &mut edge) {
@@ -427,39 +500,40 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let first = self
             .pool
             .run_speculated(&self.job(0, nearest, target, f64::INFINITY));
-        let (edge, c) = match first {
-            Steered::Checked(edge, true) => {
+        let (edge, c, risk) = match first {
+            Steered::Checked(edge, Ok(risk)) => {
                 let c = self.nodes[nearest].cost + edge.cost;
-                (edge, c)
+                (edge, c, risk)
             }
             other => {
-                if matches!(other, Steered::Checked(_, false)) {
-                    self.stats.infeasible_edges += 1;
+                if let Steered::Checked(_, Err(v)) = &other {
+                    self.reject(v);
                 }
                 self.pool.set_cutoff(f64::NEG_INFINITY);
                 self.pool.collect(near.len());
                 return;
             }
         };
-        let (parent, edge, cost) = self.choose_parent(nearest, edge, c, target, &near, speculative);
-        let id = self.add_node(parent, edge, cost);
+        let (parent, edge, cost, risk) =
+            self.choose_parent(nearest, (edge, c, risk), target, &near, speculative);
+        let id = self.add_node(parent, edge, cost, risk);
         self.rewire(id, &all_near);
     }
 
     /// ChooseParent (lines 10–14): the parent of the new node at `target`, among the nearest node
-    /// (steered already: a feasible `edge`, total cost `c`) and the other near nodes `near` (each
-    /// with its cost and the lower bound of its connection's cost), which are steered here or,
-    /// when `speculative`, were submitted to the workers before the nearest was steered. The
-    /// cheapest feasible connection wins; returns the parent, its edge and the new node's cost.
+    /// (steered already: a feasible edge, the total cost `c` and the risk the edge uses) and the
+    /// other near nodes `near` (each with its cost and the lower bound of its connection's cost),
+    /// which are steered here or, when `speculative`, were submitted to the workers before the
+    /// nearest was steered. The cheapest feasible connection wins; returns the parent, its edge,
+    /// the new node's cost and the edge's risk.
     fn choose_parent(
         &mut self,
         nearest: usize,
-        edge: Edge<NX, NZ>,
-        c: f64,
+        (edge, c, risk): (Edge<NX, NZ>, f64, PathRisk),
         target: SVector<f64, NX>,
         near: &[(usize, f64, f64)],
         speculative: bool,
-    ) -> (usize, Edge<NX, NZ>, f64) {
+    ) -> (usize, Edge<NX, NZ>, f64, PathRisk) {
         let candidates: Vec<usize> = (0..near.len())
             .filter(|&k| {
                 let (_, cost, lower) = near[k];
@@ -502,27 +576,30 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             })
             .collect();
         cheaper.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        let mut best = (nearest, edge, c);
+        let mut best = (nearest, edge, c, risk);
         for (ck, k) in cheaper {
             let from = near[k].0;
             let result = std::mem::replace(&mut results[k], Steered::Failed);
-            let Some((edge, feasible)) = self.checked(from, result) else {
+            let Some((edge, verdict)) = self.checked(from, result) else {
                 continue;
             };
-            if feasible {
-                best = (from, edge, ck);
-                break;
+            match verdict {
+                Ok(risk) => {
+                    best = (from, edge, ck, risk);
+                    break;
+                }
+                Err(v) => self.reject(&v),
             }
-            self.stats.infeasible_edges += 1;
         }
         best
     }
 
-    fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, cost: f64) -> usize {
+    fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, cost: f64, risk: PathRisk) -> usize {
         let id = self.nodes.len();
         let terminal = *edge.terminal();
         let step = self.nodes[parent].step + edge.distributions.len();
         let in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
+        let risk = self.nodes[parent].risk.then(risk);
         self.nodes.push(Node {
             parent: Some(parent),
             children: Vec::new(),
@@ -531,6 +608,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             edge: Some(edge),
             terminal,
             in_goal,
+            risk,
         });
         self.nodes[parent].children.push(id);
         self.grid.insert(id, [terminal.mean[0], terminal.mean[1]]);
@@ -608,16 +686,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             if cost >= self.nodes[target_node].cost {
                 continue;
             }
-            let Some((edge, true)) = self.checked(new, result) else {
+            let Some((edge, Ok(risk))) = self.checked(new, result) else {
                 continue;
             };
-            self.try_reparent(target_node, new, edge, cost);
+            self.try_reparent(target_node, new, (edge, cost, risk));
         }
     }
 
-    /// Gives `node` the parent `parent` with `edge`, re-steering and re-checking its subtree.
-    /// Rolls everything back if any descendant becomes infeasible or the best goal cost rises.
-    fn try_reparent(&mut self, node: usize, parent: usize, edge: Edge<NX, NZ>, cost: f64) {
+    /// Gives `node` the parent `parent` with `edge` (its new cost and the risk the edge uses),
+    /// re-steering and re-checking its subtree. Rolls everything back if any descendant becomes
+    /// infeasible or the best goal cost rises.
+    fn try_reparent(
+        &mut self,
+        node: usize,
+        parent: usize,
+        (edge, cost, risk): (Edge<NX, NZ>, f64, PathRisk),
+    ) {
         let best_before = self.best_goal().map(|g| self.nodes[g].cost);
         // Snapshot of the subtree (node and descendants, breadth first, with their depths below
         // `node`), to restore on failure.
@@ -641,7 +725,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 
         self.detach(node, old_parent);
         self.nodes[parent].children.push(node);
-        self.set_edge(node, parent, edge, cost);
+        self.set_edge(node, parent, edge, cost, risk);
         // Each descendant is re-steered from its parent's new terminal to its target as soon
         // as that parent is done, so branches of the subtree run in parallel. A node that fails
         // ends the rewire; nodes deeper than the shallowest failure are then not needed (those
@@ -652,10 +736,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         while let Some((id, result)) = self.pool.next() {
             let depth = depth_of[&id];
             match result {
-                Steered::Checked(e, true) => {
+                Steered::Checked(e, Ok(risk)) => {
                     let p = self.nodes[id].parent.expect("descendants have parents");
                     let c = self.nodes[p].cost + e.cost;
-                    self.set_edge(id, p, e, c);
+                    self.set_edge(id, p, e, c, risk);
                     if depth < shallowest_failure {
                         self.submit_children(id, depth + 1);
                     }
@@ -718,9 +802,18 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.nodes[parent].children.retain(|&c| c != node);
     }
 
-    fn set_edge(&mut self, id: usize, parent: usize, edge: Edge<NX, NZ>, cost: f64) {
+    fn set_edge(
+        &mut self,
+        id: usize,
+        parent: usize,
+        edge: Edge<NX, NZ>,
+        cost: f64,
+        risk: PathRisk,
+    ) {
         let terminal = *edge.terminal();
+        let risk = self.nodes[parent].risk.then(risk);
         let n = &mut self.nodes[id];
+        n.risk = risk;
         n.parent = Some(parent);
         n.cost = cost;
         n.terminal = terminal;

@@ -1,8 +1,9 @@
 //! NRB-RRT* properties on a small world: the tree invariant (every node is exactly what steering
-//! from its parent's terminal distribution to its target gives, and DR-feasible), the same tree
-//! for any thread count, and a best cost that never increases.
+//! from its parent's terminal distribution to its target gives, DR-feasible, and its path's risk
+//! the parent's plus its edge's, within β), under every risk allocation, the same tree for any
+//! thread count, and a best cost that never increases.
 
-use nrb_core::{CheckKind, Scenario};
+use nrb_core::{Allocation, CheckKind, Scenario};
 use nrb_planner::{Planner, Steerer};
 
 fn fixture() -> Scenario {
@@ -15,14 +16,35 @@ fn fixture() -> Scenario {
 
 type P = Planner<3, 5, 5>;
 
+/// The node's edge re-checked from its parent: its path's risk must be the parent's followed by
+/// the edge's, bit for bit, and within the budget.
 fn checked_edge(p: &P, id: usize) -> bool {
     let node = &p.nodes[id];
-    p.feasible(node.parent.unwrap(), node.edge.as_ref().unwrap())
+    let parent = &p.nodes[node.parent.unwrap()];
+    match p.feasible(node.parent.unwrap(), node.edge.as_ref().unwrap()) {
+        Ok(edge_risk) => {
+            let risk = parent.risk.then(edge_risk);
+            risk.bits() == node.risk.bits() && p.checker().within_budget(risk, node.step)
+        }
+        Err(_) => false,
+    }
+}
+
+fn with_allocation(allocation: Allocation) -> Scenario {
+    let mut s = fixture();
+    s.risk = s.risk.reallocated(allocation).unwrap();
+    s
 }
 
 #[test]
 fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
-    let s = fixture();
+    for allocation in [Allocation::Uniform, Allocation::Path, Allocation::Iterative] {
+        tree_invariant(&with_allocation(allocation));
+    }
+}
+
+fn tree_invariant(s: &Scenario) {
+    let s = s.clone();
     let mut p = P::new(&s, CheckKind::Dr, 3, 2).unwrap();
     p.run(120, None, &mut |_| false);
     assert!(p.stats.rewires > 0, "the run must exercise rewiring");
@@ -51,9 +73,14 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
 /// nearest, descendants below a failed re-steer) change only what is computed, never what is used.
 #[test]
 fn same_tree_and_counters_for_any_thread_count() {
-    let s = fixture();
+    for allocation in [Allocation::Uniform, Allocation::Iterative] {
+        same_tree_for_any_thread_count(&with_allocation(allocation));
+    }
+}
+
+fn same_tree_for_any_thread_count(s: &Scenario) {
     let run = |threads| {
-        let mut p = P::new(&s, CheckKind::Dr, 5, threads).unwrap();
+        let mut p = P::new(s, CheckKind::Dr, 5, threads).unwrap();
         p.run(150, None, &mut |_| false);
         let tree = p
             .nodes
@@ -67,10 +94,11 @@ fn same_tree_and_counters_for_any_thread_count() {
                         .iter()
                         .map(|v| v.to_bits())
                         .collect::<Vec<_>>(),
+                    n.risk.bits(),
                 )
             })
             .collect::<Vec<_>>();
-        (tree, p.stats)
+        (tree, p.stats, p.rejections.clone())
     };
     let one = run(1);
     assert!(
@@ -82,6 +110,7 @@ fn same_tree_and_counters_for_any_thread_count() {
         let other = run(threads);
         assert_eq!(one.0, other.0, "tree with {threads} threads");
         assert_eq!(one.1, other.1, "counters with {threads} threads");
+        assert_eq!(one.2, other.2, "rejections with {threads} threads");
     }
 }
 

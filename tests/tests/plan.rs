@@ -1,7 +1,10 @@
 //! `nrb plan` through the real program, checked by an independent re-implementation of the DR
 //! condition that reads only the JSON: every step of the returned trajectory satisfies the
-//! tightened face disjunction with the risk allocation the JSON reports, stays in the world, and
-//! its segments miss the inflated obstacles. DR plans keep more clearance than Gaussian ones.
+//! face disjunction at the risk the JSON allocates to it (the bound itself — Cantelli's
+//! `σ²/(σ²+m²)` or the Gaussian tail — computed here and compared with α, no factor or quantile
+//! of the planner's), the allocated risks sum to at most β, every step stays in the world, and
+//! the segments miss the inflated obstacles. DR plans keep more clearance than Gaussian ones;
+//! at noise 1e-4 the uniform split finds nothing and the iterative allocation does.
 
 use nrb_tests::nrb;
 use serde_json::Value;
@@ -11,47 +14,50 @@ fn plan(check: &str) -> Value {
 }
 
 fn plan_file(scenario: &str, check: &str, iterations: Option<&str>) -> Value {
-    let name = scenario.replace('/', "_");
-    let out_path = std::env::temp_dir().join(format!(
-        "nrb-plan-test-{name}-{check}-{}.json",
-        std::process::id()
-    ));
-    let mut args = vec![
-        "plan",
-        scenario,
-        "--check",
-        check,
-        "--out",
-        out_path.to_str().unwrap(),
-    ];
+    let mut args = vec!["--check", check];
     if let Some(n) = iterations {
         args.extend(["--iterations", n]);
     }
-    let out = nrb(&args);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
-    std::fs::remove_file(&out_path).ok();
+    let (code, doc, stderr) = plan_with(scenario, &args);
+    assert_eq!(code, Some(0), "{stderr}");
     doc
+}
+
+/// `nrb plan SCENARIO ARGS… --out FILE`: the exit code, the JSON and the standard error.
+fn plan_with(scenario: &str, extra: &[&str]) -> (Option<i32>, Value, String) {
+    let name = format!("{scenario}{}", extra.join("")).replace(['/', '.', '-'], "_");
+    let out_path =
+        std::env::temp_dir().join(format!("nrb-plan-test-{name}-{}.json", std::process::id()));
+    let mut args = vec!["plan", scenario, "--out", out_path.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = nrb(&args);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    let text = std::fs::read_to_string(&out_path)
+        .unwrap_or_else(|e| panic!("no plan written ({e}): {stderr}"));
+    let doc: Value = serde_json::from_str(&text).unwrap();
+    std::fs::remove_file(&out_path).ok();
+    (out.status.code(), doc, stderr)
 }
 
 fn f(v: &Value) -> f64 {
     v.as_f64().unwrap()
 }
 
-/// Standard normal quantile by bisection on erfc-free series: accurate enough for a check.
-fn gaussian_factor(alpha: f64) -> f64 {
-    // Φ(x) via the complementary error function's continued fraction is overkill here; use a
-    // high-precision rational approximation (Abramowitz–Stegun 26.2.23) for the upper tail.
-    let p = alpha;
-    let t = (-2.0 * p.ln()).sqrt();
-    let (c0, c1, c2) = (2.515517, 0.802853, 0.010328);
-    let (d1, d2, d3) = (1.432788, 0.189269, 0.001308);
-    t - (c0 + c1 * t + c2 * t * t) / (1.0 + d1 * t + d2 * t * t + d3 * t * t * t)
+/// The risk bound of one half-plane constraint with mean margin `m` and deviation `sd` along
+/// its normal: Cantelli's `σ² / (σ² + m²)` (DR) or the Gaussian tail `Φ(−m/σ)`; 1 when the mean
+/// violates it.
+fn face_bound(dr: bool, m: f64, sd: f64) -> f64 {
+    if m <= 0.0 {
+        return 1.0;
+    }
+    if sd == 0.0 {
+        return 0.0;
+    }
+    if dr {
+        sd * sd / (sd * sd + m * m)
+    } else {
+        0.5 * libm::erfc(m / sd / std::f64::consts::SQRT_2)
+    }
 }
 
 struct Poly {
@@ -106,13 +112,6 @@ fn distance_outside(p: &Poly, q: [f64; 2]) -> f64 {
 fn verify(doc: &Value) -> f64 {
     assert_eq!(doc["status"], "found");
     let dr = doc["check"] == "dr";
-    let factor = |alpha: f64| {
-        if dr {
-            ((1.0 - alpha) / alpha).sqrt()
-        } else {
-            gaussian_factor(alpha)
-        }
-    };
     let traj = doc["trajectory"].as_array().unwrap();
     assert!(traj.len() > 1);
     let radius = f(&doc["robot_radius_m"]);
@@ -121,9 +120,22 @@ fn verify(doc: &Value) -> f64 {
         [f(&world["x"][0]) + radius, f(&world["x"][1]) - radius],
         [f(&world["y"][0]) + radius, f(&world["y"][1]) - radius],
     );
-    let world_factor = doc["risk"]["alpha_world_side"].as_f64().map_or(0.0, factor);
     let mut clearance = f64::INFINITY;
+    let mut spent = 0.0;
     for k in 1..traj.len() {
+        // The risk this step's constraints were given.
+        let risk = &traj[k]["risk"];
+        let alpha_obstacle = |i: usize| f(&risk["obstacles"][i]);
+        let alpha_sides: Option<Vec<f64>> = risk["world_sides"]
+            .as_array()
+            .map(|a| a.iter().map(f).collect());
+        spent += risk["obstacles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(f)
+            .sum::<f64>()
+            + alpha_sides.as_ref().map_or(0.0, |a| a.iter().sum());
         let m: Vec<f64> = traj[k]["mean"].as_array().unwrap().iter().map(f).collect();
         let c: Vec<Vec<f64>> = traj[k]["covariance"]
             .as_array()
@@ -142,16 +154,28 @@ fn verify(doc: &Value) -> f64 {
         let sd = |a: [f64; 2], s: [[f64; 2]; 2]| {
             (a[0] * a[0] * s[0][0] + 2.0 * a[0] * a[1] * s[0][1] + a[1] * a[1] * s[1][1]).sqrt()
         };
-        for (a, b) in [
+        // Sides in the order x max, y max, x min, y min.
+        for (side, (a, b)) in [
             ([1.0, 0.0], wx[1]),
-            ([-1.0, 0.0], -wx[0]),
             ([0.0, 1.0], wy[1]),
+            ([-1.0, 0.0], -wx[0]),
             ([0.0, -1.0], -wy[0]),
-        ] {
-            assert!(
-                b - (a[0] * p[0] + a[1] * p[1]) - world_factor * sd(a, d) > 0.0,
-                "step {k} leaves the world"
-            );
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let m = b - (a[0] * p[0] + a[1] * p[1]);
+            match &alpha_sides {
+                Some(alpha) => {
+                    let bound = face_bound(dr, m, sd(a, d));
+                    assert!(
+                        bound <= alpha[side] && m > 0.0,
+                        "step {k}: world side {side} needs risk {bound}, given {}",
+                        alpha[side]
+                    );
+                }
+                None => assert!(m > 0.0, "step {k} leaves the world"),
+            }
         }
         for (i, o) in doc["obstacles"].as_array().unwrap().iter().enumerate() {
             let mut verts: Vec<[f64; 2]> = o["vertices"]
@@ -182,21 +206,22 @@ fn verify(doc: &Value) -> f64 {
                 sc = [[c[j][j], c[j][j + 1]], [c[j + 1][j], c[j + 1][j + 1]]];
             }
             let pg = poly(verts);
-            let k_i = factor(f(&doc["risk"]["alpha_per_obstacle"][i]));
             let s = [
                 [d[0][0] + sc[0][0], d[0][1] + sc[0][1]],
                 [d[1][0] + sc[1][0], d[1][1] + sc[1][1]],
             ];
+            // The disjunction holds at risk α if some face's bound is within α.
             let best = pg
                 .normals
                 .iter()
                 .zip(&pg.offsets)
-                .map(|(a, b)| a[0] * p[0] + a[1] * p[1] - b - k_i * sd(*a, s))
-                .fold(f64::NEG_INFINITY, f64::max);
+                .map(|(a, b)| face_bound(dr, a[0] * p[0] + a[1] * p[1] - b, sd(*a, s)))
+                .fold(1.0, f64::min);
             assert!(
-                best > 0.0,
-                "step {k}: obstacle {i} violates the {} condition (margin {best})",
-                doc["check"]
+                best <= alpha_obstacle(i) && best < 1.0,
+                "step {k}: obstacle {i} violates the {} condition (needs risk {best}, given {})",
+                doc["check"],
+                alpha_obstacle(i)
             );
             // The segment from the previous mean: dense samples stay outside the polygon.
             for s in 0..=200 {
@@ -212,6 +237,19 @@ fn verify(doc: &Value) -> f64 {
             }
             clearance = clearance.min(distance_outside(&pg, p));
         }
+    }
+    // Boole: the risks allocated over the steps and constraints stay within β (up to the
+    // rounding of this sum's own order).
+    if let Some(beta) = doc["risk"]["beta"].as_f64() {
+        assert!(
+            spent <= beta * (1.0 + 1e-12),
+            "the allocated risks sum to {spent} > β = {beta}"
+        );
+        let reported = f(&doc["risk"]["spent"]);
+        assert!(
+            (reported - spent).abs() <= 1e-9 * beta,
+            "{reported} vs {spent}"
+        );
     }
     clearance
 }
@@ -260,4 +298,90 @@ fn no_path_exits_1_with_the_json_written() {
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     assert_eq!(doc["status"], "not_found");
     std::fs::remove_file(&out_path).ok();
+}
+
+/// The paper's unicycle world at noise 1e-4 (σ = 1 cm): the uniform Boole split over 1000 steps
+/// finds nothing and names the world boundary as what rejected every edge; the iterative
+/// allocation finds a plan that passes the independent check within β; the path allocation
+/// (β over the path's own steps) is refused by the budget, as its per-step share is still
+/// β/T.
+#[test]
+fn at_noise_1e_4_the_iterative_allocation_finds_a_checked_dr_plan() {
+    let scenario = std::env::temp_dir().join(format!("nrb-plan-1e-4-{}.toml", std::process::id()));
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/unicycle.toml"
+    ))
+    .unwrap()
+    .replace(
+        "process = [1e-7, 1e-7, 1e-7, 0.0, 0.0]",
+        "process = [1e-4, 1e-4, 1e-4, 0.0, 0.0]",
+    )
+    .replace("measurement = 1e-7", "measurement = 1e-4");
+    assert!(text.contains("measurement = 1e-4"));
+    std::fs::write(&scenario, text).unwrap();
+    let path = scenario.to_str().unwrap();
+
+    let (code, uniform, stderr) = plan_with(path, &["--iterations", "300"]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert_eq!(uniform["status"], "not_found");
+    let diagnosis = uniform["diagnosis"].as_str().unwrap();
+    assert!(diagnosis.contains("world boundary"), "{diagnosis}");
+    assert!(stderr.contains("no path: "), "{stderr}");
+    let rejections = uniform["rejections"].as_array().unwrap();
+    let world = &rejections[rejections.len() - 2];
+    assert_eq!(world["constraint"]["kind"], "world");
+    // Every candidate edge was rejected, by the world sides' margin of k(α) σ ≈ 490 σ.
+    assert_eq!(
+        world["too_close"].as_u64(),
+        uniform["infeasible_edges"].as_u64()
+    );
+    let required = world["required_m"][0].as_f64().unwrap();
+    assert!(required > 1.0, "{required}");
+
+    let (code, iterative, stderr) =
+        plan_with(path, &["--iterations", "400", "--allocation", "iterative"]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert_eq!(iterative["risk"]["allocation"], "iterative");
+    verify(&iterative);
+    assert!(f(&iterative["risk"]["spent"]) <= 0.1);
+
+    let (code, path_doc, stderr) =
+        plan_with(path, &["--iterations", "100", "--allocation", "path"]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        path_doc["rejections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r["over_budget"].as_u64().unwrap() > 0),
+        "{}",
+        path_doc["diagnosis"]
+    );
+    std::fs::remove_file(&scenario).ok();
+}
+
+/// The path allocation on a world where it finds a path: every step gets `β share / T`, which
+/// the independent check re-verifies, and the fixed fields report that split.
+#[test]
+fn path_allocation_plans_are_checked_at_beta_over_their_own_steps() {
+    let doc = plan_file_with("tests/fixtures/plan_small.toml", &["--allocation", "path"]);
+    verify(&doc);
+    let steps = doc["trajectory"].as_array().unwrap().len() - 1;
+    let alpha = f(&doc["risk"]["alpha_step"]);
+    assert!(
+        (alpha - 0.1 / steps as f64).abs() < 1e-15,
+        "{alpha} for {steps} steps"
+    );
+    let gaussian = plan_file_with(
+        "tests/fixtures/plan_small.toml",
+        &["--allocation", "iterative", "--check", "gaussian"],
+    );
+    verify(&gaussian);
+}
+
+fn plan_file_with(scenario: &str, extra: &[&str]) -> Value {
+    let (code, doc, stderr) = plan_with(scenario, extra);
+    assert_eq!(code, Some(0), "{stderr}");
+    doc
 }

@@ -15,8 +15,8 @@ use serde::Serialize;
 use crate::geometry::{ConvexPolygon, Rect};
 use crate::linalg::{serde_rows, serde_vec};
 use crate::model::{JointModel, RobotModel};
-use crate::noise::Distribution;
-use crate::risk::{CheckKind, RiskAllocation};
+use crate::noise::Family;
+use crate::risk::{Allocation, CheckKind, RiskAllocation};
 use crate::sensor::SensorModel;
 
 /// Most obstacles a scenario may track in the joint state. The estimators are compiled for each
@@ -112,7 +112,10 @@ pub enum ProcessGain {
 /// the `effective_*` fields are what is added per step, with the process gain applied.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NoiseSpec {
-    pub distribution: Distribution,
+    /// The family of w and v (and of the start's draw): `distribution`, with `nu` or
+    /// `outer_mass` where it has one.
+    #[serde(flatten)]
+    pub distribution: Family,
     pub process_gain: ProcessGain,
     #[serde(with = "serde_rows")]
     pub process: DMatrix<f64>,

@@ -7,7 +7,7 @@
 use serde::Deserialize;
 
 use crate::noise::Distribution;
-use crate::risk::CheckKind;
+use crate::risk::{Allocation, CheckKind};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -97,6 +97,8 @@ pub(crate) enum RawProcessGain {
 #[serde(deny_unknown_fields)]
 pub(crate) struct RawNoise {
     pub distribution: Distribution,
+    pub nu: Option<f64>,
+    pub outer_mass: Option<f64>,
     pub process: toml::Value,
     pub measurement: toml::Value,
     pub cross: toml::Value,
@@ -161,6 +163,7 @@ pub(crate) struct RawPlanner {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct RawRisk {
+    pub allocation: Option<Allocation>,
     pub beta: Option<f64>,
     pub steps: Option<usize>,
     pub alpha: Option<f64>,

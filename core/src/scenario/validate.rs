@@ -6,6 +6,7 @@ use nalgebra::{DMatrix, DVector};
 use super::raw::*;
 use super::*;
 use crate::linalg::{Definiteness, asymmetry, definiteness};
+use crate::noise::Distribution;
 
 type Result<T> = std::result::Result<T, ScenarioError>;
 
@@ -626,8 +627,16 @@ fn validate_noise(cx: &Ctx, raw: RawNoise, model: &JointModel, p: usize) -> Resu
         RawProcessGain::Dt => (ProcessGain::Dt, dt_s),
         RawProcessGain::Unit => (ProcessGain::Unit, 1.0),
     };
+    let distribution = Family::new(raw.distribution, raw.nu, raw.outer_mass).map_err(|why| {
+        let key = if raw.nu.is_some() || raw.distribution == Distribution::StudentT {
+            "noise.nu"
+        } else {
+            "noise.outer_mass"
+        };
+        cx.err(key, ErrorKind::InvalidValue, why)
+    })?;
     Ok(NoiseSpec {
-        distribution: raw.distribution,
+        distribution,
         process_gain,
         effective_process: &process * (g * g),
         effective_cross: &cross * g,
@@ -799,16 +808,18 @@ fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSe
     })
 }
 
-/// `risk`: a risk per step `alpha`, or a plan risk `beta` spread over `steps`, allocated over the
-/// obstacles' faces.
+/// `risk`: how the plan risk is allocated (`allocation`, default `uniform`): with `uniform`, a
+/// risk per step `alpha`, or a plan risk `beta` spread over `steps`; with `path` or `iterative`,
+/// the plan risk `beta` alone (the steps are the path's). Then over the obstacles' faces.
 fn validate_risk(cx: &Ctx, rr: &RawRisk, obstacles: &[Obstacle]) -> Result<RiskAllocation> {
-    let (alpha_step, beta, steps) = match (rr.alpha, rr.beta, rr.steps) {
-        (Some(a), None, None) => (
+    let allocation = rr.allocation.unwrap_or(Allocation::Uniform);
+    let (alpha_step, beta, steps) = match (allocation, rr.alpha, rr.beta, rr.steps) {
+        (Allocation::Uniform, Some(a), None, None) => (
             risk_level(cx, "risk.alpha", a, "the step risk α")?,
             None,
             None,
         ),
-        (None, Some(b), Some(t)) => {
+        (Allocation::Uniform, None, Some(b), Some(t)) => {
             let b = risk_level(cx, "risk.beta", b, "the plan risk β")?;
             if t == 0 {
                 return Err(cx.err(
@@ -819,13 +830,34 @@ fn validate_risk(cx: &Ctx, rr: &RawRisk, obstacles: &[Obstacle]) -> Result<RiskA
             }
             (b / (t as f64 + 1.0), Some(b), Some(t))
         }
-        _ => {
+        (Allocation::Uniform, ..) => {
             return Err(cx.err("risk", ErrorKind::InvalidValue,
                 "give either `alpha` (risk per step) or both `beta` (plan risk) and `steps` (the horizon T it is spread over)"));
+        }
+        (other, alpha, beta, steps) => {
+            let name = other.name();
+            if alpha.is_some() {
+                return Err(cx.err("risk.alpha", ErrorKind::InvalidValue, format!(
+                    "the `{name}` allocation spreads the plan risk `beta` itself; a fixed step risk `alpha` belongs to `allocation = \"uniform\"`")));
+            }
+            if steps.is_some() {
+                return Err(cx.err("risk.steps", ErrorKind::InvalidValue, format!(
+                    "the `{name}` allocation spreads `beta` over the path's own steps; a fixed horizon `steps` belongs to `allocation = \"uniform\"`")));
+            }
+            let Some(b) = beta else {
+                return Err(cx.err(
+                    "risk.beta",
+                    ErrorKind::MissingKey,
+                    format!("the `{name}` allocation needs the plan risk `beta`"),
+                ));
+            };
+            let b = risk_level(cx, "risk.beta", b, "the plan risk β")?;
+            (b, Some(b), None)
         }
     };
     let faces: Vec<usize> = obstacles.iter().map(|o| o.polygon.face_count()).collect();
     Ok(RiskAllocation::new(
+        allocation,
         alpha_step,
         beta,
         steps,

@@ -21,7 +21,7 @@ mod sim;
 
 pub use controller::{ControllerTask, REPLAN_COOLDOWN};
 pub use perception::{Estimator, PerceptionTask};
-pub use planner::{Plan, PlannerTask, scenario_at, trajectory_msg, tree_msg};
+pub use planner::{Plan, PlannerTask, length_warning, scenario_at, trajectory_msg, tree_msg};
 pub use sim::{SimTask, event_kind};
 
 /// The step index that ends a run (carried by the sim's last measurement and perception's last

@@ -47,8 +47,26 @@ impl Plan {
             done: 1,
             best_cost: self.report.cost.unwrap_or(f64::NAN),
             elapsed_ns,
+            reference_steps: self.report.trajectory.len().saturating_sub(1) as u32,
+            _reserved: 0,
         }
     }
+
+    /// A warning when the reference is longer than the sim runs (every run would time out).
+    pub fn length_warning(&self, s: &Scenario) -> Option<String> {
+        length_warning(s, self.report.trajectory.len().saturating_sub(1))
+    }
+}
+
+/// A warning when a reference of `steps` steps is longer than `sim.max_steps`: the run, or
+/// every Monte Carlo trial, stops on the step cap before the reference ends.
+pub fn length_warning(s: &Scenario, steps: usize) -> Option<String> {
+    (steps > s.sim.max_steps).then(|| {
+        format!(
+            "warning: the reference has {steps} steps but sim.max_steps = {}: the run times out before it ends (raise sim.max_steps)",
+            s.sim.max_steps
+        )
+    })
 }
 
 impl PlannerTask {
