@@ -56,28 +56,32 @@ distributions! {
 }
 
 /// A noise family: the distribution and its parameter — `nu` (ν > 2) for Student-t,
-/// `outer_mass` (p ∈ (0, 1]) for three-point; `None` for the others.
+/// `outer_mass` (p ∈ (0, 1]) for three-point; `None` for the others. Only [`Family::new`] makes
+/// one, so a sampler never sees a family without its parameter.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Family {
-    pub distribution: Distribution,
+    distribution: Distribution,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub nu: Option<f64>,
+    nu: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub outer_mass: Option<f64>,
+    outer_mass: Option<f64>,
 }
 
 impl Family {
-    /// A family without a parameter (`gaussian`, `laplace`, `uniform`, `two_point`).
-    pub const fn plain(distribution: Distribution) -> Self {
-        Self {
-            distribution,
-            nu: None,
-            outer_mass: None,
-        }
-    }
+    pub const GAUSSIAN: Family = Family {
+        distribution: Distribution::Gaussian,
+        nu: None,
+        outer_mass: None,
+    };
+    pub const LAPLACE: Family = Family {
+        distribution: Distribution::Laplace,
+        nu: None,
+        outer_mass: None,
+    };
 
-    pub const GAUSSIAN: Family = Family::plain(Distribution::Gaussian);
-    pub const LAPLACE: Family = Family::plain(Distribution::Laplace);
+    pub fn distribution(&self) -> Distribution {
+        self.distribution
+    }
 
     /// The family with its parameter checked: `Err` says which is missing or out of range.
     pub fn new(
@@ -169,12 +173,12 @@ impl NoiseSampler {
                 }
                 match self.family.distribution {
                     Distribution::Laplace => rng.exponential().sqrt(),
-                    Distribution::StudentT => {
-                        let nu = self.family.nu.unwrap_or(f64::INFINITY);
-                        // W ~ χ²_ν = 2 Gamma(ν/2); ν > 2 keeps the shape above 1.
+                    // W ~ χ²_ν = 2 Gamma(ν/2); `Family::new` guarantees ν > 2, which keeps the
+                    // shape above 1 (without ν, the Gaussian limit).
+                    Distribution::StudentT => self.family.nu.map_or(1.0, |nu| {
                         let w = 2.0 * rng.gamma(0.5 * nu);
                         ((nu - 2.0) / w).sqrt()
-                    }
+                    }),
                     _ => 1.0,
                 }
             }
@@ -356,7 +360,7 @@ mod tests {
             .map(|&d| match d {
                 Distribution::StudentT => Family::new(d, Some(5.0), None).unwrap(),
                 Distribution::ThreePoint => Family::new(d, None, Some(0.1)).unwrap(),
-                _ => Family::plain(d),
+                _ => Family::new(d, None, None).unwrap(),
             })
             .collect()
     }
@@ -428,7 +432,7 @@ mod tests {
         let sigma = DMatrix::identity(1, 1);
         let mut rng = Rng::seed_from_u64(3);
         let mut kurt = |dist| {
-            let mut s = NoiseSampler::new(Family::plain(dist), &sigma);
+            let mut s = NoiseSampler::new(Family::new(dist, None, None).unwrap(), &sigma);
             let mut x = [0.0];
             let (mut m2, mut m4) = (0.0, 0.0);
             for _ in 0..200_000 {

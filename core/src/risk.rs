@@ -177,9 +177,10 @@ impl Allocation {
 }
 
 /// How the plan risk is split (paper §"Risk Treatment"): `α = β / (T + 1)` per step, then
-/// `α / n_total` per constraint, so obstacle i with `n_i` faces gets `α n_i / n_total`. With the
-/// `path` and `iterative` allocations the step risk is not fixed in advance: the planner uses
-/// `beta` and the `share_*` fields, and the uniform fields below hold the split of β itself.
+/// `α / n_total` per constraint, so obstacle i with `n_i` faces gets `α n_i / n_total`
+/// ([`RiskAllocation::split`]). With the `path` and `iterative` allocations the step risk is not
+/// fixed in advance: the planner uses `beta` and the constraints' shares (`split(1)`), and the
+/// uniform fields below hold the split of β itself.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RiskAllocation {
     pub allocation: Allocation,
@@ -191,16 +192,14 @@ pub struct RiskAllocation {
     pub alpha_step: f64,
     /// Total number of linear constraints `n_total` the step risk is divided over.
     pub constraints: usize,
+    /// The face count `n_i` of each obstacle, in scenario order.
+    pub faces_per_obstacle: Vec<usize>,
     /// `α n_i / n_total` for each obstacle, in scenario order.
     pub alpha_per_obstacle: Vec<f64>,
     /// `α / n_total` for **each** of the 4 world sides, when the boundary is treated
     /// probabilistically. The world check is a conjunction of its sides, so each side is tightened
     /// with its own share and the world as a whole spends `4 α / n_total`.
     pub alpha_world_side: Option<f64>,
-    /// `n_i / n_total` per obstacle: its share of a step's risk (the `path` allocation's split).
-    pub share_per_obstacle: Vec<f64>,
-    /// `1 / n_total` per world side, when the boundary is probabilistic.
-    pub share_world_side: Option<f64>,
 }
 
 impl RiskAllocation {
@@ -216,24 +215,33 @@ impl RiskAllocation {
         world_probabilistic: bool,
     ) -> Self {
         let world_faces = if world_probabilistic { 4 } else { 0 };
-        let total: usize = faces.iter().sum::<usize>() + world_faces;
-        let per = |n: usize| alpha_step * n as f64 / total as f64;
-        let share = |n: usize| n as f64 / total as f64;
-        Self {
+        let mut out = Self {
             allocation,
             beta,
             steps,
             alpha_step,
-            constraints: total,
-            alpha_per_obstacle: faces.iter().map(|&n| per(n)).collect(),
-            alpha_world_side: world_probabilistic.then(|| per(1)),
-            share_per_obstacle: faces.iter().map(|&n| share(n)).collect(),
-            share_world_side: world_probabilistic.then(|| share(1)),
-        }
+            constraints: faces.iter().sum::<usize>() + world_faces,
+            faces_per_obstacle: faces.to_vec(),
+            alpha_per_obstacle: Vec::new(),
+            // Whether the world sides take a share; `split` fills in the value.
+            alpha_world_side: world_probabilistic.then_some(0.0),
+        };
+        (out.alpha_per_obstacle, out.alpha_world_side) = out.split(alpha_step);
+        out
     }
-}
 
-impl RiskAllocation {
+    /// A step risk `alpha_step` split over the constraints: `α n_i / n_total` per obstacle and
+    /// `α / n_total` per world side (if the boundary is probabilistic). `split(1)` gives each
+    /// constraint's share.
+    pub fn split(&self, alpha_step: f64) -> (Vec<f64>, Option<f64>) {
+        let total = self.constraints as f64;
+        let per = |n: usize| alpha_step * n as f64 / total;
+        (
+            self.faces_per_obstacle.iter().map(|&n| per(n)).collect(),
+            self.alpha_world_side.map(|_| per(1)),
+        )
+    }
+
     /// The same plan risk under another allocation: `uniform` needs a horizon `steps` (a
     /// scenario that gives β with `steps`, or the `alpha` alone, has one), `path` and
     /// `iterative` need β. `Err` names what is missing.
@@ -254,21 +262,11 @@ impl RiskAllocation {
                 .beta
                 .ok_or("this allocation needs the plan risk `risk.beta`")?,
         };
-        let steps = if allocation == Allocation::Uniform {
-            self.steps
-        } else {
-            None
-        };
         let mut out = self.clone();
         out.allocation = allocation;
         out.alpha_step = alpha_step;
-        out.steps = steps;
-        out.alpha_per_obstacle = self
-            .share_per_obstacle
-            .iter()
-            .map(|s| alpha_step * s)
-            .collect();
-        out.alpha_world_side = self.share_world_side.map(|s| alpha_step * s);
+        out.steps = self.steps.filter(|_| allocation == Allocation::Uniform);
+        (out.alpha_per_obstacle, out.alpha_world_side) = self.split(alpha_step);
         Ok(out)
     }
 }

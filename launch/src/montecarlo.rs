@@ -571,7 +571,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         if paper {
             let png = out.join(format!(
                 "paths-{}-{:.0e}.png",
-                distribution.distribution.name(),
+                distribution.distribution().name(),
                 level.unwrap_or(0.0)
             ));
             plot::plot_runs(&s, &reference.states, &paths, &png).map_err(Failure::Internal)?;

@@ -137,6 +137,7 @@ impl Violation {
 
 impl RiskChecker {
     pub fn new(s: &Scenario, kind: CheckKind) -> Self {
+        let shares = s.risk.split(1.0);
         Self {
             obstacles: s.obstacles.clone(),
             factors: s
@@ -160,13 +161,9 @@ impl RiskChecker {
                 Allocation::Uniform => s.risk.steps,
                 _ => None,
             },
-            share_per_obstacle: s.risk.share_per_obstacle.clone(),
-            share_world_side: s.risk.share_world_side,
+            share_per_obstacle: shares.0,
+            share_world_side: shares.1,
         }
-    }
-
-    pub fn allocation(&self) -> Allocation {
-        self.allocation
     }
 
     /// Whether a path that has used `spent` by absolute step `step` is within the budget.
@@ -285,21 +282,32 @@ impl RiskChecker {
         let mut prev = [previous_mean[0], previous_mean[1]];
         for (k, (m, c)) in means.iter().zip(covs).enumerate() {
             let t = first_step + k;
-            if let Some(horizon) = self.horizon
-                && t > horizon
-            {
-                return Err(Violation::Horizon { step: t, horizon });
+            if !self.within_budget(PathRisk::default(), t) {
+                return Err(Violation::Horizon {
+                    step: t,
+                    horizon: self.horizon.unwrap_or(0),
+                });
             }
             let p = [m[0], m[1]];
             let d = [c[0], c[nz], c[1 + nz]];
             let wm = world_margin(p, d, &self.free_world, self.world_factor);
             if !is_safe(wm) {
+                // The tightening of the side with the smallest margin (the one that failed).
                 let required_m = self
                     .free_world
                     .half_planes()
                     .iter()
-                    .map(|(a, _)| self.world_factor * weighted_norm(d, *a))
-                    .fold(0.0, f64::max);
+                    .map(|(a, b)| {
+                        let k_sigma = self.world_factor * weighted_norm(d, *a);
+                        (b - (a[0] * p[0] + a[1] * p[1]) - k_sigma, k_sigma)
+                    })
+                    .fold(
+                        (f64::INFINITY, 0.0),
+                        |worst, x| {
+                            if x.0 < worst.0 { x } else { worst }
+                        },
+                    )
+                    .1;
                 return Err(Violation::World {
                     step: t,
                     margin: wm,

@@ -139,12 +139,16 @@ impl PlanReport {
                         mean: g.mean.iter().copied().collect(),
                         covariance: rows(&g.covariance),
                         input: None,
-                        risk: Some(planner.checker().step_risk(
-                            first + k,
-                            g.mean.as_slice(),
-                            g.covariance.as_slice(),
-                            NZ,
-                        )),
+                        // The risks each step needs (the iterative allocation's); the fixed
+                        // allocations' are filled in by `allocate`.
+                        risk: (s.risk.allocation == Allocation::Iterative).then(|| {
+                            planner.checker().step_risk(
+                                first + k,
+                                g.mean.as_slice(),
+                                g.covariance.as_slice(),
+                                NZ,
+                            )
+                        }),
                     });
                 }
             }
@@ -230,9 +234,9 @@ impl PlanReport {
     }
 }
 
-/// The risk of each step of `trajectory` (which holds each step's needed risks) as allocated:
-/// the fixed split (`uniform`), `β share / T` (`path`), or the needed risks themselves
-/// (`iterative`); and the report's summary of it.
+/// The risk of each step of `trajectory` as allocated: the fixed split (`uniform`), `β share / T`
+/// (`path`), or the needed risks the trajectory already holds (`iterative`); and the report's
+/// summary of it.
 fn allocate<const NX: usize, const NZ: usize, const P: usize>(
     s: &Scenario,
     planner: &Planner<NX, NZ, P>,
@@ -240,26 +244,13 @@ fn allocate<const NX: usize, const NZ: usize, const P: usize>(
 ) -> RiskReport {
     let kind = planner.checker().kind;
     let r = &s.risk;
-    let fixed = |alpha_step: f64| {
-        let obstacles: Vec<f64> = r
-            .share_per_obstacle
-            .iter()
-            .map(|share| alpha_step * share)
-            .collect();
-        let side = r.share_world_side.map(|share| alpha_step * share);
-        (obstacles, side)
-    };
     let steps = trajectory.len().saturating_sub(1);
     let alpha_step = match r.allocation {
         Allocation::Uniform => Some(r.alpha_step),
         Allocation::Path => r.beta.filter(|_| steps > 0).map(|b| b / steps as f64),
         Allocation::Iterative => None,
     };
-    let split = alpha_step.map(|a| match r.allocation {
-        // The scenario's own numbers, bit for bit.
-        Allocation::Uniform => (r.alpha_per_obstacle.clone(), r.alpha_world_side),
-        _ => fixed(a),
-    });
+    let split = alpha_step.map(|a| r.split(a));
     if let Some((obstacles, side)) = &split {
         for p in trajectory.iter_mut().skip(1) {
             p.risk = Some(StepRisk {
@@ -312,7 +303,10 @@ fn diagnose<const NX: usize, const NZ: usize, const P: usize>(
         .iter()
         .map(|r| {
             let name = match r.constraint {
-                Constraint::Obstacle(i) => format!("obstacle {i} \"{}\"", s.obstacles[i].name),
+                Constraint::Obstacle(i) => match s.obstacles.get(i) {
+                    Some(o) => format!("obstacle {i} \"{}\"", o.name),
+                    None => format!("obstacle {i}"),
+                },
                 Constraint::World => "the world boundary".to_string(),
                 Constraint::Horizon => {
                     format!("the horizon risk.steps = {}", s.risk.steps.unwrap_or(0))

@@ -357,13 +357,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     /// Counts an infeasible edge against the constraint that rejected it.
     fn reject(&mut self, v: &Violation) {
         self.stats.infeasible_edges += 1;
-        let n = self.rejections.len();
-        let k = match v.constraint() {
-            Constraint::Obstacle(i) => i,
-            Constraint::World => n - 2,
-            Constraint::Horizon => n - 1,
-        };
-        self.rejections[k].record(v);
+        let constraint = v.constraint();
+        if let Some(r) = self
+            .rejections
+            .iter_mut()
+            .find(|r| r.constraint == constraint)
+        {
+            r.record(v);
+        }
     }
 
     /// A job steering from node `from` to `target`, propagated and checked only if its cost
