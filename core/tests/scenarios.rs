@@ -144,3 +144,31 @@ proptest! {
         }
     }
 }
+
+/// `planner.covariance = "closed_loop"` models uncorrelated noise only: with `noise.cross ≠ 0`
+/// the file is refused naming the key; with `cross = 0` it loads.
+#[test]
+fn closed_loop_covariance_needs_uncorrelated_noise() {
+    let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    let closed = text.replacen(
+        "check = \"dr\"",
+        "check = \"dr\"\ncovariance = \"closed_loop\"",
+        1,
+    );
+    assert_ne!(closed, text);
+    let s = Scenario::from_toml_str(&closed, "closed").unwrap();
+    assert_eq!(
+        s.planner.covariance,
+        nrb_core::scenario::CovarianceModel::ClosedLoop
+    );
+    // M nonzero on the robot's x only (the obstacle's process noise is 0, so M must be there).
+    let correlated = closed.replacen(
+        "cross = 0.0 ",
+        "cross = [[1e-8, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 0]] ",
+        1,
+    );
+    assert_ne!(correlated, closed);
+    let err = Scenario::from_toml_str(&correlated, "correlated").unwrap_err();
+    assert_eq!(err.path, "planner.covariance", "{err}");
+    assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
+}

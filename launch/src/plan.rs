@@ -51,6 +51,12 @@ impl From<AllocationArg> for nrb_core::Allocation {
     }
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CovarianceArg {
+    Estimate,
+    ClosedLoop,
+}
+
 /// The scenario with its risk allocation replaced by `allocation` (if given); bad input when
 /// the scenario lacks what that allocation needs.
 pub fn with_allocation(
@@ -87,6 +93,10 @@ pub struct Args {
     /// Risk allocation (default: the scenario's `risk.allocation`).
     #[arg(long, value_enum)]
     pub allocation: Option<AllocationArg>,
+    /// The covariance the check uses: the estimate's, or the true state's under tracking
+    /// (default: the scenario's `planner.covariance`).
+    #[arg(long, value_enum)]
+    pub covariance: Option<CovarianceArg>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -107,11 +117,26 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         seed,
         check,
         allocation,
+        covariance,
         threads,
         goal_nodes,
         out,
     } = a.clone();
-    let s = with_allocation(load_scenario(&scenario)?, allocation)?;
+    let mut s = with_allocation(load_scenario(&scenario)?, allocation)?;
+    if let Some(c) = covariance {
+        use nrb_core::scenario::CovarianceModel;
+        s.planner.covariance = match c {
+            CovarianceArg::Estimate => CovarianceModel::Estimate,
+            CovarianceArg::ClosedLoop => CovarianceModel::ClosedLoop,
+        };
+        if s.planner.covariance == CovarianceModel::ClosedLoop
+            && s.noise.effective_cross.iter().any(|v| *v != 0.0)
+        {
+            return Err(Failure::BadInput(anyhow::anyhow!(
+                "--covariance closed-loop needs uncorrelated process and measurement noise (noise.cross = 0)"
+            )));
+        }
+    }
     if !supported(&s) {
         return Err(unsupported(&scenario, &s));
     }

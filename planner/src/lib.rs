@@ -10,6 +10,7 @@
 
 mod any;
 mod check;
+mod closed_loop;
 mod grid;
 mod pool;
 mod report;
@@ -18,6 +19,7 @@ mod steer;
 
 pub use any::{PlanOptions, plan_scenario, supported};
 pub use check::{Constraint, PathRisk, RiskChecker, StepRisk, Violation};
+pub use closed_loop::{ClosedLoop, ClosedLoopError, ClosedLoopModel};
 pub use grid::Grid;
 pub use report::{PlanReport, TrajectoryPoint, TreeNode};
 pub use rrt::{Node, PlanError, PlanStats, Planner, Rejections, StopReason, nonholonomic_distance};

@@ -19,6 +19,7 @@ use nalgebra::SVector;
 use nrb_perception::Gaussian;
 
 use crate::check::{PathRisk, RiskChecker, Violation};
+use crate::closed_loop::ClosedLoop;
 use crate::steer::{Edge, Steerer};
 
 /// One steering problem: from `start` (the terminal distribution of a node with cost
@@ -28,6 +29,8 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     /// The job's place in its batch; results come back under it.
     pub index: usize,
     pub start: Gaussian<NZ>,
+    /// The start node's closed-loop covariance (`planner.covariance = "closed_loop"`).
+    pub start_closed: Option<ClosedLoop<NZ>>,
     pub target: SVector<f64, NX>,
     pub base_cost: f64,
     pub step: usize,
@@ -50,7 +53,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
     /// A job that is always run to the end: steered, propagated and checked.
     pub fn full(
         index: usize,
-        start: Gaussian<NZ>,
+        (start, start_closed): (Gaussian<NZ>, Option<ClosedLoop<NZ>>),
         target: SVector<f64, NX>,
         base_cost: f64,
         step: usize,
@@ -59,6 +62,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
         Self {
             index,
             start,
+            start_closed,
             target,
             base_cost,
             step,
@@ -102,11 +106,18 @@ pub(crate) fn edge_feasible<const NX: usize, const NZ: usize>(
         .iter()
         .map(|g| g.mean.as_slice())
         .collect();
-    let covs: Vec<&[f64]> = edge
-        .distributions
-        .iter()
-        .map(|g| g.covariance.as_slice())
-        .collect();
+    // The closed-loop mode checks the true state's covariance around the reference.
+    let covs: Vec<&[f64]> = if edge.closed_loop.is_empty() {
+        edge.distributions
+            .iter()
+            .map(|g| g.covariance.as_slice())
+            .collect()
+    } else {
+        edge.closed_loop
+            .iter()
+            .map(|c| c.deviation.as_slice())
+            .collect()
+    };
     checker.check_edge(step + 1, from_mean, &means, &covs, NZ, spent)
 }
 
@@ -147,7 +158,7 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     if job.base_cost + edge.cost >= limit {
         return Steered::Solved(edge);
     }
-    if !steerer.propagate(&job.start, &mut edge) {
+    if !steerer.propagate(&job.start, job.start_closed.as_ref(), &mut edge) {
         return Steered::Failed;
     }
     let verdict = edge_feasible(
@@ -184,6 +195,11 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
         && bits(a.target.as_slice(), b.target.as_slice())
         && a.step == b.step
         && a.spent.bits() == b.spent.bits()
+        && match (&a.start_closed, &b.start_closed) {
+            (Some(x), Some(y)) => x.same_bits(y),
+            (None, None) => true,
+            _ => false,
+        }
         && a.base_cost.to_bits() == b.base_cost.to_bits()
         && a.propagate_below.to_bits() == b.propagate_below.to_bits()
 }

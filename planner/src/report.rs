@@ -47,6 +47,9 @@ pub struct TrajectoryPoint {
     pub covariance: Vec<Vec<f64>>,
     /// The input applied from this step (none at the last).
     pub input: Option<[f64; 2]>,
+    /// With `planner.covariance = "closed_loop"`: the covariance of the true joint state around
+    /// this mean under tracking, which the check used instead of `covariance` (the estimate's).
+    pub deviation_covariance: Option<Vec<Vec<f64>>>,
     /// The risk allocated to this step's constraints, each passing the check at it (none at
     /// step 0, which is not checked).
     pub risk: Option<StepRisk>,
@@ -74,6 +77,8 @@ pub struct PlanReport {
     pub cost: Option<f64>,
     pub plan_seconds: f64,
     pub check: &'static str,
+    /// `estimate` or `closed_loop`: the covariance the check used.
+    pub covariance: &'static str,
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
@@ -119,12 +124,14 @@ impl PlanReport {
         let mut trajectory = Vec::new();
         if let Some(goal) = best {
             let path = planner.path_to(goal);
-            let root = &planner.nodes[path[0]].terminal;
+            let root_node = &planner.nodes[path[0]];
+            let root = &root_node.terminal;
             trajectory.push(TrajectoryPoint {
                 step: 0,
                 mean: root.mean.iter().copied().collect(),
                 covariance: rows(&root.covariance),
                 input: None,
+                deviation_covariance: root_node.closed_loop.map(|c| rows(&c.deviation)),
                 risk: None,
             });
             for &id in &path[1..] {
@@ -134,18 +141,21 @@ impl PlanReport {
                 for (k, (g, u)) in edge.distributions.iter().zip(&edge.inputs).enumerate() {
                     // The input of step `first + k − 1` belongs to the point before.
                     trajectory.last_mut().expect("root pushed").input = Some(*u);
+                    let deviation = edge.closed_loop.get(k).map(|c| c.deviation);
+                    let checked = deviation.as_ref().unwrap_or(&g.covariance);
                     trajectory.push(TrajectoryPoint {
                         step: first + k,
                         mean: g.mean.iter().copied().collect(),
                         covariance: rows(&g.covariance),
                         input: None,
+                        deviation_covariance: deviation.as_ref().map(rows),
                         // The risks each step needs (the iterative allocation's); the fixed
                         // allocations' are filled in by `allocate`.
                         risk: (s.risk.allocation == Allocation::Iterative).then(|| {
                             planner.checker().step_risk(
                                 first + k,
                                 g.mean.as_slice(),
-                                g.covariance.as_slice(),
+                                checked.as_slice(),
                                 NZ,
                             )
                         }),
@@ -187,6 +197,7 @@ impl PlanReport {
             cost: best.map(|g| planner.nodes[g].cost),
             plan_seconds,
             check: planner.checker().kind.name(),
+            covariance: s.planner.covariance.name(),
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,

@@ -21,6 +21,7 @@ use nrb_perception::Gaussian;
 use std::sync::Arc;
 
 use crate::check::{Constraint, PathRisk, RiskChecker, Violation};
+use crate::closed_loop::ClosedLoop;
 use crate::grid::Grid;
 use crate::pool::{Job, Pool, Steered, Verdict, edge_feasible};
 use crate::steer::{Edge, SteerError, Steerer};
@@ -40,6 +41,8 @@ pub struct Node<const NX: usize, const NZ: usize> {
     pub in_goal: bool,
     /// The risk the path from the root to this node uses.
     pub risk: PathRisk,
+    /// The closed-loop covariance at the terminal step (`planner.covariance = "closed_loop"`).
+    pub closed_loop: Option<ClosedLoop<NZ>>,
 }
 
 /// How planning stopped.
@@ -204,6 +207,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             terminal: start,
             in_goal: s.goal.contains([start.mean[0], start.mean[1]]),
             risk: PathRisk::default(),
+            closed_loop: (s.planner.covariance == nrb_core::scenario::CovarianceModel::ClosedLoop)
+                .then(|| ClosedLoop::start(&start.covariance)),
         };
         let rejections = (0..s.obstacles.len())
             .map(Constraint::Obstacle)
@@ -379,7 +384,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let n = &self.nodes[from];
         Job {
             propagate_below,
-            ..Job::full(index, n.terminal, target, n.cost, n.step, n.risk)
+            ..Job::full(
+                index,
+                (n.terminal, n.closed_loop),
+                target,
+                n.cost,
+                n.step,
+                n.risk,
+            )
         }
     }
 
@@ -389,8 +401,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         match result {
             Steered::Checked(edge, verdict) => Some((edge, verdict)),
             Steered::Solved(mut edge) => {
-                let start = self.nodes[from].terminal;
-                if !self.pool.own.propagate(&start, &mut edge) {
+                let (start, closed) = (self.nodes[from].terminal, self.nodes[from].closed_loop);
+                if !self.pool.own.propagate(&start, closed.as_ref(), &mut edge) {
                     return None;
                 }
                 let feasible = self.feasible(from, &edge);
@@ -601,6 +613,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let step = self.nodes[parent].step + edge.distributions.len();
         let in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
         let risk = self.nodes[parent].risk.then(risk);
+        let closed_loop = edge.closed_loop.last().copied();
         self.nodes.push(Node {
             parent: Some(parent),
             children: Vec::new(),
@@ -610,6 +623,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             terminal,
             in_goal,
             risk,
+            closed_loop,
         });
         self.nodes[parent].children.push(id);
         self.grid.insert(id, [terminal.mean[0], terminal.mean[1]]);
@@ -815,6 +829,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let risk = self.nodes[parent].risk.then(risk);
         let n = &mut self.nodes[id];
         n.risk = risk;
+        n.closed_loop = edge.closed_loop.last().copied();
         n.parent = Some(parent);
         n.cost = cost;
         n.terminal = terminal;

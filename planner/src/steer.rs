@@ -1,11 +1,16 @@
 //! `Steerer`: the planner's Steer(·) — the steering NMPC from a node's terminal robot state to a
-//! target, then the UKF covariance propagation along the resulting inputs (docs/design.md §2) — with
-//! its own solver and filter workspaces, so that parallel workers each own one.
+//! target, then the UKF covariance propagation along the resulting inputs (docs/design.md §2), and
+//! with `planner.covariance = "closed_loop"` the true state's covariance under tracking
+//! ([`ClosedLoopModel`]) — with its own solver and filter workspaces, so that parallel workers
+//! each own one.
 
 use nalgebra::SVector;
 use nrb_controller::{Nmpc, NmpcConfig, NmpcError, SolveStatus, Terminal};
 use nrb_core::Scenario;
+use nrb_core::scenario::CovarianceModel;
 use nrb_perception::{FilterError, Gaussian, Propagator, Ukf};
+
+use crate::closed_loop::{ClosedLoop, ClosedLoopError, ClosedLoopModel};
 
 /// One steered edge: the distributions after each of its `N` steps, the inputs, and its cost.
 #[derive(Debug, Clone, PartialEq)]
@@ -13,6 +18,9 @@ pub struct Edge<const NX: usize, const NZ: usize> {
     pub target: SVector<f64, NX>,
     /// Empty until [`Steerer::propagate`] (an edge from [`Steerer::solve`]).
     pub distributions: Vec<Gaussian<NZ>>,
+    /// The closed-loop covariances after each step (`planner.covariance = "closed_loop"`;
+    /// empty otherwise), filled in with the distributions.
+    pub closed_loop: Vec<ClosedLoop<NZ>>,
     pub inputs: Vec<[f64; 2]>,
     /// ΔJ: the steering objective of the edge.
     pub cost: f64,
@@ -35,12 +43,15 @@ pub enum SteerError {
     Nmpc(#[from] NmpcError),
     #[error(transparent)]
     Filter(#[from] FilterError),
+    #[error(transparent)]
+    ClosedLoop(#[from] ClosedLoopError),
 }
 
 #[derive(Debug, Clone)]
 pub struct Steerer<const NX: usize, const NZ: usize, const P: usize> {
     nmpc: Nmpc<NX, 2>,
     propagator: Propagator<NZ, P>,
+    closed_loop: Option<ClosedLoopModel<NX, NZ, P>>,
     inputs: Vec<f64>,
 }
 
@@ -51,6 +62,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         Ok(Self {
             nmpc: Nmpc::new(s.robot(), cfg, s.steering.horizon)?,
             propagator: Propagator::new(ukf, &s.model, s.sensor),
+            closed_loop: match s.planner.covariance {
+                CovarianceModel::Estimate => None,
+                CovarianceModel::ClosedLoop => Some(ClosedLoopModel::new(s)?),
+            },
             inputs: Vec::with_capacity(2 * s.steering.horizon),
         })
     }
@@ -126,16 +141,18 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         (bound * (1.0 - 1e-9) - 1e-12).max(0.0)
     }
 
-    /// Steers from the distribution `from` to the robot state `target`: the NMPC solve, then
-    /// the covariance propagation along its inputs. `None` when the solver gives no dynamically
-    /// consistent trajectory or the propagation fails.
+    /// Steers from the distribution `from` (with its closed-loop covariance, in that mode) to
+    /// the robot state `target`: the NMPC solve, then the covariance propagation along its
+    /// inputs. `None` when the solver gives no dynamically consistent trajectory or the
+    /// propagation fails.
     pub fn steer(
         &mut self,
         from: &Gaussian<NZ>,
+        from_closed: Option<&ClosedLoop<NZ>>,
         target: &SVector<f64, NX>,
     ) -> Option<Edge<NX, NZ>> {
         let mut edge = self.solve(from, target)?;
-        self.propagate(from, &mut edge).then_some(edge)
+        self.propagate(from, from_closed, &mut edge).then_some(edge)
     }
 
     /// The NMPC solve alone: the edge's inputs and cost, no distributions yet (a candidate whose
@@ -166,6 +183,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         Some(Edge {
             target: *target,
             distributions: Vec::new(),
+            closed_loop: Vec::new(),
             inputs: self.nmpc.inputs().iter().map(|u| [u[0], u[1]]).collect(),
             cost: report.cost,
             status: report.status,
@@ -173,8 +191,15 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     }
 
     /// Fills `edge.distributions` by propagating `from` along the edge's inputs (the UKF's
-    /// prediction and update, docs/design.md §2). False when the propagation fails.
-    pub fn propagate(&mut self, from: &Gaussian<NZ>, edge: &mut Edge<NX, NZ>) -> bool {
+    /// prediction and update, docs/design.md §2), and in the closed-loop mode
+    /// `edge.closed_loop` from `from_closed` (the start node's). False when the propagation
+    /// fails, or the closed-loop mode has no start covariance.
+    pub fn propagate(
+        &mut self,
+        from: &Gaussian<NZ>,
+        from_closed: Option<&ClosedLoop<NZ>>,
+        edge: &mut Edge<NX, NZ>,
+    ) -> bool {
         self.inputs.clear();
         for u in &edge.inputs {
             self.inputs.extend_from_slice(u);
@@ -186,6 +211,16 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             .is_err()
         {
             return false;
+        }
+        if let Some(model) = &mut self.closed_loop {
+            let Some(closed) = from_closed else {
+                return false;
+            };
+            let mut out = Vec::with_capacity(distributions.len());
+            if !model.run(from, closed, &distributions, &edge.inputs, &mut out) {
+                return false;
+            }
+            edge.closed_loop = out;
         }
         edge.distributions = distributions;
         true

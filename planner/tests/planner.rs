@@ -41,6 +41,14 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     for allocation in [Allocation::Uniform, Allocation::Path, Allocation::Iterative] {
         tree_invariant(&with_allocation(allocation));
     }
+    tree_invariant(&closed_loop());
+}
+
+/// The iterative allocation checked on the closed-loop covariance.
+fn closed_loop() -> Scenario {
+    let mut s = with_allocation(Allocation::Iterative);
+    s.planner.covariance = nrb_core::scenario::CovarianceModel::ClosedLoop;
+    s
 }
 
 fn tree_invariant(s: &Scenario) {
@@ -54,13 +62,18 @@ fn tree_invariant(s: &Scenario) {
         let parent = &p.nodes[node.parent.unwrap()];
         let edge = node.edge.as_ref().unwrap();
         let again = fresh
-            .steer(&parent.terminal, &edge.target)
+            .steer(&parent.terminal, parent.closed_loop.as_ref(), &edge.target)
             .expect("steerable");
         assert_eq!(
             &again, edge,
             "node {id}: stored edge differs from re-steering"
         );
         assert_eq!(node.terminal, *edge.terminal());
+        assert_eq!(node.closed_loop, edge.closed_loop.last().copied());
+        assert_eq!(
+            edge.closed_loop.is_empty(),
+            s.planner.covariance == nrb_core::scenario::CovarianceModel::Estimate
+        );
         assert_eq!(node.step, parent.step + edge.distributions.len());
         assert!((node.cost - (parent.cost + edge.cost)).abs() <= 1e-9 * node.cost.max(1.0));
         assert!(checked_edge(&p, id), "node {id} is not DR-feasible");
@@ -76,6 +89,7 @@ fn same_tree_and_counters_for_any_thread_count() {
     for allocation in [Allocation::Uniform, Allocation::Iterative] {
         same_tree_for_any_thread_count(&with_allocation(allocation));
     }
+    same_tree_for_any_thread_count(&closed_loop());
 }
 
 fn same_tree_for_any_thread_count(s: &Scenario) {
@@ -184,7 +198,7 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
         target[1] += rng.uniform_in(-reach, reach);
         target[2] = rng.uniform_in(-3.0, 3.0);
         let bound = steerer.cost_lower_bound(from.mean.as_slice(), &target);
-        let Some(edge) = steerer.steer(&from, &target) else {
+        let Some(edge) = steerer.steer(&from, None, &target) else {
             continue;
         };
         tested += 1;

@@ -137,7 +137,13 @@ fn verify(doc: &Value) -> f64 {
             .sum::<f64>()
             + alpha_sides.as_ref().map_or(0.0, |a| a.iter().sum());
         let m: Vec<f64> = traj[k]["mean"].as_array().unwrap().iter().map(f).collect();
-        let c: Vec<Vec<f64>> = traj[k]["covariance"]
+        // The covariance the check used: the true state's around the reference in the
+        // closed-loop mode, else the estimate's.
+        let checked = match &traj[k]["deviation_covariance"] {
+            Value::Null => &traj[k]["covariance"],
+            deviation => deviation,
+        };
+        let c: Vec<Vec<f64>> = checked
             .as_array()
             .unwrap()
             .iter()
@@ -384,4 +390,54 @@ fn plan_file_with(scenario: &str, extra: &[&str]) -> Value {
     let (code, doc, stderr) = plan_with(scenario, extra);
     assert_eq!(code, Some(0), "{stderr}");
     doc
+}
+
+/// The closed-loop mode at noise 1e-5 (start covariance at that level): the DR plan passes the
+/// independent check against the true state's covariance it reports, which is wider than the
+/// estimate's.
+#[test]
+fn closed_loop_dr_plans_pass_the_check_on_the_deviation_covariance() {
+    let scenario = std::env::temp_dir().join(format!("nrb-plan-cl-{}.toml", std::process::id()));
+    let mut text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/unicycle.toml"
+    ))
+    .unwrap();
+    for (old, new) in [
+        (
+            "process = [1e-7, 1e-7, 1e-7, 0.0, 0.0]",
+            "process = [1e-5, 1e-5, 1e-5, 0.0, 0.0]",
+        ),
+        ("measurement = 1e-7", "measurement = 1e-5"),
+        (
+            "covariance = [0.1, 0.1, 0.1, 1e-4, 1e-4]",
+            "covariance = [1e-5, 1e-5, 1e-5, 1e-4, 1e-4]",
+        ),
+    ] {
+        assert!(text.contains(old), "{old}");
+        text = text.replacen(old, new, 1);
+    }
+    std::fs::write(&scenario, text).unwrap();
+    let doc = plan_file_with(
+        scenario.to_str().unwrap(),
+        &[
+            "--iterations",
+            "400",
+            "--allocation",
+            "iterative",
+            "--covariance",
+            "closed-loop",
+        ],
+    );
+    std::fs::remove_file(&scenario).ok();
+    assert_eq!(doc["covariance"], "closed_loop");
+    verify(&doc);
+    // Wider than the estimate's on average: the tracking error is in it.
+    let traj = doc["trajectory"].as_array().unwrap();
+    let trace = |m: &Value| m[0][0].as_f64().unwrap() + m[1][1].as_f64().unwrap();
+    let (deviation, estimate): (f64, f64) = traj[1..]
+        .iter()
+        .map(|p| (trace(&p["deviation_covariance"]), trace(&p["covariance"])))
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
+    assert!(deviation > estimate, "{deviation} vs {estimate}");
 }

@@ -158,6 +158,26 @@ pub struct NmpcWeights {
     pub q_terminal: DMatrix<f64>,
 }
 
+/// Which covariance the planner checks along an edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CovarianceModel {
+    /// The estimate's, propagated by the UKF (the paper's).
+    Estimate,
+    /// The true state's around the reference, under the tracking law and the filter
+    /// (docs/risk.md).
+    ClosedLoop,
+}
+
+impl CovarianceModel {
+    pub const fn name(self) -> &'static str {
+        match self {
+            CovarianceModel::Estimate => "estimate",
+            CovarianceModel::ClosedLoop => "closed_loop",
+        }
+    }
+}
+
 /// The planner's distance metric (paper eq. nonhol_dist).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -190,6 +210,8 @@ pub struct PlannerSettings {
     pub goal_nodes: Option<usize>,
     /// Stop after this much planning time (anytime planning).
     pub time_budget_s: Option<f64>,
+    /// The covariance the check uses (default `estimate`).
+    pub covariance: CovarianceModel,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -8,6 +8,7 @@ use serde::Deserialize;
 
 use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
+use crate::scenario::CovarianceModel;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -158,6 +159,7 @@ pub(crate) struct RawPlanner {
     pub sample: RawSample,
     pub goal_nodes: Option<usize>,
     pub time_budget_s: Option<f64>,
+    pub covariance: Option<CovarianceModel>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -343,6 +343,15 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let steering = validate_nmpc(cx, "steering", &raw.steering, robot)?;
     let tracking = validate_nmpc(cx, "tracking", &raw.tracking, robot)?;
     let planner = validate_planner(cx, &raw.planner, &world)?;
+    if planner.covariance == CovarianceModel::ClosedLoop
+        && noise.effective_cross.iter().any(|v| *v != 0.0)
+    {
+        return Err(cx.err(
+            "planner.covariance",
+            ErrorKind::InvalidValue,
+            "the closed-loop covariance model needs uncorrelated process and measurement noise (noise.cross = 0)",
+        ));
+    }
     let risk = validate_risk(cx, &raw.risk, &obstacles)?;
     let sim = validate_sim(cx, &raw.sim)?;
 
@@ -805,6 +814,7 @@ fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSe
         },
         goal_nodes: rp.goal_nodes,
         time_budget_s: rp.time_budget_s,
+        covariance: rp.covariance.unwrap_or(CovarianceModel::Estimate),
     })
 }
 
