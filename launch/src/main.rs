@@ -121,10 +121,13 @@ enum Command {
     },
     /// Plan with NRB-RRT* and write the plan (reference trajectory and tree) as JSON.
     Plan(plan::Args),
-    /// Draw a plan (world, obstacles, goal, tree, path, 2σ ellipses) as PNG or SVG.
+    /// Draw a plan (world, obstacles, goal, tree, path, 2σ ellipses) as PNG or SVG; further
+    /// plans of the same world add their paths and ellipses in red, green, purple.
     Plot {
-        /// A plan written by `nrb plan --out`.
-        plan: PathBuf,
+        /// Plans written by `nrb plan --out` (or recordings): the first is drawn whole, the
+        /// others' reference paths over it.
+        #[arg(required = true, num_args = 1..)]
+        plan: Vec<PathBuf>,
         /// The image to write (.png or .svg).
         #[arg(long)]
         out: PathBuf,
@@ -345,6 +348,12 @@ fn run(cli: Cli) -> Result<(), Failure> {
         Command::Plot { plan, out } => {
             plot::plot(&plan, &out).map_err(Failure::BadInput)?;
             eprintln!("wrote {}", out.display());
+            if plan.len() > 1 {
+                for (k, p) in plan.iter().enumerate() {
+                    let colour = plot::COLOUR_NAMES.get(k).copied().unwrap_or("grey");
+                    eprintln!("  {colour}: {}", p.display());
+                }
+            }
             Ok(())
         }
         Command::Steer {

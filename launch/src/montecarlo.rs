@@ -238,8 +238,11 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         iterations += trial.nmpc_iterations;
         unconverged += trial.nmpc_unconverged;
         if !trial.path.is_empty() {
-            let collided = matches!(trial.outcome, Outcome::Collision { .. });
-            paths.push((trial.path, collided));
+            let violated = matches!(
+                trial.outcome,
+                Outcome::Collision { .. } | Outcome::LeftWorld
+            );
+            paths.push((trial.path, violated));
         }
     }
     let n = c.trials.max(1) as f64;
@@ -437,6 +440,11 @@ pub struct Args {
     /// Directory for --paper's files.
     #[arg(long, default_value = "montecarlo")]
     pub out: PathBuf,
+    /// Draw the reference and the trials' true paths (the first 200; red where the trial
+    /// collided or left the world) into this image (.png or .svg). Not with --paper, which draws
+    /// one per cell into --out.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
 }
 
 /// `nrb montecarlo`: plans the reference (or reads it), runs every configuration's trials, and
@@ -456,6 +464,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         json,
         paper,
         out,
+        plot: plot_file,
     } = a.clone();
     let s = load_scenario(&scenario)?;
     if !plan::supported(&s) {
@@ -480,6 +489,19 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     };
     if threads == Some(0) {
         return Err(bad("--threads must be at least 1".into()));
+    }
+    if paper && plot_file.is_some() {
+        return Err(bad(
+            "--plot goes without --paper (which draws one image per cell into --out)".into(),
+        ));
+    }
+    if let Some(p) = &plot_file
+        && !matches!(p.extension().and_then(|e| e.to_str()), Some("png" | "svg"))
+    {
+        return Err(bad(format!(
+            "--plot must end in .png or .svg: {}",
+            p.display()
+        )));
     }
     let estimator = match estimator {
         EstimatorArg::Ukf => nrb_nodes::mission::Estimator::Ukf,
@@ -564,7 +586,11 @@ pub fn command(a: &Args) -> Result<(), Failure> {
             seed,
             threads,
             index: index as u64,
-            keep_paths: if paper { trials.min(200) } else { 0 },
+            keep_paths: if paper || plot_file.is_some() {
+                trials.min(200)
+            } else {
+                0
+            },
             progress: !json,
         };
         let (row, paths) = run(&s, &reference, &c).map_err(Failure::Internal)?;
@@ -575,6 +601,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
                 level.unwrap_or(0.0)
             ));
             plot::plot_runs(&s, &reference.states, &paths, &png).map_err(Failure::Internal)?;
+        }
+        if let Some(file) = &plot_file {
+            plot::plot_runs(&s, &reference.states, &paths, file).map_err(Failure::Internal)?;
         }
         rows.push(row);
     }

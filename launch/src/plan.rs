@@ -57,6 +57,21 @@ pub enum CovarianceArg {
     ClosedLoop,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EstimatorArg {
+    Ukf,
+    Ekf,
+}
+
+impl From<EstimatorArg> for nrb_core::scenario::PropagationEstimator {
+    fn from(a: EstimatorArg) -> Self {
+        match a {
+            EstimatorArg::Ukf => nrb_core::scenario::PropagationEstimator::Ukf,
+            EstimatorArg::Ekf => nrb_core::scenario::PropagationEstimator::Ekf,
+        }
+    }
+}
+
 /// The scenario with its risk allocation replaced by `allocation` (if given); bad input when
 /// the scenario lacks what that allocation needs.
 pub fn with_allocation(
@@ -97,6 +112,10 @@ pub struct Args {
     /// (default: the scenario's `planner.covariance`).
     #[arg(long, value_enum)]
     pub covariance: Option<CovarianceArg>,
+    /// The filter that propagates the distributions along each edge (default: the scenario's
+    /// `planner.estimator`).
+    #[arg(long, value_enum)]
+    pub estimator: Option<EstimatorArg>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -118,6 +137,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         check,
         allocation,
         covariance,
+        estimator,
         threads,
         goal_nodes,
         out,
@@ -136,6 +156,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
                 "--covariance closed-loop needs uncorrelated process and measurement noise (noise.cross = 0)"
             )));
         }
+    }
+    if let Some(e) = estimator {
+        s.planner.estimator = e.into();
     }
     if !supported(&s) {
         return Err(unsupported(&scenario, &s));

@@ -1,7 +1,9 @@
 //! `nrb plot FILE.json|FILE.mcap`: draws a plan — world, inflated obstacles (at t = 0), goal
 //! region, tree, reference path and the 2σ position ellipses along it — as PNG or SVG (by the
 //! output's extension). For a recording it adds the true path (black) and the estimated path with
-//! its 2σ ellipses (green). Reads only the file, so it also draws plans and runs made elsewhere.
+//! its 2σ ellipses (green). Further plans of the same world are drawn over the first, each its
+//! reference path and 2σ ellipses in its own colour (the paper's comparison of checks and
+//! estimators). Reads only the files, so it also draws plans and runs made elsewhere.
 
 use std::path::Path;
 
@@ -9,6 +11,7 @@ use anyhow::{Context, bail};
 use nrb_bus::topic;
 use nrb_nodes::recorder::{SCENARIO_TOPIC, ScenarioRecord};
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use serde_json::{Value, json};
 
@@ -37,7 +40,58 @@ fn ellipse(c: (f64, f64), cov: [[f64; 2]; 2]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn draw<DB: DrawingBackend>(area: DrawingArea<DB, Shift>, plan: &Value) -> anyhow::Result<()>
+/// The colours of the plans after the first (whose path is blue): red, green, purple, then grey.
+const COMPARED: [RGBColor; 3] = [
+    RGBColor(210, 30, 30),
+    RGBColor(20, 150, 60),
+    RGBColor(130, 50, 170),
+];
+
+/// Colour names for the legend `nrb plot` prints, in `COMPARED`'s order after the first's blue.
+pub const COLOUR_NAMES: [&str; 4] = ["blue", "red", "green", "purple"];
+
+fn compared_colour(k: usize) -> RGBColor {
+    COMPARED.get(k).copied().unwrap_or(RGBColor(120, 120, 120))
+}
+
+/// A reference path and its 2σ ellipses (every 5th step and the last).
+fn draw_reference<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    plan: &Value,
+    path_colour: RGBColor,
+    ellipse_colour: RGBColor,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e| anyhow::anyhow!("{e:?}");
+    let traj = plan["trajectory"].as_array().cloned().unwrap_or_default();
+    let path: Vec<(f64, f64)> = traj.iter().map(|t| point(&t["mean"])).collect();
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            path,
+            path_colour.stroke_width(3),
+        )))
+        .map_err(err)?;
+    for (k, t) in traj.iter().enumerate() {
+        if (k % 5 != 0 && k + 1 != traj.len()) || t["covariance"].is_null() {
+            continue;
+        }
+        let c = &t["covariance"];
+        let cov = [[f(&c[0][0]), f(&c[0][1])], [f(&c[1][0]), f(&c[1][1])]];
+        let e = ellipse(point(&t["mean"]), cov);
+        chart
+            .draw_series(std::iter::once(PathElement::new(e, ellipse_colour)))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+fn draw<DB: DrawingBackend>(
+    area: DrawingArea<DB, Shift>,
+    plan: &Value,
+    others: &[Value],
+) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -107,26 +161,15 @@ where
             .draw_series(std::iter::once(PathElement::new(line, orange)))
             .map_err(err)?;
     }
-    let traj = plan["trajectory"].as_array().cloned().unwrap_or_default();
-    let path: Vec<(f64, f64)> = traj.iter().map(|t| point(&t["mean"])).collect();
-    chart
-        .draw_series(std::iter::once(PathElement::new(
-            path.clone(),
-            BLUE.stroke_width(3),
-        )))
-        .map_err(err)?;
-    for (k, t) in traj.iter().enumerate() {
-        if (k % 5 != 0 && k + 1 != traj.len()) || t["covariance"].is_null() {
-            continue;
-        }
-        let c = &t["covariance"];
-        let cov = [[f(&c[0][0]), f(&c[0][1])], [f(&c[1][0]), f(&c[1][1])]];
-        let e = ellipse(point(&t["mean"]), cov);
-        chart
-            .draw_series(std::iter::once(PathElement::new(e, RED)))
-            .map_err(err)?;
+    // Alone, a plan's ellipses are red against its blue path; among several, each plan's
+    // ellipses take its path's colour so that they can be told apart.
+    let first_ellipses = if others.is_empty() { RED } else { BLUE };
+    draw_reference(&mut chart, plan, BLUE, first_ellipses)?;
+    for (k, other) in others.iter().enumerate() {
+        let c = compared_colour(k);
+        draw_reference(&mut chart, other, c, c)?;
     }
-    // Monte Carlo trials: true paths, red where the trial ended in a collision.
+    // Monte Carlo trials: true paths, red where the trial collided or left the world.
     for run in plan["runs"].as_array().into_iter().flatten() {
         let path: Vec<(f64, f64)> = run["path"]
             .as_array()
@@ -134,7 +177,7 @@ where
             .flatten()
             .map(point)
             .collect();
-        let color = if run["collided"] == true {
+        let color = if run["violated"] == true {
             RGBColor(220, 30, 30).mix(0.5)
         } else {
             RGBColor(20, 150, 60).mix(0.35)
@@ -275,12 +318,13 @@ pub fn plot_runs(
         .collect();
     doc["runs"] = runs
         .iter()
-        .map(|(p, c)| serde_json::json!({"path": p, "collided": c}))
+        .map(|(p, c)| serde_json::json!({"path": p, "violated": c}))
         .collect();
-    render(&doc, output)
+    render(&doc, &[], output)
 }
 
-pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
+/// A plan JSON or a recording, as a plan-shaped document.
+fn load(input: &Path) -> anyhow::Result<Value> {
     let plan: Value = if input.extension().and_then(|e| e.to_str()) == Some("mcap") {
         from_recording(input)?
     } else {
@@ -294,10 +338,34 @@ pub fn plot(input: &Path, output: &Path) -> anyhow::Result<()> {
             input.display()
         );
     }
-    render(&plan, output).with_context(|| format!("drawing {}", input.display()))
+    Ok(plan)
 }
 
-fn render(plan: &Value, output: &Path) -> anyhow::Result<()> {
+/// Draws `inputs[0]` whole and the reference paths of the rest over it; they must share its
+/// world and obstacles (a path drawn in another world would mislead).
+pub fn plot(inputs: &[std::path::PathBuf], output: &Path) -> anyhow::Result<()> {
+    let Some((first, rest)) = inputs.split_first() else {
+        bail!("no plan to draw");
+    };
+    let plan = load(first)?;
+    let mut others = Vec::with_capacity(rest.len());
+    for input in rest {
+        let other = load(input)?;
+        for key in ["world", "obstacles"] {
+            if other[key] != plan[key] {
+                bail!(
+                    "{} has another `{key}` than {}: plans are compared only in one world",
+                    input.display(),
+                    first.display()
+                );
+            }
+        }
+        others.push(other);
+    }
+    render(&plan, &others, output).with_context(|| format!("drawing {}", first.display()))
+}
+
+fn render(plan: &Value, others: &[Value], output: &Path) -> anyhow::Result<()> {
     let world = &plan["world"];
     let (w, h) = (
         f(&world["x"][1]) - f(&world["x"][0]),
@@ -306,16 +374,23 @@ fn render(plan: &Value, output: &Path) -> anyhow::Result<()> {
     if !(w > 0.0 && h > 0.0) {
         bail!("`world` must have x and y ranges of positive width");
     }
-    let height = 900u32;
-    let width = ((height as f64) * (w / h)).clamp(200.0, 2400.0) as u32;
+    // 900 px tall at the world's aspect; a narrow world (the bicycle's street is 10 m × 42.5 m)
+    // is drawn at least 400 px wide, taller, so that paths a few decimetres apart stay apart.
+    let (mut width, mut height) = (900.0 * w / h, 900.0);
+    if width < 400.0 {
+        (width, height) = (400.0, (400.0 * h / w).min(2400.0));
+    }
+    let (width, height) = (width.min(2400.0) as u32, height as u32);
     match output.extension().and_then(|e| e.to_str()) {
         Some("png") => draw(
             BitMapBackend::new(output, (width, height)).into_drawing_area(),
             plan,
+            others,
         ),
         Some("svg") => draw(
             SVGBackend::new(output, (width, height)).into_drawing_area(),
             plan,
+            others,
         ),
         _ => bail!("--out must end in .png or .svg: {}", output.display()),
     }

@@ -1,8 +1,8 @@
 //! `nrb-perception`: the estimators of the stack over the joint robot + obstacle state —
 //! [`Ukf`] (paper §5.1, Van der Merwe sigma points, noise decorrelation `H = M Σv⁻¹`), [`Ekf`] (the
 //! same decorrelation with its `−H ∂S/∂Z` Jacobian term, for the paper's comparison), and
-//! [`Propagator`], which runs the UKF with expected measurements along a nominal input sequence to
-//! give the planner a sequence of (mean, covariance).
+//! [`Propagator`], which runs the UKF (or the EKF) with expected measurements along a nominal input
+//! sequence to give the planner a sequence of (mean, covariance).
 //!
 //! Sizes are const generics (`N` joint state, `P` outputs); a filter step allocates nothing.
 //! Errors are data ([`FilterError`]): a covariance that stops being positive definite (which the
@@ -18,7 +18,7 @@ mod ukf;
 pub use any::{AnyEkf, AnyUkf, MAX_TRACKED_OBSTACLES};
 pub use ekf::Ekf;
 pub use noise::Decorrelated;
-pub use propagate::Propagator;
+pub use propagate::{PropagationFilter, Propagator};
 pub use ukf::{SigmaWeights, Ukf};
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};

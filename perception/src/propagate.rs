@@ -4,15 +4,68 @@
 //! NMPC's predicted states) in place of a real one. The covariance then shrinks as it would under
 //! feedback from the sensor, and the mean is pulled onto the nominal as far as the sensor
 //! observes it (instead of drifting with the unscented transform's second-order terms).
+//! The filter is the UKF or, for the paper's comparison, the EKF ([`PropagationFilter`]).
 
 use nalgebra::SVector;
 
-use crate::{FilterError, Gaussian, Ukf};
+use crate::{Ekf, FilterError, Gaussian, Ukf};
 
-/// Owns a UKF as its workspace; [`Propagator::run`] allocates nothing beyond `out`'s capacity.
+/// The filter a [`Propagator`] runs.
+// One per steering worker: boxing would only add a pointer chase to every step.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum PropagationFilter<const N: usize, const P: usize> {
+    Ukf(Ukf<N, P>),
+    Ekf(Ekf<N, P>),
+}
+
+impl<const N: usize, const P: usize> From<Ukf<N, P>> for PropagationFilter<N, P> {
+    fn from(f: Ukf<N, P>) -> Self {
+        PropagationFilter::Ukf(f)
+    }
+}
+
+impl<const N: usize, const P: usize> From<Ekf<N, P>> for PropagationFilter<N, P> {
+    fn from(f: Ekf<N, P>) -> Self {
+        PropagationFilter::Ekf(f)
+    }
+}
+
+impl<const N: usize, const P: usize> PropagationFilter<N, P> {
+    fn set_estimate(&mut self, g: Gaussian<N>) {
+        match self {
+            PropagationFilter::Ukf(f) => f.set_estimate(g),
+            PropagationFilter::Ekf(f) => f.set_estimate(g),
+        }
+    }
+
+    fn estimate(&self) -> &Gaussian<N> {
+        match self {
+            PropagationFilter::Ukf(f) => f.estimate(),
+            PropagationFilter::Ekf(f) => f.estimate(),
+        }
+    }
+
+    fn predict(&mut self, u: &[f64], y_prev: Option<&SVector<f64, P>>) -> Result<(), FilterError> {
+        match self {
+            PropagationFilter::Ukf(f) => f.predict(u, y_prev),
+            PropagationFilter::Ekf(f) => f.predict(u, y_prev),
+        }
+    }
+
+    fn update(&mut self, y: &SVector<f64, P>) -> Result<(), FilterError> {
+        match self {
+            PropagationFilter::Ukf(f) => f.update(y),
+            PropagationFilter::Ekf(f) => f.update(y),
+        }
+    }
+}
+
+/// Owns its filter as its workspace; [`Propagator::run`] allocates nothing beyond `out`'s
+/// capacity.
 #[derive(Debug, Clone)]
 pub struct Propagator<const N: usize, const P: usize> {
-    filter: Ukf<N, P>,
+    filter: PropagationFilter<N, P>,
     robot_dim: usize,
     sensor: nrb_core::SensorModel,
     model: nrb_core::JointModel,
@@ -20,12 +73,12 @@ pub struct Propagator<const N: usize, const P: usize> {
 
 impl<const N: usize, const P: usize> Propagator<N, P> {
     pub fn new(
-        filter: Ukf<N, P>,
+        filter: impl Into<PropagationFilter<N, P>>,
         model: &nrb_core::JointModel,
         sensor: nrb_core::SensorModel,
     ) -> Self {
         Self {
-            filter,
+            filter: filter.into(),
             robot_dim: model.robot_dim(),
             sensor,
             model: model.clone(),

@@ -332,3 +332,63 @@ fn a_broken_covariance_is_an_error_not_a_panic() {
         Err(FilterError::Dimension { .. })
     ));
 }
+
+/// The planner's `planner.estimator = "ekf"`: on a model that is linear along the inputs (the
+/// unicycle turning on the spot, full-state sensing) the EKF's propagation is the UKF's (both
+/// are the Kalman filter there); on the bicycle's range/bearing sensing they part, and the EKF's
+/// covariances stay symmetric positive definite.
+#[test]
+fn ekf_propagation_equals_the_ukf_where_linear_and_differs_on_the_bicycle() {
+    let s = scenario("unicycle");
+    let ukf = Ukf::<5, 5>::from_scenario(&s).unwrap();
+    let start = *ukf.estimate();
+    let mut by_ukf = Propagator::new(ukf, &s.model, s.sensor);
+    let mut by_ekf = Propagator::new(Ekf::<5, 5>::from_scenario(&s).unwrap(), &s.model, s.sensor);
+    let turning: Vec<f64> = (0..30)
+        .flat_map(|k| [0.0, 0.3 * (k as f64 * 0.4).cos()])
+        .collect();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    by_ukf.run(&start, &turning, 2, &mut a).unwrap();
+    by_ekf.run(&start, &turning, 2, &mut b).unwrap();
+    for (k, (u, e)) in a.iter().zip(&b).enumerate() {
+        let scale = u.covariance.norm();
+        assert!(
+            (u.covariance - e.covariance).norm() <= 1e-9 * scale,
+            "step {k}: {} vs {}",
+            u.covariance,
+            e.covariance
+        );
+        assert!((u.mean - e.mean).norm() <= 1e-9, "step {k}");
+    }
+
+    let s = scenario("bicycle");
+    let ukf = Ukf::<6, 4>::from_scenario(&s).unwrap();
+    let start = *ukf.estimate();
+    let mut by_ukf = Propagator::new(ukf, &s.model, s.sensor);
+    let mut by_ekf = Propagator::new(Ekf::<6, 4>::from_scenario(&s).unwrap(), &s.model, s.sensor);
+    let driving: Vec<f64> = (0..40)
+        .flat_map(|k| [if k < 20 { 1.0 } else { 0.0 }, 0.3 * (k as f64 * 0.2).sin()])
+        .collect();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    by_ukf.run(&start, &driving, 2, &mut a).unwrap();
+    by_ekf.run(&start, &driving, 2, &mut b).unwrap();
+    let gap = a
+        .iter()
+        .zip(&b)
+        .map(|(u, e)| (u.covariance - e.covariance).norm() / u.covariance.norm())
+        .fold(0.0_f64, f64::max);
+    // At the paper's noise (σ ≈ 3 cm) the second-order terms are small: about 7e-5 of the
+    // covariance over these 40 steps, but far above rounding (the linear case agrees to 1e-9).
+    assert!(gap > 1e-6, "the EKF's covariances equal the UKF's: {gap}");
+    for (k, e) in b.iter().enumerate() {
+        assert!(
+            (e.covariance - e.covariance.transpose()).norm() == 0.0,
+            "step {k}"
+        );
+        assert!(
+            e.covariance.cholesky().is_some(),
+            "step {k}: {}",
+            e.covariance
+        );
+    }
+}

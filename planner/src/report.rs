@@ -79,6 +79,8 @@ pub struct PlanReport {
     pub check: &'static str,
     /// `estimate` or `closed_loop`: the covariance the check used.
     pub covariance: &'static str,
+    /// `ukf` or `ekf`: the filter that propagated the distributions along the edges.
+    pub estimator: &'static str,
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
@@ -198,6 +200,7 @@ impl PlanReport {
             plan_seconds,
             check: planner.checker().kind.name(),
             covariance: s.planner.covariance.name(),
+            estimator: s.planner.estimator.name(),
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,

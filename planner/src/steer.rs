@@ -1,5 +1,6 @@
 //! `Steerer`: the planner's Steer(·) — the steering NMPC from a node's terminal robot state to a
-//! target, then the UKF covariance propagation along the resulting inputs (docs/design.md §2), and
+//! target, then the covariance propagation along the resulting inputs by the UKF (or, with
+//! `planner.estimator = "ekf"`, the EKF; docs/design.md §2), and
 //! with `planner.covariance = "closed_loop"` the true state's covariance under tracking
 //! ([`ClosedLoopModel`]) — with its own solver and filter workspaces, so that parallel workers
 //! each own one.
@@ -7,8 +8,8 @@
 use nalgebra::SVector;
 use nrb_controller::{Nmpc, NmpcConfig, NmpcError, SolveStatus, Terminal};
 use nrb_core::Scenario;
-use nrb_core::scenario::CovarianceModel;
-use nrb_perception::{FilterError, Gaussian, Propagator, Ukf};
+use nrb_core::scenario::{CovarianceModel, PropagationEstimator};
+use nrb_perception::{Ekf, FilterError, Gaussian, PropagationFilter, Propagator, Ukf};
 
 use crate::closed_loop::{ClosedLoop, ClosedLoopError, ClosedLoopModel};
 
@@ -58,10 +59,13 @@ pub struct Steerer<const NX: usize, const NZ: usize, const P: usize> {
 impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     pub fn new(s: &Scenario) -> Result<Self, SteerError> {
         let cfg = NmpcConfig::<NX, 2>::from_scenario(s, &s.steering, Terminal::Free)?;
-        let ukf = Ukf::<NZ, P>::from_scenario(s)?;
+        let filter: PropagationFilter<NZ, P> = match s.planner.estimator {
+            PropagationEstimator::Ukf => Ukf::from_scenario(s)?.into(),
+            PropagationEstimator::Ekf => Ekf::from_scenario(s)?.into(),
+        };
         Ok(Self {
             nmpc: Nmpc::new(s.robot(), cfg, s.steering.horizon)?,
-            propagator: Propagator::new(ukf, &s.model, s.sensor),
+            propagator: Propagator::new(filter, &s.model, s.sensor),
             closed_loop: match s.planner.covariance {
                 CovarianceModel::Estimate => None,
                 CovarianceModel::ClosedLoop => Some(ClosedLoopModel::new(s)?),
@@ -190,7 +194,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         })
     }
 
-    /// Fills `edge.distributions` by propagating `from` along the edge's inputs (the UKF's
+    /// Fills `edge.distributions` by propagating `from` along the edge's inputs (the filter's
     /// prediction and update, docs/design.md §2), and in the closed-loop mode
     /// `edge.closed_loop` from `from_closed` (the start node's). False when the propagation
     /// fails, or the closed-loop mode has no start covariance.

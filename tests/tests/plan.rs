@@ -441,3 +441,30 @@ fn closed_loop_dr_plans_pass_the_check_on_the_deviation_covariance() {
         .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
     assert!(deviation > estimate, "{deviation} vs {estimate}");
 }
+
+/// The paper's bicycle comparison: the EKF propagates the planner's distributions when asked,
+/// the JSON says so, and its plan passes the same independent check as the UKF's.
+#[test]
+fn bicycle_plans_with_the_ekf_propagation_pass_the_check() {
+    let ukf = plan_file_with("scenarios/bicycle.toml", &[]);
+    let ekf = plan_file_with("scenarios/bicycle.toml", &["--estimator", "ekf"]);
+    assert_eq!(ukf["estimator"], "ukf");
+    assert_eq!(ekf["estimator"], "ekf");
+    verify(&ukf);
+    verify(&ekf);
+    // The flag reached the filter: after one iteration each tree holds the same edge from the
+    // root (the same sample, steered from the same start at the same cost), propagated by two
+    // filters.
+    let first = |estimator: &str| {
+        let (code, doc, stderr) = plan_with(
+            "scenarios/bicycle.toml",
+            &["--iterations", "1", "--estimator", estimator],
+        );
+        assert!(matches!(code, Some(0 | 1)), "{stderr}");
+        assert_eq!(doc["nodes"], 2, "{stderr}");
+        doc["tree"][1].clone()
+    };
+    let (a, b) = (first("ukf"), first("ekf"));
+    assert_eq!((&a["parent"], &a["cost"]), (&b["parent"], &b["cost"]));
+    assert_ne!(a["covariance"], b["covariance"]);
+}

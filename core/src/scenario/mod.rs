@@ -178,6 +178,25 @@ impl CovarianceModel {
     }
 }
 
+/// The filter the planner propagates each edge's distributions with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PropagationEstimator {
+    /// The unscented Kalman filter (the paper's, and the perception process's).
+    Ukf,
+    /// The extended Kalman filter: first-order moments, for the paper's UKF/EKF comparison.
+    Ekf,
+}
+
+impl PropagationEstimator {
+    pub const fn name(self) -> &'static str {
+        match self {
+            PropagationEstimator::Ukf => "ukf",
+            PropagationEstimator::Ekf => "ekf",
+        }
+    }
+}
+
 /// The planner's distance metric (paper eq. nonhol_dist).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -212,6 +231,8 @@ pub struct PlannerSettings {
     pub time_budget_s: Option<f64>,
     /// The covariance the check uses (default `estimate`).
     pub covariance: CovarianceModel,
+    /// The filter that propagates the distributions along an edge (default `ukf`).
+    pub estimator: PropagationEstimator,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

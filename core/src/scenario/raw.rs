@@ -8,7 +8,7 @@ use serde::Deserialize;
 
 use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
-use crate::scenario::CovarianceModel;
+use crate::scenario::{CovarianceModel, PropagationEstimator};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -160,6 +160,7 @@ pub(crate) struct RawPlanner {
     pub goal_nodes: Option<usize>,
     pub time_budget_s: Option<f64>,
     pub covariance: Option<CovarianceModel>,
+    pub estimator: Option<PropagationEstimator>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -815,6 +815,7 @@ fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSe
         goal_nodes: rp.goal_nodes,
         time_budget_s: rp.time_budget_s,
         covariance: rp.covariance.unwrap_or(CovarianceModel::Estimate),
+        estimator: rp.estimator.unwrap_or(PropagationEstimator::Ukf),
     })
 }
 
