@@ -96,6 +96,7 @@ fn every_invalid_fixture_is_rejected_with_its_own_kind_and_path() {
         "outside_world",
         "start_in_obstacle",
         "wrong_length",
+        "too_large",
     ] {
         assert!(seen_kinds.contains(required), "no fixture for {required}");
     }

@@ -15,6 +15,7 @@ mod monitor;
 mod montecarlo;
 mod plan;
 mod plot;
+mod progress;
 mod replay;
 mod run;
 mod spawn;
@@ -243,6 +244,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             if !plan::supported(&s) {
                 return Err(unsupported(&scenario, &s));
             }
+            plan::check_iterations(&s, iterations)?;
             if let Some(d) = replan_deviation
                 && !(d.is_finite() && d > 0.0)
             {

@@ -1,7 +1,6 @@
 //! `nrb monitor [--connect ENDPOINT]`: the live state of a run from another process or machine,
 //! through the zenoh bridge only (read-only: it subscribes and queries, never publishes).
 
-use std::io::Write;
 use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
@@ -31,7 +30,7 @@ pub fn monitor(o: &MonitorOptions) -> anyhow::Result<bool> {
     let status_key = format!("nrb/{scope}/status");
     let mut last_msg = Instant::now();
     let mut last_status = Instant::now() - Duration::from_secs(10);
-    let mut last_print = Instant::now();
+    let mut progress = crate::progress::Progress::new();
     let mut line = Line::default();
     loop {
         if last_status.elapsed() >= Duration::from_secs(1) {
@@ -78,16 +77,11 @@ pub fn monitor(o: &MonitorOptions) -> anyhow::Result<bool> {
         }
         let topic = key.splitn(3, '/').nth(2).unwrap_or("");
         let finished = line.update(topic, &v);
-        if !o.json && (finished || last_print.elapsed() >= Duration::from_millis(200)) {
-            last_print = Instant::now();
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "\r\x1b[2K{}", line.render());
-            let _ = err.flush();
+        if !o.json {
+            progress.update(finished, || line.render());
         }
         if finished {
-            if !o.json {
-                eprintln!();
-            }
+            progress.finish();
             return Ok(true);
         }
     }

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use clap::ValueEnum;
@@ -124,7 +124,7 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<(Trial, f64)>>> = Mutex::new(vec![None; c.trials]);
     let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    let last_print = Mutex::new(Instant::now());
+    let progress = Mutex::new(crate::progress::Progress::new());
     let label = match c.cov {
         Some(level) => format!("{} {level:e}", c.distribution.label()),
         None => format!("{} (scenario)", c.distribution.label()),
@@ -155,27 +155,29 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
                     }
                     let n = done.fetch_add(1, Ordering::Relaxed) + 1;
                     if c.progress
-                        && let Ok(mut last) = last_print.lock()
-                        && (last.elapsed() >= Duration::from_millis(200) || n == c.trials)
+                        && let Ok(mut p) = progress.lock()
                     {
-                        *last = Instant::now();
-                        let width = 30;
-                        let filled = n * width / c.trials.max(1);
-                        eprint!(
-                            "\r\x1b[2K{label:<18} [{}{}] {n}/{} trials, {:.1} s",
-                            "#".repeat(filled),
-                            " ".repeat(width - filled),
-                            c.trials,
-                            started.elapsed().as_secs_f64()
-                        );
+                        p.update(n == c.trials, || {
+                            let width = 30;
+                            let filled = n * width / c.trials.max(1);
+                            format!(
+                                "{label:<18} [{}{}] {n}/{} trials, {:.1} s",
+                                "#".repeat(filled),
+                                " ".repeat(width - filled),
+                                c.trials,
+                                started.elapsed().as_secs_f64()
+                            )
+                        });
                     }
                 }
             });
         }
     })
     .map_err(|_| anyhow::anyhow!("a Monte Carlo worker panicked"))?;
-    if c.progress {
-        eprintln!();
+    if c.progress
+        && let Ok(mut p) = progress.lock()
+    {
+        p.finish();
     }
     if let Some(e) = failure.into_inner().ok().flatten() {
         return Err(e);
@@ -395,12 +397,16 @@ pub enum EstimatorArg {
     None,
 }
 
+/// Most trials per configuration: each trial's result (about 100 bytes, its path when drawn)
+/// is held until the row is summed in trial order.
+pub const MAX_TRIALS: usize = 1_000_000;
+
 /// `nrb montecarlo`'s flags.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// The scenario file (TOML).
     pub scenario: PathBuf,
-    /// Trials per configuration.
+    /// Trials per configuration (at most 1 000 000).
     #[arg(long, default_value_t = 1000)]
     pub trials: usize,
     /// Noise family of w, v and the start's draw (default: the scenario's
@@ -474,6 +480,11 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     if trials == 0 {
         return Err(bad("--trials must be at least 1".into()));
     }
+    if trials > MAX_TRIALS {
+        return Err(bad(format!(
+            "--trials {trials}: at most {MAX_TRIALS} per run (every trial's result is kept until the table is summed; spread a larger study over several runs)"
+        )));
+    }
     if let Some(cov) = cov
         && !(cov.is_finite() && cov > 0.0)
     {
@@ -535,19 +546,20 @@ pub fn command(a: &Args) -> Result<(), Failure> {
                 threads: 2,
                 goal_nodes: s.planner.goal_nodes,
             };
-            let mut last = std::time::Instant::now();
+            let mut progress = crate::progress::Progress::new();
             let report = plan::plan(&s, options, s.planner.time_budget_s, &mut |it, nodes, _| {
-                if !json && last.elapsed().as_millis() >= 500 {
-                    eprint!("\rplanning the reference: iteration {it}, {nodes} nodes");
-                    last = std::time::Instant::now();
+                if !json {
+                    progress.update(false, || {
+                        format!("planning the reference: iteration {it}, {nodes} nodes")
+                    });
                 }
             })
             .map_err(Failure::Internal)?;
             if !json {
-                eprintln!(
-                    "\rplanned the reference in {:.1} s ({} nodes)",
+                progress.message(&format!(
+                    "planned the reference in {:.1} s ({} nodes)",
                     report.plan_seconds, report.nodes
-                );
+                ));
             }
             nrb_nodes::mission::Reference::from_report(&report, n).map_err(|e| {
                 eprintln!("error: {e:#}");

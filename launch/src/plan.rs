@@ -72,6 +72,21 @@ impl From<EstimatorArg> for nrb_core::scenario::PropagationEstimator {
     }
 }
 
+/// Bad input when `--iterations N` asks for more than the scenario limits allow
+/// (`nrb_core::scenario::limits`, the same check validation applies to `planner.iterations`).
+pub fn check_iterations(s: &Scenario, iterations: Option<usize>) -> Result<(), Failure> {
+    let Some(n) = iterations else {
+        return Ok(());
+    };
+    if n == 0 {
+        return Err(Failure::BadInput(anyhow::anyhow!(
+            "--iterations must be at least 1"
+        )));
+    }
+    nrb_core::scenario::limits::iterations(n, s.steering.horizon)
+        .map_err(|why| Failure::BadInput(anyhow::anyhow!("--iterations {n}: {why}")))
+}
+
 /// The scenario with its risk allocation replaced by `allocation` (if given); bad input when
 /// the scenario lacks what that allocation needs.
 pub fn with_allocation(
@@ -160,6 +175,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     if let Some(e) = estimator {
         s.planner.estimator = e.into();
     }
+    check_iterations(&s, iterations)?;
     if !supported(&s) {
         return Err(unsupported(&scenario, &s));
     }
@@ -183,31 +199,30 @@ pub fn command(a: &Args) -> Result<(), Failure> {
             None => s.planner.goal_nodes,
         },
     };
-    let mut last = std::time::Instant::now();
+    let mut progress = crate::progress::Progress::new();
     let report = plan(
         &s,
         options,
         s.planner.time_budget_s,
         &mut |it, nodes, goals| {
-            if last.elapsed().as_millis() >= 500 {
-                eprint!(
-                    "\rplanning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
+            progress.update(false, || {
+                format!(
+                    "planning: iteration {it}/{}, {nodes} nodes, {goals} in the goal",
                     options.iterations
-                );
-                last = std::time::Instant::now();
-            }
+                )
+            });
         },
     )
     .map_err(Failure::Internal)?;
-    eprintln!(
-        "\rplan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",
+    progress.message(&format!(
+        "plan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",
         report.status,
         report.iterations,
         report.plan_seconds,
         report.nodes,
         report.goal_nodes,
         report.cost.map_or("-".to_string(), |c| format!("{c:.3}"))
-    );
+    ));
     if let Some(d) = &report.diagnosis {
         eprintln!("no path: {d}");
     }

@@ -6,7 +6,6 @@
 //! memory.
 
 use std::ffi::OsString;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
@@ -232,6 +231,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         });
     }
 
+    let mut progress_line = crate::progress::Progress::new();
     let mut live = Live {
         min_clearance: f64::INFINITY,
         dist_to_goal: f64::NAN,
@@ -264,9 +264,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                 }
             }
         }
-        let mut last_print = Instant::now();
         let mut last_rss = Instant::now() - Duration::from_secs(1);
-        let stderr = std::io::stderr();
         let receivers: [&dyn nrb_bus::Wakeable; 4] = [&estimates, &events, &truth, &progress];
         bus.wait_loop(
             &receivers,
@@ -277,7 +275,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                         if let Some(w) =
                             nrb_nodes::task::length_warning(s, p.reference_steps as usize)
                         {
-                            eprintln!("\r\x1b[2K{w}");
+                            progress_line.message(&w);
                         }
                         live.planned = Some(p);
                     } else {
@@ -308,11 +306,8 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                     live.min_clearance = live.min_clearance.min(e.clearance);
                     live.last_event = Some(e);
                 }
-                if !o.quiet && last_print.elapsed() >= Duration::from_millis(200) {
-                    last_print = Instant::now();
-                    let mut err = stderr.lock();
-                    let _ = write!(err, "\r\x1b[2K{}", live.line(s));
-                    let _ = err.flush();
+                if !o.quiet {
+                    progress_line.update(false, || live.line(s));
                 }
                 if bus.termination_requested() {
                     end = Some(RunEnd::Interrupted);
@@ -370,7 +365,8 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         )
     })();
     if !o.quiet {
-        eprintln!("\r\x1b[2K{}", live.line(s));
+        progress_line.update(true, || live.line(s));
+        progress_line.finish();
     }
     // Stop whatever still runs: SIGTERM, a grace period, then SIGKILL.
     for p in &procs {

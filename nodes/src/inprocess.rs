@@ -68,7 +68,7 @@ pub fn run(
             let plan = planner
                 .get_or_insert_with(|| PlannerTask::new(s, c.iterations))
                 .plan(None, &mut |_, _, _| false)?;
-            let r = plan.trajectory();
+            let r = plan.trajectory()?;
             observe(&Message::Tree(plan.tree()));
             controller.set_reference(&r, 0)?;
             observe(&Message::Trajectory(r));
@@ -87,7 +87,7 @@ pub fn run(
             let plan = planner
                 .get_or_insert_with(|| PlannerTask::new(s, c.iterations))
                 .plan(Some(&request), &mut |_, _, _| false)?;
-            let r = plan.trajectory();
+            let r = plan.trajectory()?;
             observe(&Message::Tree(plan.tree()));
             controller.set_reference(&r, e.t)?;
             observe(&Message::Trajectory(r));

@@ -33,7 +33,7 @@ impl Reference {
             bail!("the plan found no path to the goal");
         }
         Ok(Self {
-            trajectory: trajectory_msg(r, robot_dim, 0),
+            trajectory: trajectory_msg(r, robot_dim, 0)?,
             states: r
                 .trajectory
                 .iter()

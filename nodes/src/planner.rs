@@ -93,7 +93,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let budget = s.planner.time_budget_s;
     let publish = |plan: &Plan| -> anyhow::Result<()> {
         tree.send(&plan.tree())?;
-        let msg = plan.trajectory();
+        let msg = plan.trajectory()?;
         reference.send(&msg)?;
         eprintln!(
             "planner: {} from step {} ({} nodes, {} reference steps, {:.2} s)",

@@ -11,6 +11,7 @@ use std::borrow::Cow;
 use nrb_core::geometry::ConvexPolygon;
 use nrb_core::risk::{face_risk, is_safe, obstacle_margin, weighted_norm, world_margin};
 use nrb_core::scenario::Obstacle;
+use nrb_core::scenario::limits::REFERENCE_STEPS;
 use nrb_core::{Allocation, CheckKind, Rect, Scenario};
 use serde::Serialize;
 
@@ -50,6 +51,8 @@ pub enum Constraint {
     World,
     /// The uniform allocation's horizon `risk.steps`.
     Horizon,
+    /// The longest reference a plan may have (`limits::REFERENCE_STEPS`).
+    Length,
 }
 
 /// The risks one step's constraints need (the `path` and `iterative` allocations), as reported
@@ -119,6 +122,11 @@ pub enum Violation {
         step: usize,
         horizon: usize,
     },
+    /// The path would be longer than a reference may be (`limits::REFERENCE_STEPS`).
+    Length {
+        step: usize,
+        limit: usize,
+    },
 }
 
 impl Violation {
@@ -131,6 +139,7 @@ impl Violation {
             Violation::World { .. } => Constraint::World,
             Violation::Budget { worst, .. } => worst,
             Violation::Horizon { .. } => Constraint::Horizon,
+            Violation::Length { .. } => Constraint::Length,
         }
     }
 }
@@ -262,6 +271,13 @@ impl RiskChecker {
         nz: usize,
         spent: PathRisk,
     ) -> Result<PathRisk, Violation> {
+        let last = first_step + means.len().saturating_sub(1);
+        if last > REFERENCE_STEPS {
+            return Err(Violation::Length {
+                step: last,
+                limit: REFERENCE_STEPS,
+            });
+        }
         match self.allocation {
             Allocation::Uniform => self.check_fixed(first_step, previous_mean, means, covs, nz),
             Allocation::Path | Allocation::Iterative => {

@@ -325,6 +325,10 @@ fn diagnose<const NX: usize, const NZ: usize, const P: usize>(
                 Constraint::Horizon => {
                     format!("the horizon risk.steps = {}", s.risk.steps.unwrap_or(0))
                 }
+                Constraint::Length => format!(
+                    "the longest reference, {} steps (what a trajectory message holds)",
+                    nrb_core::scenario::limits::REFERENCE_STEPS
+                ),
             };
             let mut why = Vec::new();
             if r.too_close > 0 {
@@ -340,7 +344,10 @@ fn diagnose<const NX: usize, const NZ: usize, const P: usize>(
                 why.push(format!("{} crossing it", r.crossed));
             }
             if r.over_budget > 0 {
-                why.push(format!("{} over the risk budget", r.over_budget));
+                why.push(match r.constraint {
+                    Constraint::Length => format!("{} too long", r.over_budget),
+                    _ => format!("{} over the risk budget", r.over_budget),
+                });
             }
             format!("{name}: {} edges ({})", r.total(), why.join(", "))
         })

@@ -112,7 +112,9 @@ impl Rejections {
                 }
             }
             Violation::Segment { .. } => self.crossed += 1,
-            Violation::Budget { .. } | Violation::Horizon { .. } => self.over_budget += 1,
+            Violation::Budget { .. } | Violation::Horizon { .. } | Violation::Length { .. } => {
+                self.over_budget += 1
+            }
         }
     }
 }
@@ -212,7 +214,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         };
         let rejections = (0..s.obstacles.len())
             .map(Constraint::Obstacle)
-            .chain([Constraint::World, Constraint::Horizon])
+            .chain([Constraint::World, Constraint::Horizon, Constraint::Length])
             .map(Rejections::new)
             .collect();
         Ok(Self {

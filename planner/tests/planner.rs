@@ -222,3 +222,27 @@ fn the_cost_lower_bound_never_exceeds_the_steered_cost() {
     bound_below_steered_cost::<3, 5, 5>(&scenario("unicycle"));
     bound_below_steered_cost::<4, 6, 4>(&scenario("bicycle"));
 }
+
+/// No path is longer than a reference message holds: under every allocation, an edge whose last
+/// step is past `limits::REFERENCE_STEPS` is refused as the `length` constraint, and one that
+/// ends on it is not refused for its length.
+#[test]
+fn edges_past_the_longest_reference_are_refused_as_too_long() {
+    use nrb_core::scenario::limits::REFERENCE_STEPS;
+    use nrb_planner::{Constraint, PathRisk, RiskChecker};
+    for allocation in [Allocation::Uniform, Allocation::Path, Allocation::Iterative] {
+        let s = with_allocation(allocation);
+        let checker = RiskChecker::new(&s, CheckKind::Dr);
+        let mean = s.start.mean.as_slice();
+        let cov = s.start.covariance.as_slice();
+        let (means, covs) = (vec![mean; 10], vec![cov; 10]);
+        let nz = s.state_dim();
+        let too_long = |first: usize| {
+            checker
+                .check_edge(first, mean, &means, &covs, nz, PathRisk::default())
+                .is_err_and(|v| v.constraint() == Constraint::Length)
+        };
+        assert!(too_long(REFERENCE_STEPS - 8), "{allocation:?}");
+        assert!(!too_long(REFERENCE_STEPS - 9), "{allocation:?}");
+    }
+}

@@ -335,8 +335,10 @@ fn at_noise_1e_4_the_iterative_allocation_finds_a_checked_dr_plan() {
     assert!(diagnosis.contains("world boundary"), "{diagnosis}");
     assert!(stderr.contains("no path: "), "{stderr}");
     let rejections = uniform["rejections"].as_array().unwrap();
-    let world = &rejections[rejections.len() - 2];
-    assert_eq!(world["constraint"]["kind"], "world");
+    let world = rejections
+        .iter()
+        .find(|r| r["constraint"]["kind"] == "world")
+        .expect("the world's rejections");
     // Every candidate edge was rejected, by the world sides' margin of k(α) σ ≈ 490 σ.
     assert_eq!(
         world["too_close"].as_u64(),
@@ -446,7 +448,10 @@ fn closed_loop_dr_plans_pass_the_check_on_the_deviation_covariance() {
 /// the JSON says so, and its plan passes the same independent check as the UKF's.
 #[test]
 fn bicycle_plans_with_the_ekf_propagation_pass_the_check() {
-    let ukf = plan_file_with("scenarios/bicycle.toml", &[]);
+    let (code, ukf, stderr) = plan_with("scenarios/bicycle.toml", &[]);
+    assert_eq!(code, Some(0), "{stderr}");
+    // Into a pipe, progress is plain lines: no carriage return or escape code.
+    assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
     let ekf = plan_file_with("scenarios/bicycle.toml", &["--estimator", "ekf"]);
     assert_eq!(ukf["estimator"], "ukf");
     assert_eq!(ekf["estimator"], "ekf");
@@ -467,4 +472,22 @@ fn bicycle_plans_with_the_ekf_propagation_pass_the_check() {
     let (a, b) = (first("ukf"), first("ekf"));
     assert_eq!((&a["parent"], &a["cost"]), (&b["parent"], &b["cost"]));
     assert_ne!(a["covariance"], b["covariance"]);
+}
+
+/// Sizes past the limits are bad input naming the flag (exit 2), before any work.
+#[test]
+fn iterations_past_the_limit_are_refused() {
+    let out = nrb(&["plan", "scenarios/unicycle.toml", "--iterations", "1000000"]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--iterations 1000000"), "{stderr}");
+    let out = nrb(&[
+        "montecarlo",
+        "tests/fixtures/plan_small.toml",
+        "--trials",
+        "2000000",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--trials 2000000"), "{stderr}");
 }

@@ -62,3 +62,75 @@ fn plan_to_png_and_svg() {
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Several plans of one world: the later ones' paths are drawn over the first (more lines than
+/// the first alone); a plan of another world is refused (exit 2, naming the key that differs).
+#[test]
+fn plans_of_one_world_are_drawn_together_and_another_world_is_refused() {
+    let dir = std::env::temp_dir().join(format!("nrb-plot-compare-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let plan = |scenario: &str, check: &str, iterations: &str| {
+        let path = dir.join(format!(
+            "{}-{check}.json",
+            scenario.replace(['/', '.'], "_")
+        ));
+        let out = nrb(&[
+            "plan",
+            scenario,
+            "--check",
+            check,
+            "--iterations",
+            iterations,
+            "--out",
+            path.to_str().unwrap(),
+        ]);
+        assert!(
+            matches!(out.status.code(), Some(0 | 1)),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        path
+    };
+    let dr = plan("tests/fixtures/plan_small.toml", "dr", "60");
+    let gaussian = plan("tests/fixtures/plan_small.toml", "gaussian", "60");
+    let street = plan("scenarios/bicycle.toml", "dr", "1");
+    let draw = |plans: &[&std::path::Path], name: &str| {
+        let svg = dir.join(name);
+        let mut args = vec!["plot"];
+        args.extend(plans.iter().map(|p| p.to_str().unwrap()));
+        args.extend(["--out", svg.to_str().unwrap()]);
+        let out = nrb(&args);
+        (out, svg)
+    };
+    let (out, alone) = draw(&[&dr], "alone.svg");
+    assert_eq!(out.status.code(), Some(0));
+    let (out, both) = draw(&[&dr, &gaussian], "both.svg");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("red: ") && stderr.contains("gaussian"),
+        "{stderr}"
+    );
+    let lines = |p: &std::path::Path| {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .matches("<polyline")
+            .count()
+    };
+    assert!(
+        lines(&both) > lines(&alone),
+        "{} vs {}",
+        lines(&both),
+        lines(&alone)
+    );
+    let (out, _) = draw(&[&dr, &street], "mixed.svg");
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("another `world`"), "{stderr}");
+    std::fs::remove_dir_all(&dir).ok();
+}

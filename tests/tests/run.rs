@@ -82,6 +82,10 @@ fn a_run_reaches_the_goal_and_records_every_message() {
         "{stderr}"
     );
     assert!(stderr.contains("min clearance:"), "{stderr}");
+    // Standard error is a pipe here: the live line is written as plain lines (every 5 s and at
+    // the end), without carriage returns or escape codes.
+    assert!(!stderr.contains(['\r', '\x1b']), "{stderr:?}");
+    assert!(stderr.lines().any(|l| l.starts_with("step ")), "{stderr}");
 
     let rec = read(&dir);
     assert!(

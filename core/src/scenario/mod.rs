@@ -23,6 +23,43 @@ use crate::sensor::SensorModel;
 /// joint size (const generics), so the set is finite; three covers the paper's scenarios with room.
 pub const MAX_TRACKED_OBSTACLES: usize = 3;
 
+/// Upper limits on the sizes a scenario (or a flag that overrides one) may ask for. Validation
+/// refuses more with [`ErrorKind::TooLarge`], naming the key, so that no valid file makes the
+/// program allocate without bound. Each limit bounds memory that grows with its size: an NMPC's
+/// workspaces with its horizon, the planner's tree (every node keeps its edge's distributions)
+/// with iterations × steering horizon, and a run (its recording, a Monte Carlo's kept paths)
+/// with its step cap. `risk.steps` sizes nothing (it only sets `α = β / (T + 1)`) and has none.
+pub mod limits {
+    /// Most stages of the steering or the tracking NMPC (200 s at Δt = 0.2 s).
+    pub const HORIZON: usize = 1000;
+    /// Most planner iterations.
+    pub const ITERATIONS: usize = 100_000;
+    /// Most planner iterations × steering horizon: the edge steps the tree may store (about
+    /// 1.8 GB of distributions for the largest joint state, 10).
+    pub const TREE_STEPS: usize = 2_000_000;
+    /// Most steps of a run (`sim.max_steps`; 5.5 h at Δt = 0.2 s).
+    pub const MAX_STEPS: usize = 100_000;
+    /// Most steps of a planned reference (4096 points, what a trajectory message on the bus
+    /// holds): the planner does not build longer paths (the `length` constraint of its
+    /// `rejections`), so no reference is ever cut.
+    pub const REFERENCE_STEPS: usize = 4095;
+
+    /// Why `iterations` planner iterations of a `horizon`-stage steering NMPC are too many, if
+    /// they are.
+    pub fn iterations(iterations: usize, horizon: usize) -> Result<(), String> {
+        if iterations > ITERATIONS {
+            return Err(format!("{iterations} iterations; at most {ITERATIONS}"));
+        }
+        match iterations.checked_mul(horizon) {
+            Some(n) if n <= TREE_STEPS => Ok(()),
+            _ => Err(format!(
+                "{iterations} iterations of a {horizon}-step steering horizon would store up to {} edge steps; at most {TREE_STEPS} (iterations × steering.horizon)",
+                iterations.saturating_mul(horizon)
+            )),
+        }
+    }
+}
+
 /// What class of problem a scenario file has. Each has its own message; tests match on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -51,6 +88,8 @@ pub enum ErrorKind {
     GoalInObstacle,
     /// Geometry that is not a convex polygon.
     BadPolygon,
+    /// A size above its limit in [`limits`].
+    TooLarge,
 }
 
 /// A scenario that cannot be used, with where and why.

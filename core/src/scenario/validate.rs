@@ -343,6 +343,8 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let steering = validate_nmpc(cx, "steering", &raw.steering, robot)?;
     let tracking = validate_nmpc(cx, "tracking", &raw.tracking, robot)?;
     let planner = validate_planner(cx, &raw.planner, &world)?;
+    limits::iterations(planner.iterations, steering.horizon)
+        .map_err(|why| cx.err("planner.iterations", ErrorKind::TooLarge, why))?;
     if planner.covariance == CovarianceModel::ClosedLoop
         && noise.effective_cross.iter().any(|v| *v != 0.0)
     {
@@ -731,6 +733,13 @@ fn validate_nmpc(cx: &Ctx, key: &str, r: &RawNmpc, robot: RobotModel) -> Result<
             "expected a horizon ≥ 1",
         ));
     }
+    if r.horizon > limits::HORIZON {
+        return Err(cx.err(
+            format!("{key}.horizon"),
+            ErrorKind::TooLarge,
+            format!("{} stages; at most {}", r.horizon, limits::HORIZON),
+        ));
+    }
     Ok(NmpcWeights {
         horizon: r.horizon,
         q: covariance(cx, &format!("{key}.q"), &r.q, n, Need::SemiDefinite)?,
@@ -884,6 +893,13 @@ fn validate_sim(cx: &Ctx, raw: &RawSim) -> Result<SimSettings> {
             "sim.max_steps",
             ErrorKind::InvalidValue,
             "expected at least 1 step",
+        ));
+    }
+    if raw.max_steps > limits::MAX_STEPS {
+        return Err(cx.err(
+            "sim.max_steps",
+            ErrorKind::TooLarge,
+            format!("{} steps; at most {}", raw.max_steps, limits::MAX_STEPS),
         ));
     }
     Ok(SimSettings {

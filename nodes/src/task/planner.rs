@@ -30,7 +30,7 @@ pub struct Plan {
 }
 
 impl Plan {
-    pub fn trajectory(&self) -> Box<Trajectory> {
+    pub fn trajectory(&self) -> Result<Box<Trajectory>, TaskError> {
         trajectory_msg(&self.report, self.robot_dim, self.start_step)
     }
 
@@ -113,9 +113,24 @@ impl PlannerTask {
 
 /// The reference message of a plan (the robot part of the means, position covariances,
 /// inputs), its steps counted from `start_step`.
-pub fn trajectory_msg(report: &PlanReport, robot_dim: usize, start_step: u64) -> Box<Trajectory> {
+pub fn trajectory_msg(
+    report: &PlanReport,
+    robot_dim: usize,
+    start_step: u64,
+) -> Result<Box<Trajectory>, TaskError> {
+    // The planner builds no path longer than this (its `length` constraint); a report from
+    // elsewhere that is longer is refused, never cut.
+    if report.trajectory.len() > MAX_REFERENCE {
+        return Err(TaskError::Mismatch {
+            role: "planner",
+            message: format!(
+                "a reference of {} points; a trajectory message holds at most {MAX_REFERENCE}",
+                report.trajectory.len()
+            ),
+        });
+    }
     let mut msg = Trajectory::empty(report.status == "found", report.cost.unwrap_or(f64::NAN));
-    for (k, p) in report.trajectory.iter().take(MAX_REFERENCE).enumerate() {
+    for (k, p) in report.trajectory.iter().enumerate() {
         let mut x = [0.0; 4];
         x[..robot_dim].copy_from_slice(&p.mean[..robot_dim]);
         let c = &p.covariance;
@@ -127,8 +142,11 @@ pub fn trajectory_msg(report: &PlanReport, robot_dim: usize, start_step: u64) ->
         };
         msg.len = k as u32 + 1;
     }
-    msg
+    Ok(msg)
 }
+
+// The planner's longest reference is what a trajectory message holds.
+const _: () = assert!(MAX_REFERENCE == nrb_core::scenario::limits::REFERENCE_STEPS + 1);
 
 /// The tree message of a plan (capped at `MAX_TREE` nodes, flagged then).
 pub fn tree_msg(report: &PlanReport, robot_dim: usize) -> Box<Tree> {
