@@ -67,9 +67,119 @@ impl Recorded {
     }
 }
 
-/// Reads an MCAP recording from its bytes. Errors only if the file is not MCAP at all; a cut
-/// file is read up to its last complete chunk.
+/// Largest chunk a recording may unpack to: the recorder closes chunks far smaller, so a
+/// larger size is damage, and would otherwise be allocated as asked.
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Where the intact part of a recording ends, and why it ends early: the offset of the first
+/// top-level record that runs past the end of the file, or of the first chunk whose content does
+/// not unpack to its stated size and checksum, or whose records do not fit in it. The mcap reader trusts the lengths inside a chunk and
+/// allocates what a damaged one asks for (a flipped bit made it ask for exabytes), so every
+/// chunk is checked here first and the reader sees only the intact prefix.
+fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
+    let u64_at = |b: &[u8], i: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(
+            b.get(i..i.checked_add(8)?)?.try_into().ok()?,
+        ))
+    };
+    let u32_at = |b: &[u8], i: usize| -> Option<u32> {
+        Some(u32::from_le_bytes(
+            b.get(i..i.checked_add(4)?)?.try_into().ok()?,
+        ))
+    };
+    // Each record is an opcode, a u64 length and that many bytes; true if they all fit.
+    let records_fit = |b: &[u8]| -> bool {
+        let mut i = 0usize;
+        while i < b.len() {
+            let Some(len) = u64_at(b, i + 1) else {
+                return false;
+            };
+            match usize::try_from(len)
+                .ok()
+                .and_then(|l| l.checked_add(9))
+                .and_then(|l| i.checked_add(l))
+            {
+                Some(end) if end <= b.len() => i = end,
+                _ => return false,
+            }
+        }
+        true
+    };
+    let chunk_fault = |body: &[u8]| -> Option<String> {
+        let size = u64_at(body, 16)?;
+        let crc = u32_at(body, 24)?;
+        let name_len = u32_at(body, 28)? as usize;
+        let name = body.get(32..32usize.checked_add(name_len)?)?;
+        let at = 32 + name_len;
+        let records_len = usize::try_from(u64_at(body, at)?).ok()?;
+        let records = body.get(at + 8..(at + 8).checked_add(records_len)?)?;
+        if size > MAX_CHUNK_BYTES {
+            return Some(format!("it claims {size} bytes unpacked"));
+        }
+        let content = match name {
+            b"" => records.to_vec(),
+            b"zstd" => match zstd::bulk::decompress(records, size as usize) {
+                Ok(c) => c,
+                Err(e) => return Some(format!("its zstd data does not unpack: {e}")),
+            },
+            // Another compression: the mcap reader reports it.
+            _ => return None,
+        };
+        if content.len() as u64 != size {
+            return Some(format!("it unpacks to {} bytes, not {size}", content.len()));
+        }
+        if crc != 0 && crc32fast::hash(&content) != crc {
+            return Some("its checksum does not match".to_string());
+        }
+        (!records_fit(&content)).then(|| "its records do not fit in it".to_string())
+    };
+    let cut = |i: usize| {
+        (
+            i,
+            Some(format!(
+                "the record at byte {i} runs past the end of the file"
+            )),
+        )
+    };
+    let mut i = mcap::MAGIC.len();
+    while i < bytes.len() {
+        if &bytes[i..] == mcap::MAGIC {
+            return (bytes.len(), None);
+        }
+        let (Some(&op), Some(len)) = (bytes.get(i), u64_at(bytes, i + 1)) else {
+            return cut(i);
+        };
+        let end = usize::try_from(len)
+            .ok()
+            .and_then(|l| (i + 9).checked_add(l))
+            .filter(|&e| e <= bytes.len());
+        let Some(end) = end else {
+            return cut(i);
+        };
+        const CHUNK: u8 = 0x06;
+        if op == CHUNK {
+            // A chunk too short for its own header is damaged too.
+            let fault = chunk_fault(&bytes[i + 9..end])
+                .or_else(|| (end - (i + 9) < 40).then(|| "its header is cut".to_string()));
+            if let Some(why) = fault {
+                return (i, Some(format!("a damaged chunk at byte {i}: {why}")));
+            }
+        }
+        i = end;
+    }
+    (bytes.len(), None)
+}
+
+/// Reads an MCAP recording from its bytes. Errors if the file is not MCAP at all (it does not
+/// start with the MCAP magic); a cut or damaged file is read up to its last intact chunk, and
+/// `truncated` says why reading stopped.
 pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
+    if !bytes.starts_with(mcap::MAGIC) {
+        anyhow::bail!("not an MCAP file: it does not start with the MCAP magic bytes");
+    }
+    let (intact, damage) = intact_prefix(bytes);
+    let whole = bytes;
+    let bytes = &bytes[..intact];
     let options = mcap::read::Options::IgnoreEndMagic;
     let mut out = Recorded::default();
     let stream = mcap::MessageStream::new_with_options(bytes, options.into())
@@ -118,7 +228,10 @@ pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
             }
         }
     }
-    if out.truncated.is_none() && !bytes.ends_with(mcap::MAGIC) {
+    if let Some(why) = damage {
+        out.truncated = Some(why);
+    }
+    if out.truncated.is_none() && !whole.ends_with(mcap::MAGIC) {
         out.truncated = Some("the file has no footer".to_string());
     }
     Ok(out)
