@@ -314,6 +314,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 )));
             }
             let rec = replay::load(&file).map_err(Failure::BadInput)?;
+            replay::check(&rec, &roles).map_err(Failure::BadInput)?;
             match replay::replay(&rec, &roles, &logs).map_err(Failure::Internal)? {
                 Ok(n) => {
                     println!(

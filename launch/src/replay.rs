@@ -166,13 +166,10 @@ impl Drop for Children {
     }
 }
 
-/// Replays `nodes` (perception and/or controller). Returns the number of compared messages, or
-/// the first divergence.
-pub fn replay(
-    rec: &Recording,
-    nodes: &[Role],
-    log_dir: &Path,
-) -> anyhow::Result<Result<usize, Divergence>> {
+/// Bad input when the nodes cannot be replayed, or the recording lacks what replaying them
+/// needs (a damaged or cut file): said before anything runs, so that a missing message is never
+/// reported as a divergence.
+pub fn check(rec: &Recording, nodes: &[Role]) -> anyhow::Result<()> {
     let perception = nodes.contains(&Role::Perception);
     let controller = nodes.contains(&Role::Controller);
     if let Some(n) = nodes
@@ -186,7 +183,7 @@ pub fn replay(
     }
     let steps = rec.inputs.len();
     if controller && rec.trajectories.is_empty() {
-        bail!("the recording has no /planner/trajectory to give the controller");
+        bail!("the recording has no /planner/trajectory to give the controller (damaged or cut?)");
     }
     if rec.estimates.len() < steps || (perception && rec.measurements.len() < steps) {
         bail!(
@@ -196,6 +193,20 @@ pub fn replay(
             rec.measurements.len()
         );
     }
+    Ok(())
+}
+
+/// Replays `nodes` (perception and/or controller). Returns the number of compared messages, or
+/// the first divergence.
+pub fn replay(
+    rec: &Recording,
+    nodes: &[Role],
+    log_dir: &Path,
+) -> anyhow::Result<Result<usize, Divergence>> {
+    check(rec, nodes)?;
+    let perception = nodes.contains(&Role::Perception);
+    let controller = nodes.contains(&Role::Controller);
+    let steps = rec.inputs.len();
 
     std::fs::create_dir_all(log_dir)?;
     let scenario_path = log_dir.join("scenario.toml");

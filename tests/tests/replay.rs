@@ -1,6 +1,7 @@
 //! `nrb replay` through the real binary: a recorded run replayed into fresh perception and
 //! controller processes is identical bit for bit (both together and each alone); a copy of the
-//! recording with one number changed is reported at exactly that topic, step and field.
+//! recording with one number changed is reported at exactly that topic, step and field; a
+//! damaged one is bad input naming what it lacks.
 
 use std::borrow::Cow;
 use std::io::BufWriter;
@@ -77,6 +78,21 @@ fn a_replayed_run_is_identical_and_a_changed_number_is_found() {
     assert_eq!(code, Some(1), "{text}");
     assert!(
         text.contains("divergence on /controller/input at step 10"),
+        "{text}"
+    );
+    // A copy with one bit flipped mid-file, inside a chunk: it is read only up to that chunk, and
+    // replay says what the recording then lacks (exit 2), not a divergence.
+    let bytes = std::fs::read(&file).unwrap();
+    let mut damaged = bytes.clone();
+    let middle = damaged.len() / 2;
+    damaged[middle] ^= 0x10;
+    let cut = dir.join("damaged.mcap");
+    std::fs::write(&cut, &damaged).unwrap();
+    let (code, text) = replay(&cut, "perception,controller");
+    assert_eq!(code, Some(2), "{text}");
+    assert!(!text.contains("divergence"), "{text}");
+    assert!(
+        text.contains("no /planner/trajectory") || text.contains("it was cut"),
         "{text}"
     );
     let _ = std::fs::remove_dir_all(&dir);
