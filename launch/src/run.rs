@@ -462,6 +462,16 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
         ),
         None => eprintln!("planning:         not finished"),
     }
+    // The tree is for viewing; a larger one is recorded in part, and says so here.
+    if let Some(p) = live.planned
+        && p.nodes as usize > nrb_bus::msg::MAX_TREE
+    {
+        eprintln!(
+            "tree:             {} nodes; /planner/tree holds the first {} (flagged truncated)",
+            p.nodes,
+            nrb_bus::msg::MAX_TREE
+        );
+    }
     if let (Some(a), Some(b)) = (live.loop_started, live.loop_last)
         && live.step > 1
     {
