@@ -353,8 +353,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             eprintln!("wrote {}", out.display());
             if plan.len() > 1 {
                 for (k, p) in plan.iter().enumerate() {
-                    let colour = plot::COLOUR_NAMES.get(k).copied().unwrap_or("grey");
-                    eprintln!("  {colour}: {}", p.display());
+                    eprintln!("  {}: {}", plot::plan_colour(k).0, p.display());
                 }
             }
             Ok(())

@@ -506,13 +506,8 @@ pub fn command(a: &Args) -> Result<(), Failure> {
             "--plot goes without --paper (which draws one image per cell into --out)".into(),
         ));
     }
-    if let Some(p) = &plot_file
-        && !matches!(p.extension().and_then(|e| e.to_str()), Some("png" | "svg"))
-    {
-        return Err(bad(format!(
-            "--plot must end in .png or .svg: {}",
-            p.display()
-        )));
+    if let Some(p) = &plot_file {
+        plot::image_kind(p, "--plot").map_err(Failure::BadInput)?;
     }
     let estimator = match estimator {
         EstimatorArg::Ukf => nrb_nodes::mission::Estimator::Ukf,

@@ -164,12 +164,8 @@ pub fn command(a: &Args) -> Result<(), Failure> {
             CovarianceArg::Estimate => CovarianceModel::Estimate,
             CovarianceArg::ClosedLoop => CovarianceModel::ClosedLoop,
         };
-        if s.planner.covariance == CovarianceModel::ClosedLoop
-            && s.noise.effective_cross.iter().any(|v| *v != 0.0)
-        {
-            return Err(Failure::BadInput(anyhow::anyhow!(
-                "--covariance closed-loop needs uncorrelated process and measurement noise (noise.cross = 0)"
-            )));
+        if let Some(why) = s.planner.covariance.refusal(&s.noise) {
+            return Err(Failure::BadInput(anyhow::anyhow!("--covariance: {why}")));
         }
     }
     if let Some(e) = estimator {

@@ -40,18 +40,31 @@ fn ellipse(c: (f64, f64), cov: [[f64; 2]; 2]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// The colours of the plans after the first (whose path is blue): red, green, purple, then grey.
-const COMPARED: [RGBColor; 3] = [
-    RGBColor(210, 30, 30),
-    RGBColor(20, 150, 60),
-    RGBColor(130, 50, 170),
+/// The colour of each plan drawn together, in order, with the name `nrb plot` prints for it;
+/// plans past the table are grey.
+const PLAN_COLOURS: [(&str, RGBColor); 4] = [
+    ("blue", BLUE),
+    ("red", RGBColor(210, 30, 30)),
+    ("green", RGBColor(20, 150, 60)),
+    ("purple", RGBColor(130, 50, 170)),
 ];
 
-/// Colour names for the legend `nrb plot` prints, in `COMPARED`'s order after the first's blue.
-pub const COLOUR_NAMES: [&str; 4] = ["blue", "red", "green", "purple"];
+/// The colour of the `k`-th plan drawn, and its name.
+pub fn plan_colour(k: usize) -> (&'static str, RGBColor) {
+    PLAN_COLOURS
+        .get(k)
+        .copied()
+        .unwrap_or(("grey", RGBColor(120, 120, 120)))
+}
 
-fn compared_colour(k: usize) -> RGBColor {
-    COMPARED.get(k).copied().unwrap_or(RGBColor(120, 120, 120))
+/// The image kind of `output` by its extension; bad input naming `flag` otherwise (checked
+/// before any work, and again when drawing).
+pub fn image_kind(output: &Path, flag: &str) -> anyhow::Result<&'static str> {
+    match output.extension().and_then(|e| e.to_str()) {
+        Some("png") => Ok("png"),
+        Some("svg") => Ok("svg"),
+        _ => bail!("{flag} must end in .png or .svg: {}", output.display()),
+    }
 }
 
 /// A reference path and its 2σ ellipses (every 5th step and the last).
@@ -163,10 +176,11 @@ where
     }
     // Alone, a plan's ellipses are red against its blue path; among several, each plan's
     // ellipses take its path's colour so that they can be told apart.
-    let first_ellipses = if others.is_empty() { RED } else { BLUE };
-    draw_reference(&mut chart, plan, BLUE, first_ellipses)?;
+    let first = plan_colour(0).1;
+    let first_ellipses = if others.is_empty() { RED } else { first };
+    draw_reference(&mut chart, plan, first, first_ellipses)?;
     for (k, other) in others.iter().enumerate() {
-        let c = compared_colour(k);
+        let c = plan_colour(k + 1).1;
         draw_reference(&mut chart, other, c, c)?;
     }
     // Monte Carlo trials: true paths, red where the trial collided or left the world.
@@ -381,17 +395,17 @@ fn render(plan: &Value, others: &[Value], output: &Path) -> anyhow::Result<()> {
         (width, height) = (400.0, (400.0 * h / w).min(2400.0));
     }
     let (width, height) = (width.min(2400.0) as u32, height as u32);
-    match output.extension().and_then(|e| e.to_str()) {
-        Some("png") => draw(
+    if image_kind(output, "--out")? == "png" {
+        draw(
             BitMapBackend::new(output, (width, height)).into_drawing_area(),
             plan,
             others,
-        ),
-        Some("svg") => draw(
+        )
+    } else {
+        draw(
             SVGBackend::new(output, (width, height)).into_drawing_area(),
             plan,
             others,
-        ),
-        _ => bail!("--out must end in .png or .svg: {}", output.display()),
+        )
     }
 }

@@ -71,55 +71,67 @@ impl Recorded {
 /// larger size is damage, and would otherwise be allocated as asked.
 const MAX_CHUNK_BYTES: u64 = 1 << 30;
 
+/// The little-endian integers of the MCAP format at byte `i` of `b`, if they fit.
+fn u64_at(b: &[u8], i: usize) -> Option<u64> {
+    Some(u64::from_le_bytes(
+        b.get(i..i.checked_add(8)?)?.try_into().ok()?,
+    ))
+}
+
+fn u32_at(b: &[u8], i: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(
+        b.get(i..i.checked_add(4)?)?.try_into().ok()?,
+    ))
+}
+
+/// The end of the record (an opcode, a u64 length and that many bytes) at byte `i` of `b`, if
+/// it fits in `b`.
+fn record_end(b: &[u8], i: usize) -> Option<usize> {
+    let len = usize::try_from(u64_at(b, i.checked_add(1)?)?).ok()?;
+    i.checked_add(9)?
+        .checked_add(len)
+        .filter(|&end| end <= b.len())
+}
+
 /// Where the intact part of a recording ends, and why it ends early: the offset of the first
 /// top-level record that runs past the end of the file, or of the first chunk whose content does
-/// not unpack to its stated size and checksum, or whose records do not fit in it. The mcap reader trusts the lengths inside a chunk and
-/// allocates what a damaged one asks for (a flipped bit made it ask for exabytes), so every
-/// chunk is checked here first and the reader sees only the intact prefix.
+/// not unpack to its stated size and checksum, or whose records do not fit in it. The mcap
+/// reader trusts the lengths inside a chunk and allocates what a damaged one asks for (a flipped
+/// bit made it ask for exabytes), so every chunk is checked here first and the reader sees only
+/// the intact prefix. The check unpacks each chunk once more than the reader does: a read
+/// costs up to twice its decompression.
 fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
-    let u64_at = |b: &[u8], i: usize| -> Option<u64> {
-        Some(u64::from_le_bytes(
-            b.get(i..i.checked_add(8)?)?.try_into().ok()?,
-        ))
-    };
-    let u32_at = |b: &[u8], i: usize| -> Option<u32> {
-        Some(u32::from_le_bytes(
-            b.get(i..i.checked_add(4)?)?.try_into().ok()?,
-        ))
-    };
-    // Each record is an opcode, a u64 length and that many bytes; true if they all fit.
     let records_fit = |b: &[u8]| -> bool {
-        let mut i = 0usize;
+        let mut i = 0;
         while i < b.len() {
-            let Some(len) = u64_at(b, i + 1) else {
-                return false;
-            };
-            match usize::try_from(len)
-                .ok()
-                .and_then(|l| l.checked_add(9))
-                .and_then(|l| i.checked_add(l))
-            {
-                Some(end) if end <= b.len() => i = end,
-                _ => return false,
+            match record_end(b, i) {
+                Some(end) => i = end,
+                None => return false,
             }
         }
         true
     };
-    let chunk_fault = |body: &[u8]| -> Option<String> {
-        let size = u64_at(body, 16)?;
-        let crc = u32_at(body, 24)?;
+    // A chunk's header: its unpacked size, checksum, compression and packed records.
+    fn header(body: &[u8]) -> Option<(u64, u32, &[u8], &[u8])> {
+        let (size, crc) = (u64_at(body, 16)?, u32_at(body, 24)?);
         let name_len = u32_at(body, 28)? as usize;
         let name = body.get(32..32usize.checked_add(name_len)?)?;
         let at = 32 + name_len;
         let records_len = usize::try_from(u64_at(body, at)?).ok()?;
         let records = body.get(at + 8..(at + 8).checked_add(records_len)?)?;
+        Some((size, crc, name, records))
+    }
+    let chunk_fault = |body: &[u8]| -> Option<String> {
+        let Some((size, crc, name, records)) = header(body) else {
+            return Some("its header does not fit in it".to_string());
+        };
         if size > MAX_CHUNK_BYTES {
             return Some(format!("it claims {size} bytes unpacked"));
         }
         let content = match name {
-            b"" => records.to_vec(),
+            b"" => std::borrow::Cow::Borrowed(records),
             b"zstd" => match zstd::bulk::decompress(records, size as usize) {
-                Ok(c) => c,
+                Ok(c) => std::borrow::Cow::Owned(c),
                 Err(e) => return Some(format!("its zstd data does not unpack: {e}")),
             },
             // Another compression: the mcap reader reports it.
@@ -146,24 +158,14 @@ fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
         if &bytes[i..] == mcap::MAGIC {
             return (bytes.len(), None);
         }
-        let (Some(&op), Some(len)) = (bytes.get(i), u64_at(bytes, i + 1)) else {
-            return cut(i);
-        };
-        let end = usize::try_from(len)
-            .ok()
-            .and_then(|l| (i + 9).checked_add(l))
-            .filter(|&e| e <= bytes.len());
-        let Some(end) = end else {
+        let (Some(&op), Some(end)) = (bytes.get(i), record_end(bytes, i)) else {
             return cut(i);
         };
         const CHUNK: u8 = 0x06;
-        if op == CHUNK {
-            // A chunk too short for its own header is damaged too.
-            let fault = chunk_fault(&bytes[i + 9..end])
-                .or_else(|| (end - (i + 9) < 40).then(|| "its header is cut".to_string()));
-            if let Some(why) = fault {
-                return (i, Some(format!("a damaged chunk at byte {i}: {why}")));
-            }
+        if op == CHUNK
+            && let Some(why) = chunk_fault(&bytes[i + 9..end])
+        {
+            return (i, Some(format!("a damaged chunk at byte {i}: {why}")));
         }
         i = end;
     }

@@ -15,6 +15,7 @@
 
 use nalgebra::{SMatrix, SVector};
 use nrb_core::linalg::SmallCholesky;
+use nrb_core::scenario::CovarianceModel;
 use nrb_core::{JointModel, Scenario, SensorModel};
 use nrb_perception::Gaussian;
 
@@ -55,10 +56,9 @@ impl<const NZ: usize> ClosedLoop<NZ> {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
 pub enum ClosedLoopError {
-    #[error(
-        "the closed-loop covariance model needs uncorrelated process and measurement noise (noise.cross = 0)"
-    )]
-    CorrelatedNoise,
+    /// The scenario's noise rules the model out (`CovarianceModel::refusal`).
+    #[error("{0}")]
+    Refused(&'static str),
     #[error(
         "the closed-loop model is built for {expected:?} (robot, joint, outputs) sizes, the scenario has {got:?}"
     )]
@@ -94,8 +94,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> ClosedLoopModel<NX, NZ, P
                 got,
             });
         }
-        if s.noise.effective_cross.iter().any(|v| *v != 0.0) {
-            return Err(ClosedLoopError::CorrelatedNoise);
+        if let Some(why) = CovarianceModel::ClosedLoop.refusal(&s.noise) {
+            return Err(ClosedLoopError::Refused(why));
         }
         let t = &s.tracking;
         Ok(Self {

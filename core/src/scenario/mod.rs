@@ -215,6 +215,16 @@ impl CovarianceModel {
             CovarianceModel::ClosedLoop => "closed_loop",
         }
     }
+
+    /// Why this model cannot be used with `noise`, if it cannot: the closed-loop model is
+    /// derived for uncorrelated process and measurement noise (docs/risk.md). The one rule
+    /// behind validation, the `--covariance` flag and the planner's model.
+    pub fn refusal(self, noise: &NoiseSpec) -> Option<&'static str> {
+        (self == CovarianceModel::ClosedLoop && noise.effective_cross.iter().any(|v| *v != 0.0))
+            .then_some(
+                "the closed-loop covariance model needs uncorrelated process and measurement noise (noise.cross = 0)",
+            )
+    }
 }
 
 /// The filter the planner propagates each edge's distributions with.

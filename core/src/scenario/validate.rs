@@ -345,14 +345,8 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let planner = validate_planner(cx, &raw.planner, &world)?;
     limits::iterations(planner.iterations, steering.horizon)
         .map_err(|why| cx.err("planner.iterations", ErrorKind::TooLarge, why))?;
-    if planner.covariance == CovarianceModel::ClosedLoop
-        && noise.effective_cross.iter().any(|v| *v != 0.0)
-    {
-        return Err(cx.err(
-            "planner.covariance",
-            ErrorKind::InvalidValue,
-            "the closed-loop covariance model needs uncorrelated process and measurement noise (noise.cross = 0)",
-        ));
+    if let Some(why) = planner.covariance.refusal(&noise) {
+        return Err(cx.err("planner.covariance", ErrorKind::InvalidValue, why));
     }
     let risk = validate_risk(cx, &raw.risk, &obstacles)?;
     let sim = validate_sim(cx, &raw.sim)?;
