@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
 use iceoryx2::port::BackpressureAction;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -473,9 +473,13 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Receiver<T> {
                 return Ok(None);
             }
             // Sleeps in the kernel until a notification (or the timeout); the callback only drains.
-            self.listener
-                .timed_wait(|_| {}, deadline - now)
-                .map_err(ipc(format!("wait on {}", self.topic)))?;
+            match self.listener.timed_wait(|_| {}, deadline - now) {
+                Ok(_) => {}
+                // A signal (SIGTERM, say) cut the sleep short: the caller decides what it means,
+                // as after a timeout.
+                Err(ListenerWaitError::InterruptSignal) => return Ok(None),
+                Err(e) => return Err(ipc(format!("wait on {}", self.topic))(e)),
+            }
         }
     }
 

@@ -267,9 +267,22 @@ fn run(cli: Cli) -> Result<(), Failure> {
                     kind: Some(EventKind::GoalReached),
                 } => Ok(()),
                 run::RunEnd::Finished { .. } => Err(Failure::Mission),
-                run::RunEnd::ProcessFailed { name, status, .. } => Err(Failure::Internal(
-                    anyhow::anyhow!("process {name} failed: {status}"),
-                )),
+                run::RunEnd::ProcessFailed {
+                    name,
+                    status,
+                    log_tail,
+                } => {
+                    // The process's own last word says why, when it had one.
+                    let said = format!("{name}: error:");
+                    let why = log_tail
+                        .lines()
+                        .rev()
+                        .find_map(|l| l.strip_prefix(&said))
+                        .map_or(String::new(), |l| format!(" ({})", l.trim()));
+                    Err(Failure::Internal(anyhow::anyhow!(
+                        "process {name} failed: {status}{why}"
+                    )))
+                }
                 run::RunEnd::Interrupted => Err(Failure::Interrupted),
             }
         }

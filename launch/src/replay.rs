@@ -153,11 +153,11 @@ fn compare_input(rec: &ControlInput, u: &ControlInput) -> Option<Divergence> {
 }
 
 /// Kills the replayed processes on every exit path.
-struct Children(Vec<(Role, Child)>);
+struct Children(Vec<(Role, Child, spawn::Log)>);
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for (_, c) in self.0.iter_mut() {
+        for (_, c, _) in self.0.iter_mut() {
             if c.try_wait().ok().flatten().is_none() {
                 let _ = c.kill();
                 let _ = c.wait();
@@ -257,14 +257,14 @@ pub fn replay(
             extra.extend(["--replan-deviation".into(), d.into()]);
         }
         let log = log_dir.join(format!("{role}.log"));
-        let child = spawn::spawn_role(role, &run_id, &scenario_path, &extra, &log)?;
-        children.0.push((role, child));
+        let spawned = spawn::spawn_role(role, &run_id, &scenario_path, &extra, &log)?;
+        children.0.push((role, spawned.child, spawned.log));
     }
     wait_for_participants(&sim, &expect)?;
     if let Some(tx) = &traj_tx {
         tx.send(&rec.trajectories[0])?;
     }
-    let live: Vec<Role> = children.0.iter().map(|(r, _)| *r).collect();
+    let live: Vec<Role> = children.0.iter().map(|(r, _, _)| *r).collect();
     let mut compared = 0;
     let mut next_reference = 1;
     for t in 0..steps {
@@ -338,10 +338,13 @@ pub fn replay(
     } else if let Some(tx) = &est_tx {
         tx.send(&PerceptionTask::end())?;
     }
-    for (role, c) in children.0.iter_mut() {
+    for (role, c, log) in children.0.iter_mut() {
         let status = c.wait()?;
         if !status.success() {
-            bail!("the replayed {role} process failed: {status}");
+            bail!(
+                "the replayed {role} process failed: {status}; its last lines:\n{}",
+                log.tail(5)
+            );
         }
     }
     Ok(Ok(compared))

@@ -6,7 +6,7 @@
 //! memory.
 
 use std::ffi::OsString;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
 
@@ -14,7 +14,7 @@ use anyhow::Context;
 use nrb_bus::msg::{PlanProgress, SimEvent};
 use nrb_bus::{Bus, EventKind, Role, topic};
 use nrb_core::Scenario;
-use nrb_nodes::{END, ProcessExit, announce_until_go};
+use nrb_nodes::{END, ProcessExit, announce_while};
 
 use crate::spawn;
 
@@ -53,7 +53,7 @@ struct Proc {
     name: Role,
     child: Child,
     status: Option<ExitStatus>,
-    log: PathBuf,
+    log: spawn::Log,
     /// Peak resident memory seen so far (kB, from /proc).
     peak_rss_kb: u64,
 }
@@ -83,12 +83,6 @@ fn wait_status(st: rustix::process::WaitStatus) -> ExitStatus {
     ExitStatus::from_raw(st.as_raw())
 }
 
-fn tail(path: &Path, lines: usize) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let all: Vec<&str> = text.lines().collect();
-    all[all.len().saturating_sub(lines)..].join("\n")
-}
-
 fn terminate(p: &Proc) {
     if p.status.is_none() {
         let pid = rustix::process::Pid::from_raw(p.child.id() as i32);
@@ -114,6 +108,8 @@ struct Live {
     loop_started: Option<Instant>,
     loop_last: Option<Instant>,
     peak_rss: Vec<(&'static str, u64)>,
+    /// How each process ended.
+    exits: Vec<(&'static str, String)>,
 }
 
 fn dist_to_rect(r: &nrb_core::Rect, p: [f64; 2]) -> f64 {
@@ -221,12 +217,12 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         if name == Role::Sim && o.realtime {
             extra.push("--realtime".into());
         }
-        let child = spawn::spawn_role(name, &run_id, &o.scenario, &extra, &log)?;
+        let spawned = spawn::spawn_role(name, &run_id, &o.scenario, &extra, &log)?;
         procs.push(Proc {
             name,
-            child,
+            child: spawned.child,
             status: None,
-            log,
+            log: spawned.log,
             peak_rss_kb: 0,
         });
     }
@@ -239,30 +235,26 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
     };
     let mut end: Option<RunEnd> = None;
     let result = (|| -> anyhow::Result<()> {
-        // The barrier, while watching the children: one that dies now fails the run too.
-        let started = Instant::now();
-        loop {
-            match announce_until_go(&bus, Role::Launch) {
-                Ok(()) => break,
-                Err(e) => {
-                    for p in procs.iter_mut() {
-                        if let Some(st) = p.child.try_wait()?
-                            && !st.success()
-                        {
-                            p.status = Some(st);
-                            end = Some(RunEnd::ProcessFailed {
-                                name: p.name.to_string(),
-                                status: describe(st),
-                                log_tail: tail(&p.log, 5),
-                            });
-                            return Ok(());
-                        }
-                    }
-                    if started.elapsed() > Duration::from_secs(60) || bus.termination_requested() {
-                        return Err(e);
+        // The barrier, while watching the children: one that dies now fails the run at once
+        // (the others would wait for it until the barrier's timeout).
+        let went = announce_while(&bus, Role::Launch, || {
+            for p in procs.iter_mut() {
+                if let Some(st) = p.child.try_wait()? {
+                    p.status = Some(st);
+                    if !st.success() {
+                        end = Some(RunEnd::ProcessFailed {
+                            name: p.name.to_string(),
+                            status: describe(st),
+                            log_tail: p.log.tail(5),
+                        });
+                        return Ok(false);
                     }
                 }
             }
+            Ok(true)
+        })?;
+        if !went {
+            return Ok(());
         }
         let mut last_rss = Instant::now() - Duration::from_secs(1);
         let receivers: [&dyn nrb_bus::Wakeable; 4] = [&estimates, &events, &truth, &progress];
@@ -325,8 +317,8 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                 let mut all_done = true;
                 // Of the processes found failed in the same look, the one that failed first is the
                 // one killed by a signal, else one that did not just lose a peer.
-                let mut failed: Option<(u8, &Proc)> = None;
-                for p in procs.iter_mut() {
+                let mut failed: Option<(u8, usize)> = None;
+                for (k, p) in procs.iter_mut().enumerate() {
                     if p.status.is_none() {
                         p.status = p.child.try_wait()?;
                     }
@@ -339,18 +331,19 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                                 Some(_) => 1,
                             };
                             if failed.is_none_or(|(r, _)| rank < r) {
-                                failed = Some((rank, p));
+                                failed = Some((rank, k));
                             }
                         }
                         Some(_) => {}
                         None => all_done = false,
                     }
                 }
-                if let Some((_, p)) = failed {
+                if let Some((_, k)) = failed {
+                    let p = &mut procs[k];
                     end = Some(RunEnd::ProcessFailed {
                         name: p.name.to_string(),
                         status: describe(p.status.unwrap_or_default()),
-                        log_tail: tail(&p.log, 5),
+                        log_tail: p.log.tail(5),
                     });
                     return Ok(false);
                 }
@@ -423,6 +416,15 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         .iter()
         .map(|p| (p.name.name(), p.peak_rss_kb))
         .collect();
+    live.exits = procs
+        .iter()
+        .map(|p| {
+            (
+                p.name.name(),
+                p.status.map_or("not reaped".into(), describe),
+            )
+        })
+        .collect();
     drop((estimates, events, truth, progress));
     bus.cleanup_dead();
     result?;
@@ -446,7 +448,11 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
         steps as f64 * s.model.dt_s
     );
     eprintln!("path length:      {:.3} m", live.path_length);
-    eprintln!("min clearance:    {:.3} m", live.min_clearance);
+    if live.min_clearance.is_finite() {
+        eprintln!("min clearance:    {:.3} m", live.min_clearance);
+    } else {
+        eprintln!("min clearance:    - (no step)");
+    }
     match &live.planned {
         Some(p) => eprintln!(
             "planning:         {:.2} s, {} iterations, {} nodes, {} in the goal, cost {}",
@@ -485,9 +491,15 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
     let rss: Vec<String> = live
         .peak_rss
         .iter()
-        .map(|(n, kb)| format!("{n} {:.1}", *kb as f64 / 1024.0))
+        .map(|(n, kb)| match kb {
+            // Gone before the first look at /proc.
+            0 => format!("{n} -"),
+            kb => format!("{n} {:.1}", *kb as f64 / 1024.0),
+        })
         .collect();
     eprintln!("peak memory (MB): {}", rss.join(", "));
+    let exits: Vec<String> = live.exits.iter().map(|(n, e)| format!("{n} {e}")).collect();
+    eprintln!("processes:        {}", exits.join(", "));
     eprintln!("recording:        {}", o.out.join("run.mcap").display());
     if let RunEnd::ProcessFailed { log_tail, name, .. } = end {
         eprintln!("last lines of {name}'s log:\n{log_tail}");

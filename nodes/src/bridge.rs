@@ -173,7 +173,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .map_err(|_| anyhow!("the zenoh publishing thread panicked"))?
         .context("zenoh bridge")?;
     let dropped = drops.load(Ordering::Relaxed);
-    eprintln!("bridge: done, {dropped} messages dropped for slow zenoh subscribers");
+    crate::say!("bridge: done, {dropped} messages dropped for slow zenoh subscribers");
     drop(queryables);
     session
         .close()

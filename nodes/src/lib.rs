@@ -88,6 +88,16 @@ pub fn load_scenario(path: &std::path::Path) -> anyhow::Result<Scenario> {
     Ok(Scenario::from_toml_str(&text, &path.display().to_string())?)
 }
 
+/// A line on the process's stderr, which is a pipe to `nrb run`: if that is gone, or cannot
+/// take the line, the line is lost and the process goes on (`eprintln!` would panic).
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 /// How a process of the stack ended, as its exit code: `nrb run` reads it to tell the process
 /// that failed first from the ones that only lost it as a peer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -127,14 +137,24 @@ pub fn exit_code(process: &str, result: anyhow::Result<()>) -> std::process::Exi
     let exit = ProcessExit::of(&result);
     match result {
         Ok(()) => {}
-        Err(_) if exit == ProcessExit::Finished => eprintln!("{process}: stopped on request"),
-        Err(e) => eprintln!("{process}: error: {e:#}"),
+        Err(_) if exit == ProcessExit::Finished => say!("{process}: stopped on request"),
+        Err(e) => say!("{process}: error: {e:#}"),
     }
     std::process::ExitCode::from(exit as u8)
 }
 
 /// Announces `role` on `ready` until the sim says `go`. Call after creating every other port.
 pub fn announce_until_go(bus: &Bus, role: Role) -> anyhow::Result<()> {
+    announce_while(bus, role, || Ok(true)).map(|_| ())
+}
+
+/// [`announce_until_go`], asking `go_on` every 50 ms whether to keep waiting: `Ok(true)` once
+/// the sim said `go`, `Ok(false)` when `go_on` gave up first (`nrb run` watching its children).
+pub fn announce_while(
+    bus: &Bus,
+    role: Role,
+    mut go_on: impl FnMut() -> anyhow::Result<bool>,
+) -> anyhow::Result<bool> {
     let go = bus.receiver(topic::GO)?;
     let ready = bus.sender(topic::READY)?;
     let deadline = Instant::now() + BARRIER_TIMEOUT;
@@ -148,7 +168,10 @@ pub fn announce_until_go(bus: &Bus, role: Role) -> anyhow::Result<()> {
         })?;
         seq += 1;
         if go.recv_timeout(Duration::from_millis(50))?.is_some() {
-            return Ok(());
+            return Ok(true);
+        }
+        if !go_on()? {
+            return Ok(false);
         }
         if seq > 20 && !bus.missing(&[Role::Sim])?.is_empty() {
             bail!("the sim is not running (run id {})", bus.run_id());

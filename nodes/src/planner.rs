@@ -95,7 +95,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         tree.send(&plan.tree())?;
         let msg = plan.trajectory()?;
         reference.send(&msg)?;
-        eprintln!(
+        crate::say!(
             "planner: {} from step {} ({} nodes, {} reference steps, {:.2} s)",
             plan.report.status,
             plan.start_step,

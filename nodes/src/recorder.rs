@@ -1,8 +1,9 @@
 //! The recorder process: every message of every topic of the run into `DIR/run.mcap` (JSON with
 //! JSON schemas, one channel per topic), the resolved scenario, seed and program version as
-//! metadata, and a `foxglove.SceneUpdate` channel. Chunks are closed at least every second, so a
-//! recorder killed with SIGKILL loses at most the last second; a SIGINT/SIGTERM, the end of the
-//! run, or the loss of every other process finishes the file properly.
+//! metadata, and a `foxglove.SceneUpdate` channel. Chunks are closed every half second and every
+//! 64 KiB, so a recorder killed with SIGKILL, or stopped by a full disk, loses at most that much
+//! (the readers read the complete chunks before it); a SIGINT/SIGTERM, the end of the run, or
+//! the loss of every other process finishes the file properly.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -42,6 +43,10 @@ pub fn scenario_schema() -> String {
 /// How often chunks are closed (what a SIGKILL of the recorder can lose at most).
 const FLUSH_PERIOD: Duration = Duration::from_millis(500);
 
+/// The compressed size at which a chunk is closed, whatever its age: what a full disk can take
+/// with it at most (a 30 s run of the paper's scenario is about 4 MB on disk).
+const CHUNK_BYTES: u64 = 64 * 1024;
+
 /// An MCAP file being written: one channel per topic, counts per topic.
 pub struct Recording {
     writer: mcap::Writer<BufWriter<File>>,
@@ -78,7 +83,22 @@ impl Recording {
     ) -> anyhow::Result<Self> {
         let file = File::create(path)
             .with_context(|| format!("cannot create the recording {}", path.display()))?;
-        let mut writer = mcap::Writer::new(BufWriter::new(file))?;
+        Self::start(path, file, s, toml, seed, run_id, options)
+            .with_context(|| format!("cannot write the recording {}", path.display()))
+    }
+
+    fn start(
+        path: &Path,
+        file: File,
+        s: &Scenario,
+        toml: &str,
+        seed: u64,
+        run_id: &str,
+        options: &BTreeMap<String, String>,
+    ) -> anyhow::Result<Self> {
+        let mut writer = mcap::WriteOptions::new()
+            .chunk_size(Some(CHUNK_BYTES))
+            .create(BufWriter::new(file))?;
         let mut channels = BTreeMap::new();
         let mut topics = vec![(SCENARIO_TOPIC, "nrb.Scenario", scenario_schema())];
         topics.extend(
@@ -141,15 +161,17 @@ impl Recording {
             .with_context(|| format!("no channel {topic}"))?;
         let count = self.counts.entry(topic.to_string()).or_insert(0);
         let t = now_ns();
-        self.writer.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id,
-                sequence: *count as u32,
-                log_time: t,
-                publish_time: t,
-            },
-            &serde_json::to_vec(v)?,
-        )?;
+        self.writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id,
+                    sequence: *count as u32,
+                    log_time: t,
+                    publish_time: t,
+                },
+                &serde_json::to_vec(v)?,
+            )
+            .with_context(|| format!("cannot write the recording {}", self.path.display()))?;
         *count += 1;
         Ok(())
     }
@@ -157,7 +179,9 @@ impl Recording {
     /// Closes the current chunk if the last one is older than the flush period.
     pub fn maybe_flush(&mut self) -> anyhow::Result<()> {
         if self.last_flush.elapsed() >= FLUSH_PERIOD {
-            self.writer.flush()?;
+            self.writer
+                .flush()
+                .with_context(|| format!("cannot write the recording {}", self.path.display()))?;
             self.last_flush = Instant::now();
         }
         Ok(())
@@ -175,11 +199,14 @@ impl Recording {
             .map(|(k, v)| (k.clone(), v.to_string()))
             .collect();
         meta.insert("ended".to_string(), ended.to_string());
-        self.writer.write_metadata(&mcap::records::Metadata {
-            name: "counts".into(),
-            metadata: meta,
-        })?;
-        self.writer.finish()?;
+        let path = self.path.display().to_string();
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: "counts".into(),
+                metadata: meta,
+            })
+            .and_then(|_| self.writer.finish())
+            .with_context(|| format!("cannot finish the recording {path}"))?;
         Ok(self.counts)
     }
 }
@@ -296,6 +323,6 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     let counts = rec.finish(ended)?;
     let total: u64 = counts.values().sum();
-    eprintln!("recorder: {total} messages in {} ({ended})", path.display());
+    crate::say!("recorder: {total} messages in {} ({ended})", path.display());
     Ok(())
 }

@@ -37,6 +37,6 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         event.send(&sim.step(&u)?)?;
     }
     measurement.send(&SimTask::end())?;
-    eprintln!("sim: {:?} after {} steps", sim.outcome(), sim.step_index());
+    crate::say!("sim: {:?} after {} steps", sim.outcome(), sim.step_index());
     Ok(())
 }
