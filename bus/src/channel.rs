@@ -20,6 +20,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::messaging_pattern::MessagingPattern;
+use iceoryx2::service::service_hash::ServiceHash;
 
 use crate::codes::Role;
 use crate::msg::Heartbeat;
@@ -61,8 +63,20 @@ pub fn role_names(roles: &[Role]) -> String {
         .join(", ")
 }
 
-/// The iceoryx2 prefix of every run's files.
-const DOMAIN: &[u8] = b"nrb_";
+/// iceoryx2's global configuration (a user's `iceoryx2.toml` if there is one, else its
+/// defaults), loaded once without the warning iceoryx2 logs when there is no file. Every node
+/// uses exactly this one: iceoryx2 removes a dead node whose details are gone (a process killed
+/// while it started or cleaned up) with the global configuration, so a node made with any other
+/// would stay in /dev/shm and /tmp/iceoryx2 for good.
+fn iceoryx2_config() -> &'static Config {
+    static QUIET: std::sync::Once = std::sync::Once::new();
+    QUIET.call_once(|| {
+        iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+        let _ = Config::global_config();
+        iceoryx2::prelude::set_log_level_from_env_or_default();
+    });
+    Config::global_config()
+}
 
 /// Latched: iceoryx2's signal handler reports SIGINT / SIGTERM once, and several loops ask.
 static TERMINATION: AtomicBool = AtomicBool::new(false);
@@ -118,14 +132,12 @@ impl Bus {
         {
             return Err(BusError::RunId(run_id.to_string()));
         }
-        let mut config = Config::default();
-        // One domain for every run: a per-run prefix would leave iceoryx2's persistent node
-        // counter of each run behind in /dev/shm.
-        config.global.prefix = FileName::new(DOMAIN).map_err(ipc("domain prefix"))?;
+        // One domain for every run, iceoryx2's own: a per-run prefix would leave iceoryx2's
+        // persistent node counter of each run behind in /dev/shm.
         let name = NodeName::new(&format!("{run_id}/{process}")).map_err(ipc("node name"))?;
         let node = NodeBuilder::new()
             .name(&name)
-            .config(&config)
+            .config(iceoryx2_config())
             .create::<ipc::Service>()
             .map_err(ipc(format!("create node {process}")))?;
         Node::<ipc::Service>::try_cleanup_dead_nodes(&node);
@@ -231,8 +243,160 @@ impl Bus {
     pub fn cleanup_dead(&self) -> u64 {
         Node::<ipc::Service>::try_cleanup_dead_nodes(&self.node).cleanups
     }
+}
 
+/// Removes what is left of run `run_id` once none of its processes lives: its services (their
+/// static configs in iceoryx2's directory and their segments in /dev/shm) and the nodes that
+/// used them. Returns the paths removed.
+///
+/// iceoryx2's dead-node cleanup (`Bus::cleanup_dead`) removes what a process killed while it
+/// ran left behind, but not what one killed while it created a service or cleaned up after
+/// another leaves (iceoryx2 issues 1584 and 1967): a soak with random SIGKILLs left such files
+/// after 2 of 24 runs. A run's services are known by the hashes of their names (the run id and a
+/// topic of `topic.rs`), and its nodes by their details or by their tags of those services; a
+/// dead node whose details are gone is removed whichever run it was of.
+pub fn sweep_run(run_id: &str) -> Vec<String> {
+    let config = iceoryx2_config();
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    let root = std::path::PathBuf::from(text(config.global.root_path().as_bytes()));
+    let prefix = text(config.global.prefix.as_bytes());
+    let services = root.join(text(config.global.service.directory.as_bytes()));
+    let nodes = root.join(text(config.global.node.directory.as_bytes()));
+    let shm = std::path::Path::new("/dev/shm");
+    let list = |dir: &std::path::Path| -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .collect()
+    };
+    let name_of = |p: &std::path::Path| {
+        p.file_name()
+            .map_or(String::new(), |n| text(n.as_encoded_bytes()))
+    };
+    // Every service the run could have made: each topic as publish-subscribe and as event, by
+    // iceoryx2's own hash of the name (the hash names all of a service's files).
+    type Hasher = <ipc::Service as iceoryx2::service::Service>::ServiceNameHasher;
+    let hashes: Vec<String> = topic::names()
+        .filter_map(|t| ServiceName::new(&format!("{run_id}/{t}")).ok())
+        .flat_map(|name| {
+            [MessagingPattern::PublishSubscribe, MessagingPattern::Event].map(|pattern| {
+                ServiceHash::new::<Hasher>(&name, pattern)
+                    .as_str()
+                    .to_string()
+            })
+        })
+        .collect();
+    let mut removed = Vec::new();
+    let mut remove = |p: &std::path::Path| {
+        let gone = if p.is_dir() {
+            std::fs::remove_dir_all(p)
+        } else {
+            std::fs::remove_file(p)
+        };
+        if gone.is_ok() {
+            removed.push(p.display().to_string());
+        }
+    };
+    let node_name = format!("{run_id}/");
+    // Dead nodes without details, of any run: iceoryx2 cannot remove them (it needs the details
+    // to find their resources), and nothing can use them.
+    let mut orphans: Vec<String> = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = &state
+            && view.details().is_none()
+        {
+            orphans.push(view.id().value().to_string());
+        }
+        CallbackProgression::Continue
+    });
+    // A node dir without its monitor is one whose process died while it made the node (the
+    // details come first) or removed it: gone for good once that process is.
+    let monitor_suffix = text(config.global.node.monitor_suffix.as_bytes());
+    let half_made = |dir: &std::path::Path, inside: &[std::path::PathBuf]| {
+        let monitor = nodes.join(format!("{prefix}{}{monitor_suffix}", name_of(dir)));
+        !monitor.exists()
+            && inside.iter().any(|f| {
+                std::fs::read_to_string(f).is_ok_and(|t| {
+                    t.lines()
+                        .find_map(|l| l.strip_prefix("process = "))
+                        .and_then(|p| p.trim().parse::<u32>().ok())
+                        .is_some_and(|pid| !std::path::Path::new(&format!("/proc/{pid}")).exists())
+                })
+            })
+    };
+    for dir in list(&nodes).into_iter().filter(|p| p.is_dir()) {
+        let inside = list(&dir);
+        let is_ours = orphans.contains(&name_of(&dir))
+            || half_made(&dir, &inside)
+            || inside.iter().any(|f| {
+                let name = name_of(f);
+                hashes.iter().any(|h| name.contains(h.as_str()))
+                    || (name.ends_with(".details")
+                        && std::fs::read(f).is_ok_and(|b| {
+                            b.windows(node_name.len())
+                                .any(|w| w == node_name.as_bytes())
+                        }))
+            });
+        if is_ours {
+            let id = name_of(&dir);
+            for f in list(&nodes) {
+                if name_of(&f).starts_with(&format!("{prefix}{id}.")) {
+                    remove(&f);
+                }
+            }
+            remove(&dir);
+        }
+    }
+    for p in list(&services).into_iter().chain(list(shm)) {
+        let name = name_of(&p);
+        if hashes
+            .iter()
+            .any(|h| name.starts_with(&format!("{prefix}{h}")))
+        {
+            remove(&p);
+        }
+    }
+    // A listener's wake-up socket (`<prefix><port>.event` in iceoryx2's directory, with its
+    // `…_<port>.event_mgmt` segment) that no process has bound any more: its listener died
+    // before iceoryx2 recorded it anywhere it cleans up. Bound sockets answer; a dead one
+    // refuses at once, so a listener being made right now is never taken.
+    let suffix = text(config.global.service.event_connection_suffix.as_bytes());
+    for socket in list(&root) {
+        let name = name_of(&socket);
+        let Some(port) = name
+            .strip_prefix(&prefix)
+            .and_then(|n| n.strip_suffix(&suffix))
+            .map(str::to_string)
+        else {
+            continue;
+        };
+        let refused = std::os::unix::net::UnixDatagram::unbound()
+            .and_then(|s| s.connect(&socket))
+            .is_err_and(|e| e.kind() == std::io::ErrorKind::ConnectionRefused);
+        if refused {
+            let mgmt = format!("_{port}{suffix}_mgmt");
+            for p in list(shm) {
+                let n = name_of(&p);
+                if n.starts_with(&prefix) && n.ends_with(&mgmt) {
+                    remove(&p);
+                }
+            }
+            remove(&socket);
+        }
+    }
+    removed
+}
+
+impl Bus {
     fn service_name(&self, topic: &str) -> Result<ServiceName, BusError> {
+        if !topic::is_known(topic) {
+            return Err(BusError::Ipc {
+                context: format!("service name {topic}"),
+                message: "not a topic of bus/src/topic.rs".into(),
+            });
+        }
         ServiceName::new(&format!("{}/{topic}", self.run_id))
             .map_err(ipc(format!("service name {topic}")))
     }

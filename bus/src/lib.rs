@@ -13,6 +13,6 @@ pub mod json;
 pub mod msg;
 pub mod topic;
 
-pub use channel::{Bus, BusError, Receiver, Sender, Wakeable, role_names};
+pub use channel::{Bus, BusError, Receiver, Sender, Wakeable, role_names, sweep_run};
 pub use codes::{EstimateSource, EventKind, InputStatus, Role};
 pub use topic::{Message, Topic};

@@ -95,6 +95,20 @@ pub const RECORDED: [TopicInfo; 10] = [
     info(HEARTBEAT),
 ];
 
+/// The topics that are not recorded: the start barrier and the echo peer's.
+pub const UNRECORDED: [&str; 4] = [READY.name, GO.name, ECHO_IN.name, ECHO_OUT.name];
+
+/// Whether `name` is a topic of this table (the bus opens no other service: what a killed
+/// process leaves of a run is found through this list, `sweep_run`).
+pub fn is_known(name: &str) -> bool {
+    RECORDED.iter().any(|t| t.name == name) || UNRECORDED.contains(&name)
+}
+
+/// Every topic's name.
+pub fn names() -> impl Iterator<Item = &'static str> {
+    RECORDED.iter().map(|t| t.name).chain(UNRECORDED)
+}
+
 /// One message of any recorded topic.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {

@@ -58,6 +58,10 @@ enum Command {
         /// Start the zenoh bridge, listening on this endpoint (e.g. tcp/127.0.0.1:7447).
         #[arg(long, num_args = 0..=1, default_missing_value = "tcp/127.0.0.1:7447")]
         zenoh: Option<String>,
+        /// With --zenoh: how many messages the bridge holds for slow zenoh subscribers before
+        /// it drops (and counts) the newest.
+        #[arg(long, default_value_t = nrb_nodes::bridge::DEFAULT_QUEUE, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+        zenoh_queue: u32,
         /// Planner iterations (default: the scenario's).
         #[arg(long)]
         iterations: Option<usize>,
@@ -236,6 +240,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             out,
             realtime,
             zenoh,
+            zenoh_queue,
             iterations,
             replan_deviation,
             quiet,
@@ -258,6 +263,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 out,
                 realtime,
                 zenoh,
+                zenoh_queue,
                 iterations,
                 replan_deviation,
                 quiet,
@@ -330,8 +336,11 @@ fn run(cli: Cli) -> Result<(), Failure> {
             replay::check(&rec, &roles).map_err(Failure::BadInput)?;
             match replay::replay(&rec, &roles, &logs).map_err(Failure::Internal)? {
                 Ok(n) => {
+                    let part = rec.truncated.as_ref().map_or(String::new(), |why| {
+                        format!(" (of the part the recording holds: it is cut, {why})")
+                    });
                     println!(
-                        "replay of {}: {n} messages compared, all identical",
+                        "replay of {}: {n} messages compared, all identical{part}",
                         nodes.join(",")
                     );
                     Ok(())

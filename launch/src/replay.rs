@@ -38,6 +38,8 @@ pub struct Recording {
     pub estimates: Vec<StateEstimate>,
     pub inputs: Vec<ControlInput>,
     pub trajectories: Vec<Box<Trajectory>>,
+    /// Why the file was read only in part (a cut or damaged file): replay compares what it holds.
+    pub truncated: Option<String>,
 }
 
 fn unboxed<T: Copy>(v: Vec<Box<T>>) -> Vec<T> {
@@ -73,6 +75,7 @@ pub fn load(file: &Path) -> anyhow::Result<Recording> {
         estimates: unboxed(rec.decoded(topic::ESTIMATE).with_context(context)?),
         inputs: unboxed(rec.decoded(topic::INPUT).with_context(context)?),
         trajectories: rec.decoded(topic::TRAJECTORY).with_context(context)?,
+        truncated: rec.truncated.clone(),
     })
 }
 
@@ -204,6 +207,19 @@ pub fn replay(
     log_dir: &Path,
 ) -> anyhow::Result<Result<usize, Divergence>> {
     check(rec, nodes)?;
+    let run_id = spawn::run_id("replay");
+    let result = replay_on(rec, nodes, log_dir, &run_id);
+    // Every process and port of the replay is gone by now.
+    nrb_bus::sweep_run(&run_id);
+    result
+}
+
+fn replay_on(
+    rec: &Recording,
+    nodes: &[Role],
+    log_dir: &Path,
+    run_id: &str,
+) -> anyhow::Result<Result<usize, Divergence>> {
     let perception = nodes.contains(&Role::Perception);
     let controller = nodes.contains(&Role::Controller);
     let steps = rec.inputs.len();
@@ -211,10 +227,9 @@ pub fn replay(
     std::fs::create_dir_all(log_dir)?;
     let scenario_path = log_dir.join("scenario.toml");
     std::fs::write(&scenario_path, &rec.toml)?;
-    let run_id = spawn::run_id("replay");
     // The parts this process plays, each its own node.
-    let sim = Bus::join(&run_id, Role::Sim.name())?;
-    let join = |wanted: bool, r: Role| wanted.then(|| Bus::join(&run_id, r.name())).transpose();
+    let sim = Bus::join(run_id, Role::Sim.name())?;
+    let join = |wanted: bool, r: Role| wanted.then(|| Bus::join(run_id, r.name())).transpose();
     let planner = join(controller, Role::Planner)?;
     let fake_perception = join(!perception, Role::Perception)?;
     let fake_controller = join(!controller, Role::Controller)?;
@@ -257,7 +272,7 @@ pub fn replay(
             extra.extend(["--replan-deviation".into(), d.into()]);
         }
         let log = log_dir.join(format!("{role}.log"));
-        let spawned = spawn::spawn_role(role, &run_id, &scenario_path, &extra, &log)?;
+        let spawned = spawn::spawn_role(role, run_id, &scenario_path, &extra, &log)?;
         children.0.push((role, spawned.child, spawned.log));
     }
     wait_for_participants(&sim, &expect)?;

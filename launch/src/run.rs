@@ -28,6 +28,7 @@ pub struct RunOptions {
     pub out: PathBuf,
     pub realtime: bool,
     pub zenoh: Option<String>,
+    pub zenoh_queue: u32,
     pub iterations: Option<usize>,
     pub replan_deviation: Option<f64>,
     pub quiet: bool,
@@ -110,6 +111,10 @@ struct Live {
     peak_rss: Vec<(&'static str, u64)>,
     /// How each process ended.
     exits: Vec<(&'static str, String)>,
+    /// Shared-memory files of killed processes removed after the run.
+    swept: usize,
+    /// The zenoh bridge's messages dropped for slow subscribers, and published.
+    bridge: Option<(u64, u64)>,
 }
 
 fn dist_to_rect(r: &nrb_core::Rect, p: [f64; 2]) -> f64 {
@@ -211,7 +216,10 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                     .for_each(|d| arg("--replan-deviation", d));
                 iterations.into_iter().for_each(|n| arg("--iterations", n));
             }
-            Role::Bridge => arg("--zenoh", o.zenoh.clone().unwrap_or_default()),
+            Role::Bridge => {
+                arg("--zenoh", o.zenoh.clone().unwrap_or_default());
+                arg("--zenoh-queue", o.zenoh_queue.to_string());
+            }
             _ => {}
         }
         if name == Role::Sim && o.realtime {
@@ -416,6 +424,13 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         .iter()
         .map(|p| (p.name.name(), p.peak_rss_kb))
         .collect();
+    if let Some(p) = procs.iter_mut().find(|p| p.name == Role::Bridge) {
+        live.bridge = p
+            .log
+            .tail(5)
+            .lines()
+            .find_map(nrb_nodes::bridge::parse_drops);
+    }
     live.exits = procs
         .iter()
         .map(|p| {
@@ -427,6 +442,11 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         .collect();
     drop((estimates, events, truth, progress));
     bus.cleanup_dead();
+    drop(bus);
+    // What iceoryx2's cleanup could not remove (a process killed while it made a service).
+    live.swept = nrb_bus::sweep_run(&run_id).len();
+    // A recorder stopped while it wrote the start of the file leaves only that start.
+    let _ = std::fs::remove_file(nrb_nodes::recorder::partial_path(&o.out.join("run.mcap")));
     result?;
     let end = end.unwrap_or(RunEnd::Interrupted);
     if !o.quiet {
@@ -500,7 +520,23 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
     eprintln!("peak memory (MB): {}", rss.join(", "));
     let exits: Vec<String> = live.exits.iter().map(|(n, e)| format!("{n} {e}")).collect();
     eprintln!("processes:        {}", exits.join(", "));
-    eprintln!("recording:        {}", o.out.join("run.mcap").display());
+    if let Some((dropped, published)) = live.bridge {
+        eprintln!(
+            "zenoh bridge:     {dropped} of {published} messages dropped for slow subscribers"
+        );
+    }
+    if live.swept > 0 {
+        eprintln!(
+            "shared memory:    removed {} files that killed processes left",
+            live.swept
+        );
+    }
+    let file = o.out.join("run.mcap");
+    if file.exists() {
+        eprintln!("recording:        {}", file.display());
+    } else {
+        eprintln!("recording:        none (the recorder was stopped before it began)");
+    }
     if let RunEnd::ProcessFailed { log_tail, name, .. } = end {
         eprintln!("last lines of {name}'s log:\n{log_tail}");
     }

@@ -21,8 +21,25 @@ use crate::{Args, END, announce_until_go, load_scenario};
 /// The default endpoint (docs/design.md §4).
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
-/// Messages waiting for the network side before the bridge starts dropping.
-const QUEUE: usize = 4096;
+/// Messages waiting for the network side before the bridge starts dropping (`--zenoh-queue`).
+pub const DEFAULT_QUEUE: u32 = 4096;
+
+/// How long the network side may go on sending what is queued once the run has ended: a slow
+/// subscriber must not hold the run's end hostage; what is left then counts as dropped.
+const DRAIN: Duration = Duration::from_secs(1);
+
+/// The bridge's last line, which `nrb run`'s summary reads back (`parse_drops`).
+fn drops_line(dropped: u64, published: u64) -> String {
+    format!("bridge: done, {dropped} of {published} messages dropped for slow zenoh subscribers")
+}
+
+/// The (dropped, published) counts of the bridge's last line.
+pub fn parse_drops(line: &str) -> Option<(u64, u64)> {
+    let rest = line.strip_prefix("bridge: done, ")?;
+    let (dropped, rest) = rest.split_once(" of ")?;
+    let (published, _) = rest.split_once(' ')?;
+    Some((dropped.parse().ok()?, published.parse().ok()?))
+}
 
 /// A zenoh configuration that listens on `endpoint` only, with multicast scouting off.
 pub fn config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<zenoh::Config> {
@@ -71,12 +88,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         queryables.push(q);
     }
 
-    let (tx, rx) = crossbeam::channel::bounded::<(&'static str, Vec<u8>)>(QUEUE);
+    let (tx, rx) =
+        crossbeam::channel::bounded::<(&'static str, Vec<u8>)>(args.zenoh_queue.max(1) as usize);
     let publisher_session = session.clone();
     let publish_run = run_id.clone();
+    // Set when the run has ended: the network side sends what is queued until then.
+    let drain_until: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let (network_drops, network_drain) = (Arc::clone(&drops), Arc::clone(&drain_until));
     let network = std::thread::spawn(move || -> anyhow::Result<()> {
         let mut publishers = BTreeMap::new();
-        for (topic, bytes) in rx {
+        for (topic, bytes) in rx.iter() {
+            let late = network_drain
+                .lock()
+                .ok()
+                .and_then(|d| *d)
+                .is_some_and(|d| Instant::now() >= d);
+            if late {
+                // This message and every one still queued.
+                let left = 1 + rx.try_iter().count() as u64;
+                network_drops.fetch_add(left, Ordering::Relaxed);
+                break;
+            }
             if !publishers.contains_key(topic) {
                 let mut pair = Vec::new();
                 for key in [
@@ -167,13 +199,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             Ok(true)
         },
     )?;
+    if let Ok(mut d) = drain_until.lock() {
+        *d = Some(Instant::now() + DRAIN);
+    }
     drop(tx);
     network
         .join()
         .map_err(|_| anyhow!("the zenoh publishing thread panicked"))?
         .context("zenoh bridge")?;
     let dropped = drops.load(Ordering::Relaxed);
-    crate::say!("bridge: done, {dropped} messages dropped for slow zenoh subscribers");
+    crate::say!("{}", drops_line(dropped, published.values().sum()));
     drop(queryables);
     session
         .close()

@@ -62,6 +62,17 @@ pub fn run(
     let mut sim = SimTask::new(s, c.seed);
     let mut perception = PerceptionTask::new(s, c.estimator)?;
     let mut controller = ControllerTask::new(s, c.replan_deviation)?;
+    let end = |sim: &SimTask| End {
+        outcome: sim.outcome(),
+        steps: sim.step_index(),
+        initial_clearance: sim.initial_clearance(),
+        final_position: sim.position(),
+    };
+    if let Some(e) = sim.start_event() {
+        // Over before it starts: nothing to plan or to track.
+        observe(&Message::Event(e));
+        return Ok(end(&sim));
+    }
     match reference {
         Some(r) => controller.set_reference(r, 0)?,
         None => {
@@ -99,10 +110,5 @@ pub fn run(
         observe(&Message::Event(sim.step(&u)?));
         last_input = Some(u);
     }
-    Ok(End {
-        outcome: sim.outcome(),
-        steps: sim.step_index(),
-        initial_clearance: sim.initial_clearance(),
-        final_position: sim.position(),
-    })
+    Ok(end(&sim))
 }

@@ -74,6 +74,9 @@ pub struct Args {
     /// For the bridge: the zenoh endpoint to listen on (default tcp/127.0.0.1:7447).
     #[arg(long)]
     pub zenoh: Option<String>,
+    /// For the bridge: how many messages it holds for slow zenoh subscribers before it drops.
+    #[arg(long, default_value_t = bridge::DEFAULT_QUEUE)]
+    pub zenoh_queue: u32,
 }
 
 impl Args {

@@ -5,8 +5,8 @@
 
 use std::time::{Duration, Instant};
 
-use nrb_bus::msg::{PlanProgress, PlanRequest};
-use nrb_bus::{Bus, BusError, Role, Sender, topic};
+use nrb_bus::msg::{PlanProgress, PlanRequest, SimEvent};
+use nrb_bus::{Bus, BusError, Receiver, Role, Sender, topic};
 
 use crate::task::{Plan, PlannerTask};
 use crate::{Args, announce_until_go, load_scenario};
@@ -21,18 +21,26 @@ fn sim_lost(topic: &str) -> BusError {
     }
 }
 
+/// Whether the sim's event ends the run.
+fn terminal(e: &SimEvent) -> bool {
+    e.kind().is_none_or(|k| k.is_terminal())
+}
+
 /// One planning round, publishing progress and heartbeats; stops early on the time budget, a
-/// lost sim or a stop request.
+/// lost sim or a stop request. `None` when the run ended while it planned (the sim found the
+/// start already terminal: outside the world, in collision): there is nothing left to plan for.
 fn plan_once(
     planner: &PlannerTask,
     request: Option<&PlanRequest>,
     budget_s: Option<f64>,
     bus: &Bus,
     progress: &Sender<PlanProgress>,
-) -> anyhow::Result<Plan> {
+    events: &Receiver<SimEvent>,
+) -> anyhow::Result<Option<Plan>> {
     let started = Instant::now();
     let mut last = Instant::now();
     let mut failure: Option<BusError> = None;
+    let mut over = false;
     let mut plan = planner.plan(request, &mut |iterations, nodes, goal_nodes| {
         if budget_s.is_some_and(|b| started.elapsed().as_secs_f64() >= b) {
             return true;
@@ -41,14 +49,33 @@ fn plan_once(
             return false;
         }
         last = Instant::now();
-        // The planner is busy for seconds: it must notice a lost sim (the run is over) itself.
+        // The planner is busy for seconds: it must notice the end of the run (a terminal event,
+        // or a sim that is gone) itself.
+        loop {
+            match events.try_recv() {
+                Ok(Some(e)) if terminal(&e) => {
+                    over = true;
+                    return true;
+                }
+                Ok(Some(_)) => {}
+                Ok(None) => break,
+                Err(e) => {
+                    failure = Some(e);
+                    return true;
+                }
+            }
+        }
         let sent = bus
             .missing(&[Role::Sim])
             .and_then(|m| {
-                if m.is_empty() {
-                    Ok(())
-                } else {
-                    Err(sim_lost(topic::PROGRESS.name))
+                // The terminal event may have come just before the sim left.
+                match events.try_recv()? {
+                    Some(e) if terminal(&e) => {
+                        over = true;
+                        Ok(())
+                    }
+                    _ if m.is_empty() => Ok(()),
+                    _ => Err(sim_lost(topic::PROGRESS.name)),
                 }
             })
             .and_then(|()| bus.beat())
@@ -65,7 +92,7 @@ fn plan_once(
                 })
             });
         match sent {
-            Ok(_) => false,
+            Ok(_) => over,
             Err(e) => {
                 failure = Some(e);
                 true
@@ -75,9 +102,13 @@ fn plan_once(
     if let Some(e) = failure {
         return Err(e.into());
     }
+    if over {
+        crate::say!("planner: the run ended while planning");
+        return Ok(None);
+    }
     plan.report.plan_seconds = started.elapsed().as_secs_f64();
     progress.send(&plan.progress(started.elapsed().as_nanos() as u64))?;
-    Ok(plan)
+    Ok(Some(plan))
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
@@ -105,17 +136,22 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         );
         Ok(())
     };
-    publish(&plan_once(&planner, None, budget, &bus, &progress)?)?;
+    let Some(plan) = plan_once(&planner, None, budget, &bus, &progress, &events)? else {
+        return Ok(());
+    };
+    publish(&plan)?;
     // Until the run ends (a terminal event from the sim), answering plan requests.
     let mut last_check = Instant::now();
-    let terminal = |e: &nrb_bus::msg::SimEvent| e.kind().is_none_or(|k| k.is_terminal());
     let receivers: [&dyn nrb_bus::Wakeable; 2] = [&events, &requests];
     bus.wait_loop(
         &receivers,
         Duration::from_millis(100),
         || -> anyhow::Result<bool> {
             while let Some(r) = requests.try_recv()? {
-                publish(&plan_once(&planner, Some(&r), budget, &bus, &progress)?)?;
+                match plan_once(&planner, Some(&r), budget, &bus, &progress, &events)? {
+                    Some(plan) => publish(&plan)?,
+                    None => return Ok(false),
+                }
             }
             while let Some(e) = events.try_recv()? {
                 if terminal(&e) {

@@ -40,6 +40,13 @@ pub fn scenario_schema() -> String {
     serde_json::to_string(&s).unwrap_or_default()
 }
 
+/// Where the recording is written until its start is on disk.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let mut p = path.as_os_str().to_owned();
+    p.push(".partial");
+    PathBuf::from(p)
+}
+
 /// How often chunks are closed (what a SIGKILL of the recorder can lose at most).
 const FLUSH_PERIOD: Duration = Duration::from_millis(500);
 
@@ -81,10 +88,22 @@ impl Recording {
         run_id: &str,
         options: &BTreeMap<String, String>,
     ) -> anyhow::Result<Self> {
-        let file = File::create(path)
-            .with_context(|| format!("cannot create the recording {}", path.display()))?;
-        Self::start(path, file, s, toml, seed, run_id, options)
-            .with_context(|| format!("cannot write the recording {}", path.display()))
+        // The file takes its name once its start (magic, header, metadata, `/scenario`) is on
+        // disk: a recorder killed sooner leaves `run.mcap.partial`, never a `run.mcap` that is not
+        // MCAP.
+        let partial = partial_path(path);
+        let file = File::create(&partial)
+            .with_context(|| format!("cannot create the recording {}", partial.display()))?;
+        let mut rec = Self::start(path, file, s, toml, seed, run_id, options)
+            .and_then(|mut rec| {
+                rec.writer.flush()?;
+                Ok(rec)
+            })
+            .with_context(|| format!("cannot write the recording {}", partial.display()))?;
+        std::fs::rename(&partial, path)
+            .with_context(|| format!("cannot name the recording {}", path.display()))?;
+        rec.last_flush = Instant::now();
+        Ok(rec)
     }
 
     fn start(

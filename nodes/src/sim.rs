@@ -18,6 +18,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     wait_for_participants(&bus, &parse_roles(&args.expect)?)?;
 
     let mut sim = SimTask::new(&s, args.seed(&s));
+    if let Some(e) = sim.start_event() {
+        event.send(&e)?;
+    }
     let start = Instant::now();
     let dt = Duration::from_secs_f64(s.model.dt_s);
     while !sim.done() {

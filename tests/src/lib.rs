@@ -65,3 +65,79 @@ pub fn recorded_run(tag: &str, extra: &[&str]) -> PathBuf {
     nrb_ok(&args);
     dir
 }
+
+/// What a run left in shared memory or in iceoryx2's runtime directory: every path under
+/// `/dev/shm` and `/tmp/iceoryx2` whose name holds `needle` (a run id, or the `run<pid>-` prefix
+/// of the run ids of one `nrb` process).
+pub fn leftovers(needle: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let mut stack = vec![PathBuf::from(dir)];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    stack.push(p.clone());
+                }
+                if p.to_string_lossy().contains(needle) {
+                    found.push(p.display().to_string());
+                }
+            }
+        }
+    }
+    found
+}
+
+/// Every path under `/dev/shm` and `/tmp/iceoryx2` but iceoryx2's own for the whole machine
+/// (its `nodes` and `services` directories, and its node counter `*.global_mgmt`, made by the
+/// first node ever and kept by design): what a run leaves there is the difference between two of
+/// these (with no other iceoryx2 user on the machine meanwhile). This also finds what carries no
+/// run id, such as a dead node's files.
+pub fn shared_memory_paths() -> std::collections::BTreeSet<String> {
+    let mut found = std::collections::BTreeSet::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let mut stack = vec![PathBuf::from(dir)];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                let p = e.path();
+                let name = p.display().to_string();
+                if p.is_dir() {
+                    stack.push(p.clone());
+                    if name == "/tmp/iceoryx2/nodes" || name == "/tmp/iceoryx2/services" {
+                        continue;
+                    }
+                }
+                if !name.ends_with(".global_mgmt") {
+                    found.insert(name);
+                }
+            }
+        }
+    }
+    found
+}
+
+/// The pid of the live (not yet exited) child of `parent` that runs `nrb node ROLE`.
+pub fn child_pid(parent: u32, role: &str) -> Option<i32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // After the parenthesised command name: the state, then the parent pid.
+        let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+        let mut fields = after.split_whitespace();
+        let state = fields.next().unwrap_or("");
+        let ppid: u32 = fields.next().and_then(|v| v.parse().ok()).unwrap_or(0);
+        if ppid != parent || state == "Z" {
+            continue;
+        }
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+        if args.len() > 2 && args[1] == b"node" && args[2] == role.as_bytes() {
+            return Some(pid);
+        }
+    }
+    None
+}

@@ -1,7 +1,7 @@
 //! Damaged recordings: a real `run.mcap` with seeded bit flips, truncations and garbage. The
 //! reader never panics or aborts (an abort would end this test binary) and a damaged file reads
-//! as truncated, never as complete; `nrb inspect` and `nrb plot` answer every case with exit 0, 1
-//! or 2 and a message; a file that is not MCAP at all, or empty, is exit 2.
+//! as truncated, never as complete; `nrb inspect`, `nrb plot` and `nrb replay` answer every case
+//! with exit 0, 1 or 2 and a message; a file that is not MCAP at all, or empty, is exit 2.
 
 use nrb_core::Rng;
 use nrb_tests::nrb;
@@ -68,12 +68,15 @@ fn damaged_recordings_are_reported_never_a_crash() {
     assert!(refused > 0 && truncated > 0);
 
     // The programs on a few of them: an exit code of their own and a message, never a signal.
+    // `nrb replay` starts processes for each, so it gets the first 12: 0 identical, 1 a
+    // divergence (a flipped bit in a recorded number is one), 2 what the recording lacks.
     let file = dir.join("damaged.mcap");
     let png = dir.join("damaged.png");
+    let logs = dir.join("replay-logs");
     for case in 0..40 {
         let (kind, bytes) = damaged(&src, &mut rng);
         std::fs::write(&file, &bytes).unwrap();
-        for args in [
+        let mut programs = vec![
             vec!["inspect", file.to_str().unwrap()],
             vec![
                 "plot",
@@ -81,7 +84,16 @@ fn damaged_recordings_are_reported_never_a_crash() {
                 "--out",
                 png.to_str().unwrap(),
             ],
-        ] {
+        ];
+        if case < 12 {
+            programs.push(vec![
+                "replay",
+                file.to_str().unwrap(),
+                "--logs",
+                logs.to_str().unwrap(),
+            ]);
+        }
+        for args in programs {
             let out = nrb(&args);
             let stderr = String::from_utf8_lossy(&out.stderr);
             assert!(

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nrb_nodes::playback;
-use nrb_tests::{nrb, nrb_ok};
+use nrb_tests::{leftovers, nrb, nrb_ok};
 use serde_json::Value;
 
 /// A tmpfs of a given size at a fresh directory, unmounted when dropped.
@@ -39,25 +39,6 @@ impl Drop for Tmpfs {
         let _ = Command::new("umount").arg("-l").arg(&self.0).status();
         let _ = std::fs::remove_dir(&self.0);
     }
-}
-
-fn leftovers(run_id: &str) -> Vec<String> {
-    let mut found = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        let mut stack = vec![PathBuf::from(dir)];
-        while let Some(d) = stack.pop() {
-            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    stack.push(p.clone());
-                }
-                if p.to_string_lossy().contains(run_id) {
-                    found.push(p.display().to_string());
-                }
-            }
-        }
-    }
-    found
 }
 
 fn run_into(out: &Path) -> (Option<i32>, String) {

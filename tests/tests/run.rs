@@ -11,7 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback::{self, Recorded};
-use nrb_tests::{nrb, nrb_binary, nrb_ok, repo_root};
+use nrb_tests::{child_pid, leftovers, nrb, nrb_binary, nrb_ok, repo_root};
 use serde_json::Value;
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
@@ -46,29 +46,6 @@ fn check_schema(m: &playback::Message, validators: &mut BTreeMap<String, jsonsch
     if let Some(decoded) = nrb_bus::Message::decode(&m.topic, &m.json) {
         decoded.unwrap_or_else(|e| panic!("{}: {e}", m.topic));
     }
-}
-
-fn leftovers(run_id: &str) -> Vec<String> {
-    let mut found = Vec::new();
-    let needle = run_id.to_string();
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        let mut stack = vec![PathBuf::from(dir)];
-        while let Some(d) = stack.pop() {
-            let Ok(entries) = std::fs::read_dir(&d) else {
-                continue;
-            };
-            for e in entries.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    stack.push(p.clone());
-                }
-                if p.to_string_lossy().contains(&needle) {
-                    found.push(p.display().to_string());
-                }
-            }
-        }
-    }
-    found
 }
 
 #[test]
@@ -228,31 +205,6 @@ fn a_bad_scenario_exits_2_before_any_process_starts() {
         "{stderr}"
     );
     assert!(!dir.exists(), "nothing may be started or written");
-}
-
-/// The pid of `nrb`'s child process running `role`.
-fn child_pid(parent: u32, role: &str) -> Option<i32> {
-    for e in std::fs::read_dir("/proc").ok()?.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        // The parent pid is the 2nd field after the parenthesised command name.
-        let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
-        let ppid: u32 = after
-            .split_whitespace()
-            .nth(1)
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(0);
-        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
-        if ppid == parent && args.len() > 2 && args[1] == b"node" && args[2] == role.as_bytes() {
-            return Some(pid);
-        }
-    }
-    None
 }
 
 fn free_port() -> u16 {

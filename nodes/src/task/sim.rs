@@ -76,6 +76,14 @@ impl SimTask {
         self.initial_clearance
     }
 
+    /// The event of step 0 when the run is over before it starts (the start drawn outside the
+    /// world or inside an obstacle): every runner sends it, so that the other roles learn that
+    /// no step will come.
+    pub fn start_event(&self) -> Option<SimEvent> {
+        self.done()
+            .then(|| event(0, self.outcome, self.initial_clearance))
+    }
+
     /// The truth and the measurement `y_t` of the current step. Draws the measurement noise:
     /// call once per step.
     pub fn observe(&mut self) -> (Truth, Measurement) {
