@@ -141,3 +141,30 @@ pub fn child_pid(parent: u32, role: &str) -> Option<i32> {
     }
     None
 }
+
+/// The estimate and input streams of a recording, topic by topic (the order across topics is the
+/// recorder's arrival order), one JSON line per message without the wall-clock solve time: what
+/// two runs of one seed must agree on, bit for bit.
+pub fn loop_streams(rec: &nrb_nodes::playback::Recorded) -> String {
+    let mut s = String::new();
+    for topic in ["/perception/estimate", "/controller/input"] {
+        for m in rec.on(topic) {
+            let mut v = m.json.clone();
+            if let Some(o) = v.as_object_mut() {
+                o.remove("solve_seconds");
+            }
+            s.push_str(topic);
+            s.push_str(&v.to_string());
+            s.push('\n');
+        }
+    }
+    s
+}
+
+/// A TCP port on loopback that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}

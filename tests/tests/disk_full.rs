@@ -54,6 +54,20 @@ fn run_into(out: &Path) -> (Option<i32>, String) {
     )
 }
 
+/// The summary's `processes:` line says every process but the recorder exited 0.
+fn others_exit_0(stderr: &str) {
+    let processes = stderr
+        .lines()
+        .find_map(|l| l.strip_prefix("processes:"))
+        .unwrap_or_else(|| panic!("no processes line: {stderr}"));
+    for role in ["sim", "perception", "controller", "planner"] {
+        assert!(
+            processes.contains(&format!("{role} exit code 0")),
+            "{role}: {processes}"
+        );
+    }
+}
+
 #[test]
 fn a_full_disk_stops_the_run_naming_the_recorder_and_keeps_what_was_written() {
     // The complete recording of this run is about 270 kB: the disk fills part way.
@@ -68,16 +82,7 @@ fn a_full_disk_stops_the_run_naming_the_recorder_and_keeps_what_was_written() {
     );
     assert!(stderr.contains("No space left on device"), "{stderr}");
     // The others were stopped and left on their own, none by SIGKILL.
-    let processes = stderr
-        .lines()
-        .find_map(|l| l.strip_prefix("processes:"))
-        .unwrap_or_else(|| panic!("no processes line: {stderr}"));
-    for role in ["sim", "perception", "controller", "planner"] {
-        assert!(
-            processes.contains(&format!("{role} exit code 0")),
-            "{role}: {processes}"
-        );
-    }
+    others_exit_0(&stderr);
 
     // What was written before the disk filled reads back, every message through its type.
     let file = out.join("run.mcap");
@@ -108,14 +113,5 @@ fn an_output_directory_on_a_full_disk_is_refused_naming_the_file() {
         "{stderr}"
     );
     // Stopped while they waited at the start barrier, not left to its timeout.
-    let processes = stderr
-        .lines()
-        .find_map(|l| l.strip_prefix("processes:"))
-        .unwrap_or_else(|| panic!("no processes line: {stderr}"));
-    for role in ["sim", "perception", "controller", "planner"] {
-        assert!(
-            processes.contains(&format!("{role} exit code 0")),
-            "{role}: {processes}"
-        );
-    }
+    others_exit_0(&stderr);
 }

@@ -11,7 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback::{self, Recorded};
-use nrb_tests::{child_pid, leftovers, nrb, nrb_binary, nrb_ok, repo_root};
+use nrb_tests::{child_pid, free_port, leftovers, nrb, nrb_binary, nrb_ok, repo_root};
 use serde_json::Value;
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
@@ -205,14 +205,6 @@ fn a_bad_scenario_exits_2_before_any_process_starts() {
         "{stderr}"
     );
     assert!(!dir.exists(), "nothing may be started or written");
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 #[test]

@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback;
-use nrb_tests::{nrb_binary, repo_root};
+use nrb_tests::{free_port, loop_streams, nrb_binary, repo_root};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -21,14 +21,6 @@ const FIXTURE: &str = "tests/fixtures/plan_small.toml";
 /// So small that the bridge must drop within the run whatever zenoh and the kernel buffer (a
 /// step's messages come in a burst): the test is of the counting, not of the buffers' sizes.
 const QUEUE: &str = "1";
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn out_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("nrb-slow-{tag}-{}", std::process::id()));
@@ -56,17 +48,7 @@ fn start(dir: &Path, endpoint: &str, queue: &str) -> std::process::Child {
 fn streams(dir: &Path) -> (String, Vec<(String, usize)>) {
     let rec = playback::read(&std::fs::read(dir.join("run.mcap")).unwrap()).unwrap();
     assert!(rec.truncated.is_none(), "{:?}", rec.truncated);
-    let mut s = String::new();
-    for topic in ["/perception/estimate", "/controller/input"] {
-        for m in rec.on(topic) {
-            let mut v = m.json.clone();
-            if let Some(o) = v.as_object_mut() {
-                o.remove("solve_seconds");
-            }
-            s.push_str(&v.to_string());
-            s.push('\n');
-        }
-    }
+    let s = loop_streams(&rec);
     let counts = [
         "/sim/truth",
         "/sim/measurement",

@@ -14,7 +14,7 @@ use std::process::{Child, Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback;
-use nrb_tests::{child_pid, leftovers, repo_root, shared_memory_paths};
+use nrb_tests::{child_pid, leftovers, loop_streams, repo_root, shared_memory_paths};
 use std::collections::BTreeSet;
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
@@ -159,23 +159,7 @@ fn finish(child: Child, started: Instant, killed: Option<&'static str>, dir: &Pa
     let streams = std::fs::read(dir.join("run.mcap"))
         .ok()
         .and_then(|b| playback::read(&b).ok())
-        .map(|rec| {
-            // Topic by topic: the order across topics is the recorder's arrival order.
-            let mut s = String::new();
-            for topic in ["/perception/estimate", "/controller/input"] {
-                for m in rec.on(topic) {
-                    // The solve time is wall clock; everything else is the computation's.
-                    let mut v = m.json.clone();
-                    if let Some(o) = v.as_object_mut() {
-                        o.remove("solve_seconds");
-                    }
-                    s.push_str(topic);
-                    s.push_str(&v.to_string());
-                    s.push('\n');
-                }
-            }
-            s
-        });
+        .map(|rec| loop_streams(&rec));
     Outcome {
         code,
         stderr,
