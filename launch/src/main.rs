@@ -95,7 +95,7 @@ enum Command {
     },
     /// Closed-loop tracking of a planned reference under sampled noise, many trials in parallel:
     /// collisions, goal reached, mean run time, mean cost ratio.
-    Montecarlo(montecarlo::Args),
+    Montecarlo(montecarlo::Cli),
     /// Show the live state of a run through its zenoh bridge (`nrb run --zenoh`).
     Monitor {
         /// The bridge's endpoint.
@@ -292,7 +292,10 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 run::RunEnd::Interrupted => Err(Failure::Interrupted),
             }
         }
-        Command::Montecarlo(args) => montecarlo::command(&args),
+        Command::Montecarlo(montecarlo::Cli { merge, study }) => match merge {
+            Some(montecarlo::Sub::Merge(m)) => montecarlo::merge(&m),
+            None => montecarlo::command(&study),
+        },
         Command::Monitor {
             connect,
             run,

@@ -13,7 +13,7 @@ use clap::ValueEnum;
 use nrb_core::{Distribution, Family, Scenario};
 use nrb_nodes::mission::{self, Estimator, Reference, Trial};
 use nrb_sim::Outcome;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::{Failure, load_scenario, plan, plot, unsupported};
 
@@ -27,7 +27,7 @@ pub struct Row {
     pub noise: String,
     /// `Σw = Σv = cov · I` on the robot; `null` when the scenario's own noise was used.
     pub cov: Option<f64>,
-    pub estimator: &'static str,
+    pub estimator: String,
     pub trials: usize,
     pub collisions: usize,
     pub goal_reached: usize,
@@ -108,9 +108,51 @@ pub struct Config {
     pub progress: bool,
 }
 
-/// Runs the trials of one configuration. Returns the row and the kept paths (with whether the
-/// trial collided).
-pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(Row, Vec<Run>)> {
+/// One trial's result: what the row sums, in trial order. A shard's part file holds these, so
+/// that `merge` sums exactly what the unsharded run sums, in the same order.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrialRecord {
+    /// The trial's index in its configuration (its seed depends on it alone).
+    pub k: usize,
+    pub outcome: Outcome,
+    pub steps: usize,
+    /// Wall-clock time of the trial.
+    pub seconds: f64,
+    pub input_cost: f64,
+    /// `None` when no obstacle was ever near (infinite clearance; JSON has no infinity).
+    pub min_clearance: Option<f64>,
+    pub nmpc_iterations: usize,
+    pub nmpc_unconverged: usize,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub path: Vec<[f64; 2]>,
+}
+
+impl TrialRecord {
+    fn new(k: usize, trial: Trial, seconds: f64) -> Self {
+        Self {
+            k,
+            outcome: trial.outcome,
+            steps: trial.steps,
+            seconds,
+            input_cost: trial.input_cost,
+            min_clearance: trial
+                .min_clearance
+                .is_finite()
+                .then_some(trial.min_clearance),
+            nmpc_iterations: trial.nmpc_iterations,
+            nmpc_unconverged: trial.nmpc_unconverged,
+            path: trial.path,
+        }
+    }
+}
+
+/// The trials `indices` of one configuration, in the order of `indices`.
+pub fn run_trials(
+    s: &Scenario,
+    reference: &Reference,
+    c: &Config,
+    indices: &[usize],
+) -> anyhow::Result<Vec<TrialRecord>> {
     let noisy = match c.cov {
         Some(level) => mission::with_noise(s, c.distribution, level)?,
         None => {
@@ -122,28 +164,30 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
     let started = Instant::now();
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<(Trial, f64)>>> = Mutex::new(vec![None; c.trials]);
+    let results: Mutex<Vec<Option<TrialRecord>>> = Mutex::new(vec![None; indices.len()]);
     let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let progress = Mutex::new(crate::progress::Progress::new());
     let label = match c.cov {
         Some(level) => format!("{} {level:e}", c.distribution.label()),
         None => format!("{} (scenario)", c.distribution.label()),
     };
+    let total = indices.len();
     crossbeam::thread::scope(|scope| {
         for _ in 0..c.threads.max(1) {
             scope.spawn(|_| {
                 loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    if k >= c.trials || failure.lock().map(|f| f.is_some()).unwrap_or(true) {
+                    let slot = next.fetch_add(1, Ordering::Relaxed);
+                    if slot >= total || failure.lock().map(|f| f.is_some()).unwrap_or(true) {
                         return;
                     }
+                    let k = indices[slot];
                     let seed = trial_seed(c.seed, c.index, k as u64);
                     let t0 = Instant::now();
                     match mission::run(&noisy, reference, seed, c.estimator, k < c.keep_paths) {
                         Ok(trial) => {
                             let secs = t0.elapsed().as_secs_f64();
                             if let Ok(mut r) = results.lock() {
-                                r[k] = Some((trial, secs));
+                                r[slot] = Some(TrialRecord::new(k, trial, secs));
                             }
                         }
                         Err(e) => {
@@ -157,14 +201,13 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
                     if c.progress
                         && let Ok(mut p) = progress.lock()
                     {
-                        p.update(n == c.trials, || {
+                        p.update(n == total, || {
                             let width = 30;
-                            let filled = n * width / c.trials.max(1);
+                            let filled = n * width / total.max(1);
                             format!(
-                                "{label:<18} [{}{}] {n}/{} trials, {:.1} s",
+                                "{label:<18} [{}{}] {n}/{total} trials, {:.1} s",
                                 "#".repeat(filled),
                                 " ".repeat(width - filled),
-                                c.trials,
                                 started.elapsed().as_secs_f64()
                             )
                         });
@@ -185,15 +228,57 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
     let results = results
         .into_inner()
         .map_err(|_| anyhow::anyhow!("poisoned"))?;
-    let ref_cost = reference.input_cost(s);
+    results
+        .into_iter()
+        .zip(indices)
+        .map(|(r, k)| r.with_context(|| format!("trial {k} did not run")))
+        .collect()
+}
+
+/// What a row says besides its trials' sums.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RowMeta {
+    pub noise: String,
+    pub cov: Option<f64>,
+    pub estimator: String,
+    pub seed: u64,
+    /// The scenario's step, for the simulated duration.
+    pub dt_s: f64,
+    /// `Σ uᵀRu` of the planned inputs (the cost ratio's denominator).
+    pub reference_cost: f64,
+}
+
+impl RowMeta {
+    fn of(s: &Scenario, reference: &Reference, c: &Config) -> Self {
+        Self {
+            noise: c.distribution.label(),
+            cov: c.cov,
+            estimator: match c.estimator {
+                Estimator::Ukf => "ukf",
+                Estimator::None => "none",
+            }
+            .to_string(),
+            seed: c.seed,
+            dt_s: s.model.dt_s,
+            reference_cost: reference.input_cost(s),
+        }
+    }
+}
+
+/// Sums every trial of a configuration, `records[k]` being trial `k`, in trial order (so the
+/// figures do not depend on which worker, or which shard, ran what). Returns the row and the
+/// kept paths.
+pub fn sum_row(
+    meta: &RowMeta,
+    records: Vec<TrialRecord>,
+    wall_seconds: f64,
+) -> anyhow::Result<(Row, Vec<Run>)> {
+    let trials = records.len();
     let mut row = Row {
-        noise: c.distribution.label(),
-        cov: c.cov,
-        estimator: match c.estimator {
-            Estimator::Ukf => "ukf",
-            Estimator::None => "none",
-        },
-        trials: c.trials,
+        noise: meta.noise.clone(),
+        cov: meta.cov,
+        estimator: meta.estimator.clone(),
+        trials,
         collisions: 0,
         goal_reached: 0,
         left_world: 0,
@@ -208,54 +293,69 @@ pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(R
         min_clearance: f64::INFINITY,
         mean_nmpc_iterations: 0.0,
         unconverged_share: 0.0,
-        seed: c.seed,
-        wall_seconds: started.elapsed().as_secs_f64(),
+        seed: meta.seed,
+        wall_seconds,
     };
     let mut paths = Vec::new();
     let (mut steps, mut iterations, mut unconverged) = (0usize, 0usize, 0usize);
-    // Sums in trial order, so the figures do not depend on which worker ran what.
-    for (k, r) in results.into_iter().enumerate() {
-        let (trial, secs) = r.with_context(|| format!("trial {k} did not run"))?;
+    for (k, trial) in records.into_iter().enumerate() {
+        anyhow::ensure!(
+            trial.k == k,
+            "trial {k} is missing (found trial {})",
+            trial.k
+        );
         match trial.outcome {
             Outcome::Collision { .. } => row.collisions += 1,
             Outcome::GoalReached => row.goal_reached += 1,
             Outcome::LeftWorld => row.left_world += 1,
             _ => row.timeouts += 1,
         }
-        if matches!(
+        let violated = matches!(
             trial.outcome,
             Outcome::Collision { .. } | Outcome::LeftWorld
-        ) {
+        );
+        if violated {
             if trial.steps == 0 {
                 row.violations_at_start += 1;
             } else {
                 row.violations += 1;
             }
         }
-        row.mean_run_seconds += secs;
-        row.mean_sim_seconds += trial.steps as f64 * s.model.dt_s;
-        row.mean_cost_ratio += trial.input_cost / ref_cost;
-        row.min_clearance = row.min_clearance.min(trial.min_clearance);
+        row.mean_run_seconds += trial.seconds;
+        row.mean_sim_seconds += trial.steps as f64 * meta.dt_s;
+        row.mean_cost_ratio += trial.input_cost / meta.reference_cost;
+        row.min_clearance = row
+            .min_clearance
+            .min(trial.min_clearance.unwrap_or(f64::INFINITY));
         steps += trial.steps;
         iterations += trial.nmpc_iterations;
         unconverged += trial.nmpc_unconverged;
         if !trial.path.is_empty() {
-            let violated = matches!(
-                trial.outcome,
-                Outcome::Collision { .. } | Outcome::LeftWorld
-            );
             paths.push((trial.path, violated));
         }
     }
-    let n = c.trials.max(1) as f64;
+    let n = trials.max(1) as f64;
     row.violation_rate = row.violations as f64 / n;
-    row.violation_ci95 = wilson_interval(row.violations, c.trials);
+    row.violation_ci95 = wilson_interval(row.violations, trials);
     row.mean_run_seconds /= n;
     row.mean_sim_seconds /= n;
     row.mean_cost_ratio /= n;
     row.mean_nmpc_iterations = iterations as f64 / steps.max(1) as f64;
     row.unconverged_share = unconverged as f64 / steps.max(1) as f64;
     Ok((row, paths))
+}
+
+/// Runs the trials of one configuration. Returns the row and the kept paths (with whether the
+/// trial collided).
+pub fn run(s: &Scenario, reference: &Reference, c: &Config) -> anyhow::Result<(Row, Vec<Run>)> {
+    let started = Instant::now();
+    let all: Vec<usize> = (0..c.trials).collect();
+    let records = run_trials(s, reference, c, &all)?;
+    sum_row(
+        &RowMeta::of(s, reference, c),
+        records,
+        started.elapsed().as_secs_f64(),
+    )
 }
 
 pub fn print_table(rows: &[Row]) {
@@ -401,11 +501,42 @@ pub enum EstimatorArg {
 /// is held until the row is summed in trial order.
 pub const MAX_TRIALS: usize = 1_000_000;
 
+/// `nrb montecarlo`: a study, or `nrb montecarlo merge` of a sharded one's parts.
+#[derive(Debug, Clone, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub merge: Option<Sub>,
+    #[command(flatten)]
+    pub study: Args,
+}
+
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum Sub {
+    /// Sums the parts of a sharded study (`--shard K/N --out part-K.json`, every K of one N)
+    /// into the table of the unsharded study.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct MergeArgs {
+    /// The part files, one per shard, in any order.
+    #[arg(required = true)]
+    pub parts: Vec<PathBuf>,
+    /// Print one JSON object (a list of rows for a --paper study) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// For the parts of a --paper study: the directory of table.md and table.csv.
+    #[arg(long, default_value = "montecarlo")]
+    pub out: PathBuf,
+}
+
 /// `nrb montecarlo`'s flags.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// The scenario file (TOML).
-    pub scenario: PathBuf,
+    #[arg(required = true)]
+    pub scenario: Option<PathBuf>,
     /// Trials per configuration (at most 1 000 000).
     #[arg(long, default_value_t = 1000)]
     pub trials: usize,
@@ -443,9 +574,13 @@ pub struct Args {
     /// table.csv and path plots into --out.
     #[arg(long)]
     pub paper: bool,
-    /// Directory for --paper's files.
-    #[arg(long, default_value = "montecarlo")]
-    pub out: PathBuf,
+    /// Directory for --paper's files (default `montecarlo`); with --shard, the part file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Run only shard K of N (1 ≤ K ≤ N): the trials k with k mod N = K − 1, of every
+    /// configuration, written with --out as a part file for `nrb montecarlo merge`.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<String>,
     /// Draw the reference and the trials' true paths (the first 200; red where the trial
     /// collided or left the world) into this image (.png or .svg). Not with --paper, which draws
     /// one per cell into --out.
@@ -471,12 +606,30 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         paper,
         out,
         plot: plot_file,
+        shard,
     } = a.clone();
+    let bad = |m: String| Failure::BadInput(anyhow::anyhow!(m));
+    let scenario = scenario.ok_or_else(|| bad("a scenario file is required".into()))?;
+    let shard = match &shard {
+        Some(text) => Some(parse_shard(text).map_err(|e| bad(format!("--shard {text}: {e}")))?),
+        None => None,
+    };
+    let out = match (&shard, out) {
+        (Some(_), None) => return Err(bad("--shard needs --out PART.json".into())),
+        (_, out) => out.unwrap_or_else(|| PathBuf::from("montecarlo")),
+    };
+    if shard.is_some() && plot_file.is_some() {
+        return Err(bad(
+            "--plot goes without --shard (a part holds no paths)".into()
+        ));
+    }
+    let scenario_text = std::fs::read(&scenario)
+        .with_context(|| format!("cannot read scenario file {}", scenario.display()))
+        .map_err(Failure::BadInput)?;
     let s = load_scenario(&scenario)?;
     if !plan::supported(&s) {
         return Err(unsupported(&scenario, &s));
     }
-    let bad = |m: String| Failure::BadInput(anyhow::anyhow!(m));
     if trials == 0 {
         return Err(bad("--trials must be at least 1".into()));
     }
@@ -577,13 +730,14 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     } else {
         vec![(family, cov)]
     };
-    if paper {
+    if paper && shard.is_none() {
         std::fs::create_dir_all(&out)
             .with_context(|| format!("cannot create {}", out.display()))
             .map_err(Failure::Internal)?;
     }
     let started = std::time::Instant::now();
     let mut rows = Vec::new();
+    let mut part_configs = Vec::new();
     for (index, (distribution, level)) in configs.into_iter().enumerate() {
         let c = Config {
             distribution,
@@ -600,6 +754,17 @@ pub fn command(a: &Args) -> Result<(), Failure> {
             },
             progress: !json,
         };
+        if let Some((k, n)) = shard {
+            let mine: Vec<usize> = (0..trials).filter(|t| t % n == k - 1).collect();
+            let t0 = std::time::Instant::now();
+            let records = run_trials(&s, &reference, &c, &mine).map_err(Failure::Internal)?;
+            part_configs.push(PartConfig {
+                meta: RowMeta::of(&s, &reference, &c),
+                wall_seconds: t0.elapsed().as_secs_f64(),
+                records,
+            });
+            continue;
+        }
         let (row, paths) = run(&s, &reference, &c).map_err(Failure::Internal)?;
         if paper {
             let png = out.join(format!(
@@ -615,24 +780,70 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         rows.push(row);
     }
     let total = started.elapsed().as_secs_f64();
+    if let Some((k, n)) = shard {
+        let part = Part {
+            format: PART_FORMAT.to_string(),
+            shard: [k, n],
+            scenario: s.name.clone(),
+            scenario_digest: digest_hex(&scenario_text),
+            reference_digest: reference_digest(&reference),
+            trials,
+            paper,
+            total_seconds: total,
+            configs: part_configs,
+        };
+        let text = serde_json::to_string(&part).map_err(|e| Failure::Internal(e.into()))?;
+        std::fs::write(&out, text + "\n")
+            .with_context(|| format!("cannot write the part file {}", out.display()))
+            .map_err(Failure::Internal)?;
+        if !json {
+            eprintln!(
+                "wrote shard {k}/{n} ({} of {trials} trials per configuration, {total:.1} s) to {}",
+                part.configs.first().map_or(0, |c| c.records.len()),
+                out.display()
+            );
+        }
+        return Ok(());
+    }
+    let detail = format!("{threads} threads, {total:.1} s in all");
+    report(&rows, paper, json, &out, trials, seed, &detail, total, true)
+}
+
+/// Prints (and with `paper`, writes) the table of `rows`.
+#[allow(clippy::too_many_arguments)]
+fn report(
+    rows: &[Row],
+    paper: bool,
+    json: bool,
+    out: &Path,
+    trials: usize,
+    seed: u64,
+    detail: &str,
+    total: f64,
+    plots: bool,
+) -> Result<(), Failure> {
     if paper {
-        let (md, csv_path) = paper_files(&out);
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("cannot create {}", out.display()))
+            .map_err(Failure::Internal)?;
+        let (md, csv_path) = paper_files(out);
         let text = format!(
-            "{}\n{} trials per cell, estimator {}, base seed {seed}, {threads} threads, {total:.1} s in all.\n",
-            paper_markdown(&rows),
+            "{}\n{} trials per cell, estimator {}, base seed {seed}, {detail}.\n",
+            paper_markdown(rows),
             trials,
             rows[0].estimator
         );
         std::fs::write(&md, &text)
-            .and_then(|()| std::fs::write(&csv_path, csv(&rows)))
+            .and_then(|()| std::fs::write(&csv_path, csv(rows)))
             .with_context(|| format!("cannot write into {}", out.display()))
             .map_err(Failure::Internal)?;
         if !json {
             println!("{text}");
             eprintln!(
-                "wrote {}, {} and the path plots",
+                "wrote {}, {}{}",
                 md.display(),
-                csv_path.display()
+                csv_path.display(),
+                if plots { " and the path plots" } else { "" }
             );
         }
     }
@@ -644,9 +855,183 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         };
         println!("{v}");
     } else if !paper {
-        print_table(&rows);
+        print_table(rows);
     }
     Ok(())
+}
+
+/// The part file's format tag; `merge` refuses any other.
+const PART_FORMAT: &str = "nrb-montecarlo-part/1";
+
+/// One shard's share of a study: every configuration's trials of that shard, with what the
+/// rows need besides them, and what must agree across shards.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Part {
+    pub format: String,
+    /// K and N of `--shard K/N`.
+    pub shard: [usize; 2],
+    pub scenario: String,
+    /// FNV-1a of the scenario file's bytes, and of the reference's states and inputs: shards of
+    /// one study read the same file and track the same plan.
+    pub scenario_digest: String,
+    pub reference_digest: String,
+    /// Trials per configuration in the whole study.
+    pub trials: usize,
+    pub paper: bool,
+    pub total_seconds: f64,
+    pub configs: Vec<PartConfig>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PartConfig {
+    pub meta: RowMeta,
+    pub wall_seconds: f64,
+    pub records: Vec<TrialRecord>,
+}
+
+/// `K/N` with 1 ≤ K ≤ N.
+fn parse_shard(text: &str) -> anyhow::Result<(usize, usize)> {
+    let (k, n) = text
+        .split_once('/')
+        .ok_or_else(|| anyhow::anyhow!("expected K/N, such as 2/5"))?;
+    let k: usize = k.trim().parse().context("K is not a whole number")?;
+    let n: usize = n.trim().parse().context("N is not a whole number")?;
+    anyhow::ensure!(n >= 1 && (1..=n).contains(&k), "expected 1 ≤ K ≤ N");
+    Ok((k, n))
+}
+
+fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    bytes.into_iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn digest_hex(bytes: &[u8]) -> String {
+    format!("{:016x}", fnv1a(bytes.iter().copied()))
+}
+
+fn reference_digest(r: &Reference) -> String {
+    let states = r.states.iter().flatten();
+    let inputs = r.inputs.iter().flatten();
+    let bits = states.chain(inputs).flat_map(|v| v.to_bits().to_le_bytes());
+    format!("{:016x}", fnv1a(bits))
+}
+
+/// `nrb montecarlo merge`: checks that the parts are every shard of one study, once each, and
+/// sums them into its table, trial by trial in trial order as the unsharded run does.
+pub fn merge(a: &MergeArgs) -> Result<(), Failure> {
+    let bad = |m: String| Failure::BadInput(anyhow::anyhow!(m));
+    let mut parts: Vec<(PathBuf, Part)> = Vec::new();
+    for path in &a.parts {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the part file {}", path.display()))
+            .map_err(Failure::BadInput)?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not JSON", path.display()))
+            .map_err(Failure::BadInput)?;
+        if v.get("format").and_then(|f| f.as_str()) != Some(PART_FORMAT) {
+            return Err(bad(format!(
+                "{} is not a part file of `nrb montecarlo --shard` (no \"format\": \"{PART_FORMAT}\")",
+                path.display()
+            )));
+        }
+        let part: Part = serde_path_to_error::deserialize(v)
+            .map_err(|e| bad(format!("{}: {} at {}", path.display(), e.inner(), e.path())))?;
+        parts.push((path.clone(), part));
+    }
+    let (first_path, first) = &parts[0];
+    if first.configs.is_empty() {
+        return Err(bad(format!(
+            "{}: a part without configurations",
+            first_path.display()
+        )));
+    }
+    let n = first.shard[1];
+    if n == 0 {
+        return Err(bad(format!("{}: shard count 0", first_path.display())));
+    }
+    let mut seen = vec![None::<&Path>; n];
+    for (path, p) in &parts {
+        let differs = |what: &str| {
+            bad(format!(
+                "{} and {} are not shards of one study: their {what} differ",
+                first_path.display(),
+                path.display()
+            ))
+        };
+        if p.shard[1] != n {
+            return Err(differs("shard counts (N of K/N)"));
+        }
+        if p.scenario_digest != first.scenario_digest {
+            return Err(differs("scenario files"));
+        }
+        if p.reference_digest != first.reference_digest {
+            return Err(differs("planned references"));
+        }
+        if p.trials != first.trials || p.paper != first.paper {
+            return Err(differs("trial counts or --paper"));
+        }
+        let metas = |p: &Part| p.configs.iter().map(|c| c.meta.clone()).collect::<Vec<_>>();
+        if metas(p) != metas(first) {
+            return Err(differs("noise settings, seeds or estimators"));
+        }
+        let k = p.shard[0];
+        if !(1..=n).contains(&k) {
+            return Err(bad(format!(
+                "{}: shard {k}/{n} is out of range",
+                path.display()
+            )));
+        }
+        if let Some(other) = seen[k - 1] {
+            return Err(bad(format!(
+                "shard {k}/{n} given twice: {} and {}",
+                other.display(),
+                path.display()
+            )));
+        }
+        seen[k - 1] = Some(path);
+        for c in &p.configs {
+            let want = (0..first.trials).filter(|t| t % n == k - 1);
+            if !c.records.iter().map(|r| r.k).eq(want) {
+                return Err(bad(format!(
+                    "{}: the trials of shard {k}/{n} are not the ones it must hold",
+                    path.display()
+                )));
+            }
+        }
+    }
+    let missing: Vec<String> = (1..=n)
+        .filter(|k| seen[k - 1].is_none())
+        .map(|k| format!("{k}/{n}"))
+        .collect();
+    if !missing.is_empty() {
+        return Err(bad(format!("missing shards: {}", missing.join(", "))));
+    }
+    let mut rows = Vec::new();
+    for i in 0..first.configs.len() {
+        let mut records: Vec<TrialRecord> = parts
+            .iter()
+            .flat_map(|(_, p)| p.configs[i].records.iter().cloned())
+            .collect();
+        records.sort_by_key(|r| r.k);
+        let wall: f64 = parts.iter().map(|(_, p)| p.configs[i].wall_seconds).sum();
+        let (row, _) = sum_row(&first.configs[i].meta, records, wall).map_err(Failure::BadInput)?;
+        rows.push(row);
+    }
+    let total: f64 = parts.iter().map(|(_, p)| p.total_seconds).sum();
+    let seed = first.configs.first().map_or(0, |c| c.meta.seed);
+    let detail = format!("merged from {n} shards, {total:.1} s summed over them");
+    report(
+        &rows,
+        first.paper,
+        a.json,
+        &a.out,
+        first.trials,
+        seed,
+        &detail,
+        total,
+        false,
+    )
 }
 
 #[cfg(test)]
@@ -660,7 +1045,7 @@ mod tests {
         let row = Row {
             noise: "laplace".into(),
             cov: Some(1e-3),
-            estimator: "ukf",
+            estimator: "ukf".into(),
             trials: 10,
             collisions: 1,
             goal_reached: 8,

@@ -23,8 +23,9 @@ pub enum SimError {
     NonFiniteInput { index: usize, value: f64 },
 }
 
-/// What happened on a step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What happened on a step (serde: `"goal_reached"`, `{"collision": {"obstacle": 2}}`, …).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Outcome {
     Running,
     /// The robot disk touches obstacle `obstacle` (scenario index).

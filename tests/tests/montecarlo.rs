@@ -75,3 +75,100 @@ fn bad_input_exits_2() {
         );
     }
 }
+
+/// Everything of a `--paper --json` list of rows but the wall-clock figures.
+fn outcomes(v: &Value) -> Vec<Value> {
+    v["rows"].as_array().unwrap().iter().map(outcome).collect()
+}
+
+/// A study in three shards, merged, is the unsharded study, field for field: the plain form and
+/// the paper's six configurations; and a set of parts that is not one study is refused.
+#[test]
+fn three_shards_merged_are_the_unsharded_run() {
+    let dir = std::env::temp_dir().join(format!("nrb-shards-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let part = |name: &str| dir.join(name).display().to_string();
+    for (tag, extra) in [
+        ("plain", vec!["--trials", "11", "--cov", "1e-2"]),
+        ("paper", vec!["--trials", "5", "--paper"]),
+    ] {
+        let mut whole = vec!["--out".to_string(), part(&format!("{tag}-whole"))];
+        whole.extend(extra.iter().map(|s| s.to_string()));
+        let whole: Vec<&str> = whole.iter().map(String::as_str).collect();
+        let one = montecarlo(&whole);
+        let mut parts = Vec::new();
+        // Shards run in any order: 3 first.
+        for k in [3, 1, 2] {
+            let file = part(&format!("{tag}-{k}.json"));
+            let shard = format!("{k}/3");
+            let mut args = vec!["montecarlo", FIXTURE, "--shard", &shard, "--out", &file];
+            args.extend_from_slice(&extra);
+            nrb_ok(&args);
+            parts.push(file);
+        }
+        let table = part(&format!("{tag}-merged"));
+        let mut args = vec!["montecarlo", "merge", "--json", "--out", &table];
+        args.extend(parts.iter().map(String::as_str));
+        let merged: Value = serde_json::from_slice(&nrb_ok(&args).stdout).unwrap();
+        if tag == "paper" {
+            assert_eq!(outcomes(&one).len(), 6, "{one}");
+            assert_eq!(outcomes(&merged), outcomes(&one), "paper study");
+            assert!(std::path::Path::new(&table).join("table.md").is_file());
+        } else {
+            assert_eq!(merged["trials"], 11);
+            assert_eq!(outcome(&merged), outcome(&one), "plain study");
+        }
+    }
+
+    let refused = |args: &[&str], why: &str| {
+        let out = nrb(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(why), "{args:?}: {err}");
+    };
+    let (p1, p2, p3) = (
+        part("plain-1.json"),
+        part("plain-2.json"),
+        part("plain-3.json"),
+    );
+    refused(&["montecarlo", "merge", &p1, &p2], "missing shards: 3/3");
+    refused(&["montecarlo", "merge", &p1, &p1, &p2, &p3], "given twice");
+    let paper = part("paper-1.json");
+    refused(
+        &["montecarlo", "merge", &p1, &p2, &paper],
+        "not shards of one study",
+    );
+    let other_seed = part("seed.json");
+    nrb_ok(&[
+        "montecarlo",
+        FIXTURE,
+        "--trials",
+        "11",
+        "--cov",
+        "1e-2",
+        "--seed",
+        "5",
+        "--shard",
+        "3/3",
+        "--out",
+        &other_seed,
+    ]);
+    refused(
+        &["montecarlo", "merge", &p1, &p2, &other_seed],
+        "not shards of one study",
+    );
+    let cut = part("cut.json");
+    let text = std::fs::read(&p3).unwrap();
+    std::fs::write(&cut, &text[..text.len() / 2]).unwrap();
+    refused(&["montecarlo", "merge", &p1, &p2, &cut], "is not JSON");
+    refused(&["montecarlo", "merge", &p1, &p2, FIXTURE], "is not JSON");
+    refused(
+        &["montecarlo", FIXTURE, "--shard", "0/3", "--out", &cut],
+        "--shard 0/3",
+    );
+    refused(
+        &["montecarlo", FIXTURE, "--shard", "2/3"],
+        "--shard needs --out",
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
