@@ -125,6 +125,17 @@ impl Bus {
     /// Joins the bus of run `run_id` as process `process`. Dead nodes of the run (processes
     /// killed earlier) are cleaned up first, so a SIGKILL never breaks the next start.
     pub fn join(run_id: &str, process: &str) -> Result<Self, BusError> {
+        Self::join_node(run_id, process, true)
+    }
+
+    /// A node named `<run id>/<process>` that sends no heartbeat: the zenoh gateway holds one
+    /// for each role that runs on the other host, so that the local processes' liveness checks
+    /// (`Bus::missing`) see that role exactly as long as the other host says it is alive.
+    pub fn stand_in(run_id: &str, process: &str) -> Result<Self, BusError> {
+        Self::join_node(run_id, process, false)
+    }
+
+    fn join_node(run_id: &str, process: &str, heartbeat: bool) -> Result<Self, BusError> {
         if run_id.is_empty()
             || !run_id
                 .chars()
@@ -152,8 +163,10 @@ impl Bus {
         // Installs iceoryx2's handler now, so that a SIGTERM at any time is seen as a request
         // to stop (and the process leaves through its destructors) rather than killing it.
         bus.termination_requested();
-        bus.heartbeat = Some(bus.sender(topic::HEARTBEAT)?);
-        bus.beat_now()?;
+        if heartbeat {
+            bus.heartbeat = Some(bus.sender(topic::HEARTBEAT)?);
+            bus.beat_now()?;
+        }
         Ok(bus)
     }
 

@@ -98,6 +98,9 @@ code_table! {
         Recorder = 6, "recorder";
         Bridge = 7, "bridge";
         Launch = 8, "launch";
+        /// A host's zenoh gateway (`nrb run --listen`, `nrb join`), which also stands in for
+        /// the roles that run on the other host.
+        Gateway = 9, "gateway";
     }
 }
 

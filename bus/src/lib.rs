@@ -15,4 +15,6 @@ pub mod topic;
 
 pub use channel::{Bus, BusError, Receiver, Sender, Wakeable, role_names, sweep_run};
 pub use codes::{EstimateSource, EventKind, InputStatus, Role};
+/// The bound of every payload type (for code generic over topics, `topic::Visit`).
+pub use iceoryx2::prelude::ZeroCopySend;
 pub use topic::{Message, Topic};

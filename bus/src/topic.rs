@@ -6,6 +6,9 @@ use std::marker::PhantomData;
 
 use serde_json::Value;
 
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::codes::Role;
 use crate::json::{self, FieldError, Wire};
 use crate::msg::{
     ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
@@ -109,6 +112,109 @@ pub fn names() -> impl Iterator<Item = &'static str> {
     RECORDED.iter().map(|t| t.name).chain(UNRECORDED)
 }
 
+/// Who publishes a topic of a run and which roles read it: what the zenoh gateway forwards from
+/// one host to the other (a topic goes to the host of one of its readers, from the host of its
+/// publisher).
+#[derive(Debug, Clone, Copy)]
+pub struct Route {
+    pub name: &'static str,
+    /// `None`: every process publishes it.
+    pub from: Option<Role>,
+    pub to: &'static [Role],
+}
+
+const WATCHERS: [Role; 2] = [Role::Recorder, Role::Bridge];
+
+/// Every topic of a run with its publisher and its readers (`nrb run`'s own progress reads
+/// truth, estimate, event and progress).
+pub const ROUTES: [Route; 12] = [
+    Route {
+        name: TRUTH.name,
+        from: Some(Role::Sim),
+        to: &[Role::Launch, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: MEASUREMENT.name,
+        from: Some(Role::Sim),
+        to: &[Role::Perception, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: EVENT.name,
+        from: Some(Role::Sim),
+        to: &[Role::Planner, Role::Launch, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: ESTIMATE.name,
+        from: Some(Role::Perception),
+        to: &[Role::Controller, Role::Launch, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: INPUT.name,
+        from: Some(Role::Controller),
+        to: &[Role::Sim, Role::Perception, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: TRAJECTORY.name,
+        from: Some(Role::Planner),
+        to: &[Role::Controller, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: TREE.name,
+        from: Some(Role::Planner),
+        to: &WATCHERS,
+    },
+    Route {
+        name: PROGRESS.name,
+        from: Some(Role::Planner),
+        to: &[Role::Launch, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: REQUEST.name,
+        from: Some(Role::Controller),
+        to: &[Role::Planner, Role::Recorder, Role::Bridge],
+    },
+    Route {
+        name: HEARTBEAT.name,
+        from: None,
+        to: &WATCHERS,
+    },
+    Route {
+        name: READY.name,
+        from: None,
+        to: &[Role::Sim],
+    },
+    Route {
+        name: GO.name,
+        from: Some(Role::Sim),
+        to: Role::ALL,
+    },
+];
+
+/// Code that handles a topic whatever its payload type ([`visit`]).
+pub trait Visit {
+    type Out;
+    fn visit<T: Wire + ZeroCopySend>(self, topic: Topic<T>) -> Self::Out;
+}
+
+/// Calls `v` with the typed topic named `name` (a topic of [`ROUTES`]); `None` for any other.
+pub fn visit<V: Visit>(name: &str, v: V) -> Option<V::Out> {
+    Some(match name {
+        n if n == TRUTH.name => v.visit(TRUTH),
+        n if n == MEASUREMENT.name => v.visit(MEASUREMENT),
+        n if n == EVENT.name => v.visit(EVENT),
+        n if n == ESTIMATE.name => v.visit(ESTIMATE),
+        n if n == INPUT.name => v.visit(INPUT),
+        n if n == TRAJECTORY.name => v.visit(TRAJECTORY),
+        n if n == TREE.name => v.visit(TREE),
+        n if n == PROGRESS.name => v.visit(PROGRESS),
+        n if n == REQUEST.name => v.visit(REQUEST),
+        n if n == HEARTBEAT.name => v.visit(HEARTBEAT),
+        n if n == READY.name => v.visit(READY),
+        n if n == GO.name => v.visit(GO),
+        _ => return None,
+    })
+}
+
 /// One message of any recorded topic.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
@@ -208,6 +314,20 @@ mod tests {
             assert_eq!(schema["title"], t.schema_name);
             assert_eq!(schema["type"], "object");
         }
+        // Every topic of a run has a route, and `visit` knows it.
+        let routed: Vec<&str> = ROUTES.iter().map(|r| r.name).collect();
+        for name in RECORDED.iter().map(|t| t.name).chain([READY.name, GO.name]) {
+            assert!(routed.contains(&name), "{name} has no route");
+            struct Name;
+            impl Visit for Name {
+                type Out = &'static str;
+                fn visit<T: Wire + ZeroCopySend>(self, t: Topic<T>) -> &'static str {
+                    t.name
+                }
+            }
+            assert_eq!(visit(name, Name), Some(name));
+        }
+        assert_eq!(routed.len(), RECORDED.len() + 2);
         let mut names: Vec<&str> = RECORDED.iter().map(|t| t.name).collect();
         names.sort_unstable();
         names.dedup();

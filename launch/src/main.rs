@@ -11,6 +11,7 @@ use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
 mod inspect;
+mod join;
 mod monitor;
 mod montecarlo;
 mod plan;
@@ -70,6 +71,45 @@ enum Command {
         #[arg(long)]
         replan_deviation: Option<f64>,
         /// No progress line and no summary.
+        #[arg(long)]
+        quiet: bool,
+        /// Let the roles of --remote join from another host (`nrb join ENDPOINT`) through a
+        /// zenoh gateway listening on this endpoint (e.g. tcp/0.0.0.0:7448). Only a host with
+        /// the run's key can connect. Without it nothing listens on any address but the
+        /// monitoring bridge's.
+        #[arg(long, requires = "remote")]
+        listen: Option<String>,
+        /// With --listen: the roles that run on the other host (of sim, perception,
+        /// controller, planner).
+        #[arg(long, value_delimiter = ',', requires = "listen")]
+        remote: Vec<String>,
+        /// With --listen: the file holding the run's key (default: `$NRB_KEY`, else a new key
+        /// written to OUT/join.key and shown with the command to run on the other host).
+        #[arg(long, requires = "listen")]
+        key_file: Option<PathBuf>,
+        /// With --listen: how long to wait for the other host to join (seconds).
+        #[arg(long, default_value_t = 600.0)]
+        join_timeout: f64,
+    },
+    /// Run some roles of a run started elsewhere with `nrb run --listen`: the scenario, the
+    /// seed and the run id come from that run; the roles talk to the rest over zenoh.
+    Join {
+        /// The endpoint of the run's gateway (`--listen` there, e.g. tcp/192.168.1.10:7448).
+        endpoint: String,
+        /// The roles to run here (default: the ones the run waits for; they must be all of
+        /// them).
+        #[arg(long, value_delimiter = ',')]
+        roles: Vec<String>,
+        /// The file holding the run's key (default: `$NRB_KEY`).
+        #[arg(long)]
+        key_file: Option<PathBuf>,
+        /// Directory for the scenario received and the processes' logs.
+        #[arg(long, default_value = "join")]
+        out: PathBuf,
+        /// How long to wait for the run's answer (seconds).
+        #[arg(long, default_value_t = 10.0)]
+        timeout: f64,
+        /// No summary.
         #[arg(long)]
         quiet: bool,
     },
@@ -182,7 +222,7 @@ impl From<TerminalArg> for Terminal {
 
 /// A failure that maps to an exit code.
 #[derive(Debug)]
-enum Failure {
+pub(crate) enum Failure {
     BadInput(anyhow::Error),
     /// The program itself failed: exit 3, like a failed process (1 is reserved for a failed
     /// mission).
@@ -213,7 +253,7 @@ fn check_state(s: &Scenario, flag: &str, v: &[f64]) -> Result<(), Failure> {
     Ok(())
 }
 
-fn load_scenario(path: &Path) -> Result<Scenario, Failure> {
+pub(crate) fn load_scenario(path: &Path) -> Result<Scenario, Failure> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read scenario file {}", path.display()))
         .map_err(Failure::BadInput)?;
@@ -231,6 +271,33 @@ fn unsupported(path: &Path, s: &Scenario) -> Failure {
     ))
 }
 
+/// How a run (or a joined part of one) ended, as `nrb`'s result.
+pub(crate) fn run_end(end: run::RunEnd) -> Result<(), Failure> {
+    match end {
+        run::RunEnd::Finished {
+            kind: Some(EventKind::GoalReached),
+        } => Ok(()),
+        run::RunEnd::Finished { .. } => Err(Failure::Mission),
+        run::RunEnd::ProcessFailed {
+            name,
+            status,
+            log_tail,
+        } => {
+            // The process's own last word says why, when it had one.
+            let said = format!("{name}: error:");
+            let why = log_tail
+                .lines()
+                .rev()
+                .find_map(|l| l.strip_prefix(&said))
+                .map_or(String::new(), |l| format!(" ({})", l.trim()));
+            Err(Failure::Internal(anyhow::anyhow!(
+                "process {name} failed: {status}{why}"
+            )))
+        }
+        run::RunEnd::Interrupted => Err(Failure::Interrupted),
+    }
+}
+
 fn run(cli: Cli) -> Result<(), Failure> {
     match cli.command {
         Command::Node { .. } => unreachable!("handled in main"),
@@ -244,8 +311,30 @@ fn run(cli: Cli) -> Result<(), Failure> {
             iterations,
             replan_deviation,
             quiet,
+            listen,
+            remote,
+            key_file,
+            join_timeout,
         } => {
             let s = load_scenario(&scenario)?;
+            let remote =
+                nrb_nodes::gateway::parse_loop_roles(&remote).map_err(Failure::BadInput)?;
+            if !(join_timeout.is_finite() && join_timeout > 0.0) {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "--join-timeout must be a positive number of seconds, got {join_timeout}"
+                )));
+            }
+            if listen.is_some() && remote.is_empty() {
+                return Err(Failure::BadInput(anyhow::anyhow!(
+                    "--listen needs --remote ROLES"
+                )));
+            }
+            // A key given is checked before anything starts (without one, a new one is made).
+            if listen.is_some()
+                && (key_file.is_some() || std::env::var_os(nrb_nodes::gateway::KEY_ENV).is_some())
+            {
+                nrb_nodes::gateway::key(key_file.as_deref()).map_err(Failure::BadInput)?;
+            }
             if !plan::supported(&s) {
                 return Err(unsupported(&scenario, &s));
             }
@@ -267,30 +356,35 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 iterations,
                 replan_deviation,
                 quiet,
+                listen,
+                remote,
+                key_file,
+                join_timeout,
             };
-            match run::run(&s, &options).map_err(Failure::Internal)? {
-                run::RunEnd::Finished {
-                    kind: Some(EventKind::GoalReached),
-                } => Ok(()),
-                run::RunEnd::Finished { .. } => Err(Failure::Mission),
-                run::RunEnd::ProcessFailed {
-                    name,
-                    status,
-                    log_tail,
-                } => {
-                    // The process's own last word says why, when it had one.
-                    let said = format!("{name}: error:");
-                    let why = log_tail
-                        .lines()
-                        .rev()
-                        .find_map(|l| l.strip_prefix(&said))
-                        .map_or(String::new(), |l| format!(" ({})", l.trim()));
-                    Err(Failure::Internal(anyhow::anyhow!(
-                        "process {name} failed: {status}{why}"
-                    )))
-                }
-                run::RunEnd::Interrupted => Err(Failure::Interrupted),
-            }
+            let end = run::run(&s, &options).map_err(Failure::Internal)?;
+            run_end(end)
+        }
+        Command::Join {
+            endpoint,
+            roles,
+            key_file,
+            out,
+            timeout,
+            quiet,
+        } => {
+            let o = join::JoinOptions {
+                endpoint,
+                roles: nrb_nodes::gateway::parse_loop_roles(&roles).map_err(Failure::BadInput)?,
+                key_file,
+                out,
+                timeout: std::time::Duration::try_from_secs_f64(timeout).map_err(|_| {
+                    Failure::BadInput(anyhow::anyhow!(
+                        "--timeout must be a positive number of seconds, got {timeout}"
+                    ))
+                })?,
+                quiet,
+            };
+            join::join(&o)
         }
         Command::Montecarlo(montecarlo::Cli { merge, study }) => match merge {
             Some(montecarlo::Sub::Merge(m)) => montecarlo::merge(&m),
@@ -412,6 +506,7 @@ fn main() -> ExitCode {
             Some(Role::Planner) => nrb_nodes::planner::run(args),
             Some(Role::Recorder) => nrb_nodes::recorder::run(args),
             Some(Role::Bridge) => nrb_nodes::bridge::run(args),
+            Some(Role::Gateway) => nrb_nodes::gateway::run(args),
             _ => Err(anyhow::anyhow!("unknown process role {role:?}")),
         };
         return nrb_nodes::exit_code(role, result);

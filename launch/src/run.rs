@@ -14,9 +14,13 @@ use anyhow::Context;
 use nrb_bus::msg::{PlanProgress, SimEvent};
 use nrb_bus::{Bus, EventKind, Role, topic};
 use nrb_core::Scenario;
-use nrb_nodes::{END, ProcessExit, announce_while};
+use nrb_nodes::{END, ProcessExit, announce_while_within};
 
 use crate::spawn;
+
+/// How much longer than the gateway the others wait for the other host, so that the gateway's
+/// error (no host joined) is the one reported.
+const JOIN_SLACK_S: f64 = 10.0;
 
 /// How long stopped processes get to leave on their own before SIGKILL.
 const GRACE: Duration = Duration::from_millis(800);
@@ -32,6 +36,15 @@ pub struct RunOptions {
     pub iterations: Option<usize>,
     pub replan_deviation: Option<f64>,
     pub quiet: bool,
+    /// `--listen`: the zenoh endpoint where the roles in `remote` join from another host
+    /// (`nrb join`), through a gateway.
+    pub listen: Option<String>,
+    pub remote: Vec<Role>,
+    /// The run's key for the other host (default `$NRB_KEY`, else a new one, written to
+    /// `<out>/join.key`).
+    pub key_file: Option<PathBuf>,
+    /// How long the start waits for the other host (seconds).
+    pub join_timeout: f64,
 }
 
 /// How a run ended.
@@ -50,13 +63,96 @@ pub enum RunEnd {
     Interrupted,
 }
 
-struct Proc {
-    name: Role,
-    child: Child,
-    status: Option<ExitStatus>,
-    log: spawn::Log,
+pub(crate) struct Proc {
+    pub name: Role,
+    pub child: Child,
+    pub status: Option<ExitStatus>,
+    pub log: spawn::Log,
     /// Peak resident memory seen so far (kB, from /proc).
-    peak_rss_kb: u64,
+    pub peak_rss_kb: u64,
+}
+
+/// The flags of a role's process (besides its run id and scenario), for `nrb run` and
+/// `nrb join` alike.
+pub(crate) struct RoleFlags<'a> {
+    pub seed: Option<u64>,
+    pub iterations: Option<usize>,
+    pub replan_deviation: Option<f64>,
+    pub realtime: bool,
+    /// The sim's participants.
+    pub expect: &'a str,
+    /// `--barrier-timeout`, when not the default.
+    pub barrier_timeout: Option<f64>,
+}
+
+impl RoleFlags<'_> {
+    pub fn of(&self, role: Role) -> Vec<OsString> {
+        let mut extra: Vec<OsString> = Vec::new();
+        let mut arg = |flag: &str, value: String| extra.extend([flag.into(), value.into()]);
+        if let Some(seed) = self.seed {
+            arg("--seed", seed.to_string());
+        }
+        if let Some(b) = self.barrier_timeout {
+            arg("--barrier-timeout", b.to_string());
+        }
+        let iterations = self.iterations.map(|n| n.to_string());
+        let replan = self.replan_deviation.map(|d| d.to_string());
+        match role {
+            Role::Sim => arg("--expect", self.expect.to_string()),
+            Role::Planner => iterations.into_iter().for_each(|n| arg("--iterations", n)),
+            Role::Controller => replan
+                .into_iter()
+                .for_each(|d| arg("--replan-deviation", d)),
+            Role::Recorder | Role::Gateway => {
+                replan
+                    .into_iter()
+                    .for_each(|d| arg("--replan-deviation", d));
+                iterations.into_iter().for_each(|n| arg("--iterations", n));
+            }
+            _ => {}
+        }
+        if role == Role::Sim && self.realtime {
+            extra.push("--realtime".into());
+        }
+        extra
+    }
+}
+
+/// Of the processes that ended badly, the one that failed first: killed by a signal, else one
+/// that failed on its own account, else one that lost a peer. Also reaps what has ended, and
+/// says whether all have.
+pub(crate) fn look(procs: &mut [Proc]) -> anyhow::Result<(Option<usize>, bool)> {
+    let mut all_done = true;
+    let mut failed: Option<(u8, usize)> = None;
+    for (k, p) in procs.iter_mut().enumerate() {
+        if p.status.is_none() {
+            p.status = p.child.try_wait()?;
+        }
+        match p.status {
+            Some(st) if !st.success() => {
+                let rank = match st.code().map(ProcessExit::from_code) {
+                    None => 0,
+                    Some(Some(ProcessExit::LostPeer)) => 2,
+                    Some(_) => 1,
+                };
+                if failed.is_none_or(|(r, _)| rank < r) {
+                    failed = Some((rank, k));
+                }
+            }
+            Some(_) => {}
+            None => all_done = false,
+        }
+    }
+    Ok((failed.map(|(_, k)| k), all_done))
+}
+
+/// `RunEnd::ProcessFailed` of `p`, which has ended.
+pub(crate) fn failed(p: &mut Proc) -> RunEnd {
+    RunEnd::ProcessFailed {
+        name: p.name.to_string(),
+        status: describe(p.status.unwrap_or_default()),
+        log_tail: p.log.tail(5),
+    }
 }
 
 /// `VmHWM` (peak resident set) of a live process, in kB.
@@ -68,7 +164,7 @@ fn peak_rss_kb(pid: u32) -> Option<u64> {
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }
 
-fn describe(status: ExitStatus) -> String {
+pub(crate) fn describe(status: ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
     match (status.code(), status.signal()) {
         (Some(c), _) => format!("exit code {c}"),
@@ -176,54 +272,110 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
     let truth = bus.receiver(topic::TRUTH)?;
     let progress = bus.receiver(topic::PROGRESS)?;
 
-    let mut roles = vec![
+    let mut roles: Vec<Role> = [
         Role::Recorder,
         Role::Sim,
         Role::Perception,
         Role::Controller,
         Role::Planner,
-    ];
+    ]
+    .into_iter()
+    .filter(|r| !o.remote.contains(r))
+    .collect();
     if o.zenoh.is_some() {
         roles.push(Role::Bridge);
     }
+    if o.listen.is_some() {
+        roles.push(Role::Gateway);
+    }
     let mut expect: Vec<&str> = roles
         .iter()
+        .chain(&o.remote)
         .filter(|r| **r != Role::Sim)
         .map(|r| r.name())
         .collect();
     expect.push(Role::Launch.name());
     let expect = expect.join(",");
+    let mut key_line = None;
+    let gateway_flags: Vec<OsString> = match &o.listen {
+        None => Vec::new(),
+        Some(endpoint) => {
+            let (key_file, shown) =
+                match (&o.key_file, std::env::var_os(nrb_nodes::gateway::KEY_ENV)) {
+                    (Some(f), _) => (Some(f.clone()), None),
+                    (None, Some(_)) => (None, None),
+                    (None, None) => {
+                        let key = nrb_nodes::gateway::new_key()?;
+                        let file = o.out.join("join.key");
+                        write_private(&file, &key)?;
+                        (Some(file), Some(key))
+                    }
+                };
+            // Refused here, before anything starts, rather than in the gateway.
+            nrb_nodes::gateway::key(key_file.as_deref())?;
+            let here: Vec<&str> = roles
+                .iter()
+                .copied()
+                .chain([Role::Launch])
+                .map(Role::name)
+                .collect();
+            let there: Vec<&str> = o
+                .remote
+                .iter()
+                .copied()
+                .chain([Role::Gateway])
+                .map(Role::name)
+                .collect();
+            let mut f: Vec<OsString> = vec![
+                "--listen".into(),
+                endpoint.into(),
+                "--here".into(),
+                here.join(",").into(),
+                "--there".into(),
+                there.join(",").into(),
+            ];
+            if let Some(k) = key_file {
+                f.extend(["--key-file".into(), k.into_os_string()]);
+            }
+            if o.realtime {
+                f.push("--realtime".into());
+            }
+            f.extend(["--expect".into(), expect.clone().into()]);
+            f.extend(["--join-timeout".into(), o.join_timeout.to_string().into()]);
+            let remote = nrb_bus::role_names(&o.remote).replace(", ", ",");
+            key_line = Some(match shown {
+                Some(key) => format!(
+                    "waiting for {remote} to join: on the other host run\n  {}={key} nrb join {endpoint} --roles {remote}",
+                    nrb_nodes::gateway::KEY_ENV
+                ),
+                None => format!(
+                    "waiting for {remote} to join: on the other host run `nrb join {endpoint} --roles {remote}` with the same key"
+                ),
+            });
+            f
+        }
+    };
+    let flags = RoleFlags {
+        seed: o.seed,
+        iterations: o.iterations,
+        replan_deviation: o.replan_deviation,
+        realtime: o.realtime,
+        expect: &expect,
+        // The gateway gives up on the other host first, and says so.
+        barrier_timeout: o.listen.as_ref().map(|_| o.join_timeout + JOIN_SLACK_S),
+    };
     let mut procs: Vec<Proc> = Vec::new();
     for &name in &roles {
         let log = logs.join(format!("{name}.log"));
-        let mut extra: Vec<OsString> = Vec::new();
-        let mut arg = |flag: &str, value: String| extra.extend([flag.into(), value.into()]);
-        if let Some(seed) = o.seed {
-            arg("--seed", seed.to_string());
-        }
-        let iterations = o.iterations.map(|n| n.to_string());
-        let replan = o.replan_deviation.map(|d| d.to_string());
+        let mut extra = flags.of(name);
         match name {
-            Role::Sim => arg("--expect", expect.clone()),
-            Role::Planner => iterations.into_iter().for_each(|n| arg("--iterations", n)),
-            Role::Controller => replan
-                .into_iter()
-                .for_each(|d| arg("--replan-deviation", d)),
-            Role::Recorder => {
-                arg("--out", o.out.display().to_string());
-                replan
-                    .into_iter()
-                    .for_each(|d| arg("--replan-deviation", d));
-                iterations.into_iter().for_each(|n| arg("--iterations", n));
-            }
+            Role::Recorder => extra.extend(["--out".into(), o.out.clone().into_os_string()]),
             Role::Bridge => {
-                arg("--zenoh", o.zenoh.clone().unwrap_or_default());
-                arg("--zenoh-queue", o.zenoh_queue.to_string());
+                extra.extend(["--zenoh".into(), o.zenoh.clone().unwrap_or_default().into()]);
+                extra.extend(["--zenoh-queue".into(), o.zenoh_queue.to_string().into()]);
             }
+            Role::Gateway => extra.extend(gateway_flags.iter().cloned()),
             _ => {}
-        }
-        if name == Role::Sim && o.realtime {
-            extra.push("--realtime".into());
         }
         let spawned = spawn::spawn_role(name, &run_id, &o.scenario, &extra, &log)?;
         procs.push(Proc {
@@ -242,10 +394,18 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         ..Live::default()
     };
     let mut end: Option<RunEnd> = None;
+    if let Some(line) = &key_line {
+        progress_line.message(line);
+    }
+    let barrier = Duration::from_secs_f64(if o.listen.is_some() {
+        o.join_timeout + JOIN_SLACK_S
+    } else {
+        60.0
+    });
     let result = (|| -> anyhow::Result<()> {
         // The barrier, while watching the children: one that dies now fails the run at once
         // (the others would wait for it until the barrier's timeout).
-        let went = announce_while(&bus, Role::Launch, || {
+        let went = announce_while_within(&bus, Role::Launch, barrier, || {
             for p in procs.iter_mut() {
                 if let Some(st) = p.child.try_wait()? {
                     p.status = Some(st);
@@ -322,37 +482,9 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                         }
                     }
                 }
-                let mut all_done = true;
-                // Of the processes found failed in the same look, the one that failed first is the
-                // one killed by a signal, else one that did not just lose a peer.
-                let mut failed: Option<(u8, usize)> = None;
-                for (k, p) in procs.iter_mut().enumerate() {
-                    if p.status.is_none() {
-                        p.status = p.child.try_wait()?;
-                    }
-                    match p.status {
-                        Some(st) if !st.success() => {
-                            // Killed first, then failed on its own account, then lost a peer.
-                            let rank = match st.code().map(ProcessExit::from_code) {
-                                None => 0,
-                                Some(Some(ProcessExit::LostPeer)) => 2,
-                                Some(_) => 1,
-                            };
-                            if failed.is_none_or(|(r, _)| rank < r) {
-                                failed = Some((rank, k));
-                            }
-                        }
-                        Some(_) => {}
-                        None => all_done = false,
-                    }
-                }
-                if let Some((_, k)) = failed {
-                    let p = &mut procs[k];
-                    end = Some(RunEnd::ProcessFailed {
-                        name: p.name.to_string(),
-                        status: describe(p.status.unwrap_or_default()),
-                        log_tail: p.log.tail(5),
-                    });
+                let (failed_first, all_done) = look(&mut procs)?;
+                if let Some(k) = failed_first {
+                    end = Some(failed(&mut procs[k]));
                     return Ok(false);
                 }
                 if all_done {
@@ -369,8 +501,46 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         progress_line.update(true, || live.line(s));
         progress_line.finish();
     }
+    stop_all(&mut procs)?;
+    live.peak_rss = procs
+        .iter()
+        .map(|p| (p.name.name(), p.peak_rss_kb))
+        .collect();
+    if let Some(p) = procs.iter_mut().find(|p| p.name == Role::Bridge) {
+        live.bridge = p
+            .log
+            .tail(5)
+            .lines()
+            .find_map(nrb_nodes::bridge::parse_drops);
+    }
+    live.exits = procs
+        .iter()
+        .map(|p| {
+            (
+                p.name.name(),
+                p.status.map_or("not reaped".into(), describe),
+            )
+        })
+        .collect();
+    drop((estimates, events, truth, progress));
+    bus.cleanup_dead();
+    drop(bus);
+    // What iceoryx2's cleanup could not remove (a process killed while it made a service).
+    live.swept = nrb_bus::sweep_run(&run_id).len();
+    // A recorder stopped while it wrote the start of the file leaves only that start.
+    let _ = std::fs::remove_file(nrb_nodes::recorder::partial_path(&o.out.join("run.mcap")));
+    result?;
+    let end = end.unwrap_or(RunEnd::Interrupted);
+    if !o.quiet {
+        summary(s, o, &live, &end);
+    }
+    Ok(end)
+}
+
+/// Stops whatever still runs: SIGTERM, a grace period, then SIGKILL; reaps every process.
+pub(crate) fn stop_all(procs: &mut [Proc]) -> anyhow::Result<()> {
     // Stop whatever still runs: SIGTERM, a grace period, then SIGKILL.
-    for p in &procs {
+    for p in procs.iter() {
         terminate(p);
     }
     // One thread blocks in wait() per remaining child; SIGKILL for whoever misses the deadline.
@@ -420,39 +590,21 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             None => break,
         }
     }
-    live.peak_rss = procs
-        .iter()
-        .map(|p| (p.name.name(), p.peak_rss_kb))
-        .collect();
-    if let Some(p) = procs.iter_mut().find(|p| p.name == Role::Bridge) {
-        live.bridge = p
-            .log
-            .tail(5)
-            .lines()
-            .find_map(nrb_nodes::bridge::parse_drops);
-    }
-    live.exits = procs
-        .iter()
-        .map(|p| {
-            (
-                p.name.name(),
-                p.status.map_or("not reaped".into(), describe),
-            )
-        })
-        .collect();
-    drop((estimates, events, truth, progress));
-    bus.cleanup_dead();
-    drop(bus);
-    // What iceoryx2's cleanup could not remove (a process killed while it made a service).
-    live.swept = nrb_bus::sweep_run(&run_id).len();
-    // A recorder stopped while it wrote the start of the file leaves only that start.
-    let _ = std::fs::remove_file(nrb_nodes::recorder::partial_path(&o.out.join("run.mcap")));
-    result?;
-    let end = end.unwrap_or(RunEnd::Interrupted);
-    if !o.quiet {
-        summary(s, o, &live, &end);
-    }
-    Ok(end)
+    Ok(())
+}
+
+/// Writes `text` into a new file readable by this user only.
+fn write_private(path: &std::path::Path, text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let _ = std::fs::remove_file(path);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .and_then(|mut f| f.write_all(format!("{text}\n").as_bytes()))
+        .with_context(|| format!("cannot write the key file {}", path.display()))
 }
 
 fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {

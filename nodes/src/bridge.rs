@@ -16,7 +16,7 @@ use serde_json::json;
 use zenoh::Wait;
 
 use crate::observe::Observer;
-use crate::{Args, END, announce_until_go, load_scenario};
+use crate::{Args, END, announce_within, load_scenario};
 
 /// The default endpoint (docs/design.md §4).
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
@@ -134,7 +134,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         Ok(())
     });
 
-    announce_until_go(&bus, Role::Bridge)?;
+    announce_within(&bus, Role::Bridge, args.barrier())?;
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();

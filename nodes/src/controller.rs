@@ -9,7 +9,7 @@ use nrb_bus::msg::StateEstimate;
 use nrb_bus::{Bus, BusError, Role, topic};
 
 use crate::task::{ControllerTask, END};
-use crate::{Args, announce_until_go, load_scenario};
+use crate::{Args, announce_within, load_scenario};
 
 /// How often the wait for the first plan looks at its peers.
 const SLICE: Duration = Duration::from_millis(100);
@@ -22,7 +22,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let input = bus.sender(topic::INPUT)?;
     let requests = bus.sender(topic::REQUEST)?;
     let mut controller = ControllerTask::new(&s, args.replan_deviation)?;
-    announce_until_go(&bus, Role::Controller)?;
+    announce_within(&bus, Role::Controller, args.barrier())?;
     let planner = [Role::Planner, Role::Sim];
     // While the first plan is made: the sim may be gone with the run over (its end marker still
     // on its way through perception), so a lost peer is a lost planner or perception.

@@ -15,6 +15,7 @@
 
 pub mod bridge;
 pub mod controller;
+pub mod gateway;
 pub mod inprocess;
 pub mod mission;
 pub mod observe;
@@ -77,11 +78,40 @@ pub struct Args {
     /// For the bridge: how many messages it holds for slow zenoh subscribers before it drops.
     #[arg(long, default_value_t = bridge::DEFAULT_QUEUE)]
     pub zenoh_queue: u32,
+    /// How long the start barrier waits for every participant (seconds).
+    #[arg(long, default_value_t = BARRIER_TIMEOUT.as_secs_f64())]
+    pub barrier_timeout: f64,
+    /// For the listening gateway: how long to wait for the other host (seconds).
+    #[arg(long)]
+    pub join_timeout: Option<f64>,
+    /// For the gateway: the zenoh endpoint to listen on (the host of `nrb run`) …
+    #[arg(long)]
+    pub listen: Option<String>,
+    /// … or to connect to (the host of `nrb join`).
+    #[arg(long)]
+    pub connect: Option<String>,
+    /// For the gateway: the roles on this host and on the other one.
+    #[arg(long, value_delimiter = ',')]
+    pub here: Vec<String>,
+    #[arg(long, value_delimiter = ',')]
+    pub there: Vec<String>,
+    /// For the gateway: the file with the run's key (default: `$NRB_KEY`).
+    #[arg(long)]
+    pub key_file: Option<PathBuf>,
+    /// For the gateway: this host's name in liveliness keys and messages (default: the
+    /// machine's host name).
+    #[arg(long)]
+    pub host: Option<String>,
 }
 
 impl Args {
     pub fn seed(&self, s: &Scenario) -> u64 {
         self.seed.unwrap_or(s.sim.seed)
+    }
+
+    /// The start barrier's timeout.
+    pub fn barrier(&self) -> Duration {
+        Duration::try_from_secs_f64(self.barrier_timeout).unwrap_or(BARRIER_TIMEOUT)
     }
 }
 
@@ -148,7 +178,12 @@ pub fn exit_code(process: &str, result: anyhow::Result<()>) -> std::process::Exi
 
 /// Announces `role` on `ready` until the sim says `go`. Call after creating every other port.
 pub fn announce_until_go(bus: &Bus, role: Role) -> anyhow::Result<()> {
-    announce_while(bus, role, || Ok(true)).map(|_| ())
+    announce_within(bus, role, BARRIER_TIMEOUT)
+}
+
+/// [`announce_until_go`] with the barrier's timeout (`--barrier-timeout`).
+pub fn announce_within(bus: &Bus, role: Role, timeout: Duration) -> anyhow::Result<()> {
+    announce_while_within(bus, role, timeout, || Ok(true)).map(|_| ())
 }
 
 /// [`announce_until_go`], asking `go_on` every 50 ms whether to keep waiting: `Ok(true)` once
@@ -156,11 +191,20 @@ pub fn announce_until_go(bus: &Bus, role: Role) -> anyhow::Result<()> {
 pub fn announce_while(
     bus: &Bus,
     role: Role,
+    go_on: impl FnMut() -> anyhow::Result<bool>,
+) -> anyhow::Result<bool> {
+    announce_while_within(bus, role, BARRIER_TIMEOUT, go_on)
+}
+
+pub fn announce_while_within(
+    bus: &Bus,
+    role: Role,
+    timeout: Duration,
     mut go_on: impl FnMut() -> anyhow::Result<bool>,
 ) -> anyhow::Result<bool> {
     let go = bus.receiver(topic::GO)?;
     let ready = bus.sender(topic::READY)?;
-    let deadline = Instant::now() + BARRIER_TIMEOUT;
+    let deadline = Instant::now() + timeout;
     let mut seq = 0;
     while Instant::now() < deadline {
         bus.check_termination()?;
@@ -180,21 +224,30 @@ pub fn announce_while(
             bail!("the sim is not running (run id {})", bus.run_id());
         }
     }
-    bail!("no `go` from the sim within {BARRIER_TIMEOUT:?}")
+    bail!("no `go` from the sim within {timeout:?}")
 }
 
 /// The sim's side of the barrier: waits until every role in `expect` has announced itself, then
 /// says `go` to all of them.
 pub fn wait_for_participants(bus: &Bus, expect: &[Role]) -> anyhow::Result<()> {
+    wait_for_participants_within(bus, expect, BARRIER_TIMEOUT)
+}
+
+/// [`wait_for_participants`] with the barrier's timeout (`--barrier-timeout`).
+pub fn wait_for_participants_within(
+    bus: &Bus,
+    expect: &[Role],
+    timeout: Duration,
+) -> anyhow::Result<()> {
     let ready = bus.receiver(topic::READY)?;
     let go = bus.sender(topic::GO)?;
     let mut seen = std::collections::BTreeSet::new();
-    let deadline = Instant::now() + BARRIER_TIMEOUT;
+    let deadline = Instant::now() + timeout;
     while !expect.iter().all(|r| seen.contains(r)) {
         bus.check_termination()?;
         if Instant::now() >= deadline {
             bail!(
-                "participants {expect:?} did not all announce themselves within {BARRIER_TIMEOUT:?} (seen {seen:?})"
+                "participants {expect:?} did not all announce themselves within {timeout:?} (seen {seen:?})"
             );
         }
         if let Some(h) = ready.recv_timeout(Duration::from_millis(100))? {

@@ -4,7 +4,7 @@
 use nrb_bus::{Bus, Role, topic};
 
 use crate::task::{END, Estimator, PerceptionTask};
-use crate::{Args, announce_until_go, load_scenario};
+use crate::{Args, announce_within, load_scenario};
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let s = load_scenario(&args.scenario)?;
@@ -13,7 +13,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let input = bus.receiver(topic::INPUT)?;
     let estimate = bus.sender(topic::ESTIMATE)?;
     let mut perception = PerceptionTask::new(&s, Estimator::Ukf)?;
-    announce_until_go(&bus, Role::Perception)?;
+    announce_within(&bus, Role::Perception, args.barrier())?;
     loop {
         let m = measurement.recv(&bus, &[Role::Sim])?;
         let u = if perception.needs_input(&m) {

@@ -9,7 +9,7 @@ use nrb_bus::msg::{PlanProgress, PlanRequest, SimEvent};
 use nrb_bus::{Bus, BusError, Receiver, Role, Sender, topic};
 
 use crate::task::{Plan, PlannerTask};
-use crate::{Args, announce_until_go, load_scenario};
+use crate::{Args, announce_within, load_scenario};
 
 const PROGRESS_PERIOD: Duration = Duration::from_millis(100);
 
@@ -120,7 +120,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let events = bus.receiver(topic::EVENT)?;
     let requests = bus.receiver(topic::REQUEST)?;
     let planner = PlannerTask::new(&s, args.iterations);
-    announce_until_go(&bus, Role::Planner)?;
+    announce_within(&bus, Role::Planner, args.barrier())?;
     let budget = s.planner.time_budget_s;
     let publish = |plan: &Plan| -> anyhow::Result<()> {
         tree.send(&plan.tree())?;

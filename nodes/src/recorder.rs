@@ -18,7 +18,7 @@ use nrb_core::Scenario;
 use serde_json::Value;
 
 use crate::observe::Observer;
-use crate::{Args, END, announce_until_go, load_scenario, scene};
+use crate::{Args, END, announce_within, load_scenario, scene};
 
 /// The channel of the scenario record, written once at the start.
 pub const SCENARIO_TOPIC: &str = "/scenario";
@@ -249,7 +249,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         options.insert("iterations".to_string(), n.to_string());
     }
     let mut rec = Recording::create(&path, &s, &toml, seed, &args.run, &options)?;
-    announce_until_go(&bus, Role::Recorder)?;
+    announce_within(&bus, Role::Recorder, args.barrier())?;
 
     let moving = s
         .obstacles

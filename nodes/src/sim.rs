@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use nrb_bus::{Bus, Role, topic};
 
 use crate::task::SimTask;
-use crate::{Args, load_scenario, parse_roles, wait_for_participants};
+use crate::{Args, load_scenario, parse_roles, wait_for_participants_within};
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let s = load_scenario(&args.scenario)?;
@@ -15,7 +15,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let truth = bus.sender(topic::TRUTH)?;
     let event = bus.sender(topic::EVENT)?;
     let input = bus.receiver(topic::INPUT)?;
-    wait_for_participants(&bus, &parse_roles(&args.expect)?)?;
+    wait_for_participants_within(&bus, &parse_roles(&args.expect)?, args.barrier())?;
 
     let mut sim = SimTask::new(&s, args.seed(&s));
     if let Some(e) = sim.start_event() {
