@@ -504,6 +504,24 @@ impl Bus {
         &self,
         topic: Topic<T>,
     ) -> Result<Receiver<T>, BusError> {
+        self.make_receiver(topic, true)
+    }
+
+    /// A receiver on `topic` that is never woken: its owner looks with `try_recv` every few
+    /// milliseconds. For a watcher that must drain a topic but need not answer at once (the
+    /// zenoh bridge): a sender then notifies one listener fewer and wakes no process.
+    pub fn polled_receiver<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        topic: Topic<T>,
+    ) -> Result<Receiver<T>, BusError> {
+        self.make_receiver(topic, false)
+    }
+
+    fn make_receiver<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        topic: Topic<T>,
+        woken: bool,
+    ) -> Result<Receiver<T>, BusError> {
         let topic = topic.name;
         let subscriber = self
             .pubsub::<T>(topic)?
@@ -511,11 +529,16 @@ impl Bus {
             .buffer_size(buffer_for::<T>())
             .create()
             .map_err(ipc(format!("subscriber {topic}")))?;
-        let listener = self
-            .event(topic)?
-            .listener_builder()
-            .create()
-            .map_err(ipc(format!("listener {topic}")))?;
+        let listener = if woken {
+            Some(
+                self.event(topic)?
+                    .listener_builder()
+                    .create()
+                    .map_err(ipc(format!("listener {topic}")))?,
+            )
+        } else {
+            None
+        };
         Ok(Receiver {
             subscriber,
             listener,
@@ -559,12 +582,13 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Sender<T> {
 
 /// A receiver that [`Bus::wait_loop`] can sleep on, whatever its message type.
 pub trait Wakeable {
-    fn listener(&self) -> &Listener<ipc::Service>;
+    /// `None` for a polled receiver (`Bus::polled_receiver`), which `wait_loop` does not wait on.
+    fn listener(&self) -> Option<&Listener<ipc::Service>>;
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Wakeable for Receiver<T> {
-    fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    fn listener(&self) -> Option<&Listener<ipc::Service>> {
+        self.listener.as_ref()
     }
 }
 
@@ -583,10 +607,10 @@ impl Bus {
             .create::<ipc::Service>()
             .map_err(ipc("create waitset"))?;
         let mut guards = Vec::with_capacity(receivers.len());
-        for r in receivers {
+        for l in receivers.iter().filter_map(|r| r.listener()) {
             guards.push(
                 waitset
-                    .attach_notification(r.listener())
+                    .attach_notification(l)
                     .map_err(ipc("attach to waitset"))?,
             );
         }
@@ -594,10 +618,8 @@ impl Bus {
             waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, tick)
                 .map_err(ipc("wait on waitset"))?;
-            for r in receivers {
-                r.listener()
-                    .try_wait(|_| {})
-                    .map_err(ipc("drain listener"))?;
+            for l in receivers.iter().filter_map(|r| r.listener()) {
+                l.try_wait(|_| {}).map_err(ipc("drain listener"))?;
             }
             if !on_wake()? {
                 return Ok(());
@@ -610,7 +632,7 @@ impl Bus {
 #[derive(Debug)]
 pub struct Receiver<T: ZeroCopySend + Debug + Copy + 'static> {
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    listener: Option<Listener<ipc::Service>>,
     topic: String,
 }
 
@@ -649,8 +671,13 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Receiver<T> {
             if now >= deadline {
                 return Ok(None);
             }
+            let Some(listener) = &self.listener else {
+                // A polled receiver: nothing will wake it, so it looks again shortly.
+                std::thread::sleep((deadline - now).min(Duration::from_millis(1)));
+                continue;
+            };
             // Sleeps in the kernel until a notification (or the timeout); the callback only drains.
-            match self.listener.timed_wait(|_| {}, deadline - now) {
+            match listener.timed_wait(|_| {}, deadline - now) {
                 Ok(_) => {}
                 // A signal (SIGTERM, say) cut the sleep short: the caller decides what it means,
                 // as after a timeout.

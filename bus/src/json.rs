@@ -141,6 +141,11 @@ pub fn encode<T: Wire>(m: &T) -> Value {
     serde_json::to_value(m.to_json()).unwrap_or(Value::Null)
 }
 
+/// A message's JSON text, written straight from its JSON form (no `Value` in between).
+pub fn encode_bytes<T: Wire>(m: &T) -> Vec<u8> {
+    serde_json::to_vec(&m.to_json()).unwrap_or_default()
+}
+
 /// A message from its JSON value; the error names the field.
 pub fn decode<T: Wire>(v: &Value) -> Result<Box<T>, FieldError> {
     let j: T::Json = serde_path_to_error::deserialize(v).map_err(|e| {

@@ -266,6 +266,22 @@ impl Message {
         }
     }
 
+    /// The JSON text of [`Message::json`], written without building the value.
+    pub fn json_bytes(&self) -> Vec<u8> {
+        match self {
+            Message::Truth(m) => json::encode_bytes(m),
+            Message::Measurement(m) => json::encode_bytes(m),
+            Message::Event(m) => json::encode_bytes(m),
+            Message::Estimate(m) => json::encode_bytes(m),
+            Message::Input(m) => json::encode_bytes(m),
+            Message::Trajectory(m) => json::encode_bytes(&**m),
+            Message::Tree(m) => json::encode_bytes(&**m),
+            Message::Progress(m) => json::encode_bytes(m),
+            Message::Request(m) => json::encode_bytes(m),
+            Message::Heartbeat(m) => json::encode_bytes(m),
+        }
+    }
+
     /// A message of the recorded topic named `mcap` from its JSON; `None` for a topic that is
     /// not one of [`RECORDED`].
     pub fn decode(mcap: &str, v: &Value) -> Option<Result<Message, FieldError>> {

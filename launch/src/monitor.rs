@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
-use nrb_bus::{EventKind, Message};
+use nrb_bus::{EventKind, Message, topic};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -23,10 +23,36 @@ pub fn monitor(o: &MonitorOptions) -> anyhow::Result<bool> {
         .wait()
         .map_err(|e| anyhow!("zenoh: cannot connect to {}: {e}", o.connect))?;
     let scope = o.run.clone().unwrap_or("latest".to_string());
-    let subscriber = session
-        .declare_subscriber(format!("nrb/{scope}/**"))
-        .wait()
-        .map_err(|e| anyhow!("zenoh subscribe: {e}"))?;
+    // The line shows the estimate, the planning progress and the events; `--json` prints
+    // everything. The bridge encodes and sends only what some subscriber matches, so asking for
+    // less is what keeps a watched loop fast.
+    let keys: Vec<String> = if o.json {
+        vec![format!("nrb/{scope}/**")]
+    } else {
+        [
+            topic::ESTIMATE.name,
+            topic::PROGRESS.name,
+            topic::EVENT.name,
+        ]
+        .iter()
+        .map(|t| format!("nrb/{scope}/{t}"))
+        .collect()
+    };
+    let (tx, subscriber) = samples_queue();
+    let mut subscribers = Vec::new();
+    for key in &keys {
+        let tx = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(key)
+                .callback(move |sample| {
+                    let _ = tx.send(sample);
+                })
+                .wait()
+                .map_err(|e| anyhow!("zenoh subscribe to {key}: {e}"))?,
+        );
+    }
+    drop(tx);
     let status_key = format!("nrb/{scope}/status");
     let mut last_msg = Instant::now();
     let mut last_status = Instant::now() - Duration::from_secs(10);
@@ -50,9 +76,13 @@ pub fn monitor(o: &MonitorOptions) -> anyhow::Result<bool> {
                 }
             }
         }
-        let sample = subscriber
-            .recv_timeout(Duration::from_millis(200))
-            .map_err(|e| anyhow!("zenoh receive: {e}"))?;
+        let sample = match subscriber.recv_timeout(Duration::from_millis(200)) {
+            Ok(s) => Some(s),
+            Err(crossbeam::channel::RecvTimeoutError::Timeout) => None,
+            Err(crossbeam::channel::RecvTimeoutError::Disconnected) => {
+                return Err(anyhow!("zenoh receive: the subscribers are gone"));
+            }
+        };
         let Some(sample) = sample else {
             if last_msg.elapsed() > o.idle_timeout {
                 eprintln!();
@@ -85,6 +115,14 @@ pub fn monitor(o: &MonitorOptions) -> anyhow::Result<bool> {
             return Ok(true);
         }
     }
+}
+
+/// One queue for the samples of every subscriber, in arrival order.
+fn samples_queue() -> (
+    crossbeam::channel::Sender<zenoh::sample::Sample>,
+    crossbeam::channel::Receiver<zenoh::sample::Sample>,
+) {
+    crossbeam::channel::unbounded()
 }
 
 #[derive(Debug, Default)]

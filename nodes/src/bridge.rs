@@ -1,17 +1,21 @@
 //! The zenoh bridge process: republishes every topic of the run as JSON under
-//! `nrb/<run id>/<topic>` and `nrb/latest/<topic>`, answers `nrb/<run id>/status` (and
+//! `nrb/<run id>/<topic>` and `nrb/latest/<topic>` (each message encoded once, and only for the
+//! keys some subscriber matches: zenoh's matching status, so a bridge nobody listens to costs
+//! the loop little more than draining its queues), answers `nrb/<run id>/status` (and
 //! `nrb/latest/status`) with the run's state, and accepts no commands (it declares publishers and
 //! that read-only queryable, nothing else). It listens on one TCP endpoint with multicast scouting
 //! off. Zenoh never slows the control loop: the bus side hands messages to the publishing thread
 //! through a bounded queue and counts what it has to drop when the network side falls behind.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow};
-use nrb_bus::{Bus, BusError, EventKind, Message, Role};
+use nrb_bus::msg::{PlanProgress, SimEvent};
+use nrb_bus::topic::RECORDED;
+use nrb_bus::{Bus, BusError, EventKind, Message, Role, json};
 use serde_json::json;
 use zenoh::Wait;
 
@@ -23,6 +27,10 @@ pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
 /// Messages waiting for the network side before the bridge starts dropping (`--zenoh-queue`).
 pub const DEFAULT_QUEUE: u32 = 4096;
+
+/// How often the bridge drains its queues: the loop's fastest (about 2000 steps/s) fills a
+/// topic's 64-message queue in 30 ms.
+const POLL: Duration = Duration::from_millis(3);
 
 /// How long the network side may go on sending what is queued once the run has ended: a slow
 /// subscriber must not hold the run's end hostage; what is left then counts as dropped.
@@ -56,6 +64,47 @@ pub fn config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<zen
     Ok(c)
 }
 
+/// The run's state for the status queryable, kept as messages and encoded only when asked.
+#[derive(Debug, Default)]
+struct Status {
+    state: &'static str,
+    step: Option<u64>,
+    last_event: Option<SimEvent>,
+    planning: Option<PlanProgress>,
+    published: BTreeMap<&'static str, u64>,
+}
+
+/// Whether some subscriber matches a publisher: kept by zenoh's matching listener, read on
+/// every message.
+type Matched = Arc<AtomicBool>;
+
+/// A publisher with its matching flag.
+struct Out {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    matched: Matched,
+    _listener: zenoh::matching::MatchingListener<()>,
+}
+
+fn declare(session: &zenoh::Session, key: String) -> anyhow::Result<Out> {
+    let publisher = session
+        .declare_publisher(key.clone())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow!("zenoh: cannot declare {key}: {e}"))?;
+    let matched = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&matched);
+    let listener = publisher
+        .matching_listener()
+        .callback(move |s| flag.store(s.matching(), Ordering::Relaxed))
+        .wait()
+        .map_err(|e| anyhow!("zenoh: matching listener of {key}: {e}"))?;
+    Ok(Out {
+        publisher,
+        matched,
+        _listener: listener,
+    })
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let s = load_scenario(&args.scenario)?;
     let endpoint = args.zenoh.clone().unwrap_or(DEFAULT_ENDPOINT.to_string());
@@ -63,24 +112,41 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow!("zenoh: cannot listen on {endpoint}: {e}"))?;
     let bus = Bus::join(&args.run, Role::Bridge.name())?;
-    let observer = Observer::subscribe(&bus)?;
+    // Polled: the bridge need not answer at once, and a woken one would cost the loop a
+    // notification and a context switch per message.
+    let observer = Observer::subscribe_polled(&bus)?;
 
     let run_id = args.run.clone();
     let drops = Arc::new(AtomicU64::new(0));
-    let status = Arc::new(Mutex::new(json!({
-        "run_id": run_id, "scenario": s.name, "seed": args.seed(&s), "state": "starting",
-        "step": null, "last_event": null, "planning": null, "drops": 0, "published": {}
-    })));
+    let status = Arc::new(Mutex::new(Status {
+        state: "starting",
+        ..Status::default()
+    }));
+    let (scenario_name, seed) = (s.name.clone(), args.seed(&s));
     let mut queryables = Vec::new();
     for key in [
         format!("nrb/{run_id}/status"),
         "nrb/latest/status".to_string(),
     ] {
         let status = Arc::clone(&status);
+        let drops = Arc::clone(&drops);
+        let (run_id, scenario_name) = (run_id.clone(), scenario_name.clone());
         let q = session
             .declare_queryable(&key)
             .callback(move |query| {
-                let body = status.lock().map(|v| v.to_string()).unwrap_or_default();
+                let body = status.lock().map_or_else(
+                    |_| String::new(),
+                    |st| {
+                        json!({
+                            "run_id": run_id, "scenario": scenario_name, "seed": seed,
+                            "state": st.state, "step": st.step,
+                            "last_event": st.last_event.as_ref().map(json::encode),
+                            "planning": st.planning.as_ref().map(json::encode),
+                            "drops": drops.load(Ordering::Relaxed), "published": st.published,
+                        })
+                        .to_string()
+                    },
+                );
                 let _ = query.reply(query.key_expr().clone(), body).wait();
             })
             .wait()
@@ -88,16 +154,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         queryables.push(q);
     }
 
+    // Every topic's two keys, declared now so that their matching status is known before the
+    // first message: a message nobody subscribes to is neither encoded nor sent.
+    let mut outs: Vec<[Out; 2]> = Vec::new();
+    for t in &RECORDED {
+        outs.push([
+            declare(&session, format!("nrb/{run_id}/{}", t.name))?,
+            declare(&session, format!("nrb/latest/{}", t.name))?,
+        ]);
+    }
+    let wanted: Vec<[Matched; 2]> = outs
+        .iter()
+        .map(|[a, b]| [Arc::clone(&a.matched), Arc::clone(&b.matched)])
+        .collect();
+
     let (tx, rx) =
-        crossbeam::channel::bounded::<(&'static str, Vec<u8>)>(args.zenoh_queue.max(1) as usize);
-    let publisher_session = session.clone();
-    let publish_run = run_id.clone();
+        crossbeam::channel::bounded::<(usize, Vec<u8>)>(args.zenoh_queue.max(1) as usize);
     // Set when the run has ended: the network side sends what is queued until then.
     let drain_until: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
     let (network_drops, network_drain) = (Arc::clone(&drops), Arc::clone(&drain_until));
     let network = std::thread::spawn(move || -> anyhow::Result<()> {
-        let mut publishers = BTreeMap::new();
-        for (topic, bytes) in rx.iter() {
+        for (i, bytes) in rx.iter() {
             let late = network_drain
                 .lock()
                 .ok()
@@ -109,24 +186,10 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 network_drops.fetch_add(left, Ordering::Relaxed);
                 break;
             }
-            if !publishers.contains_key(topic) {
-                let mut pair = Vec::new();
-                for key in [
-                    format!("nrb/{publish_run}/{topic}"),
-                    format!("nrb/latest/{topic}"),
-                ] {
-                    pair.push(
-                        publisher_session
-                            .declare_publisher(key.clone())
-                            .congestion_control(zenoh::qos::CongestionControl::Block)
-                            .wait()
-                            .map_err(|e| anyhow!("zenoh: cannot declare {key}: {e}"))?,
-                    );
-                }
-                publishers.insert(topic, pair);
-            }
-            for p in &publishers[topic] {
-                p.put(bytes.clone())
+            let topic = RECORDED[i].name;
+            for out in outs[i].iter().filter(|o| o.matched.load(Ordering::Relaxed)) {
+                out.publisher
+                    .put(bytes.clone())
                     .wait()
                     .map_err(|e| anyhow!("zenoh put on {topic}: {e}"))?;
             }
@@ -135,70 +198,66 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     });
 
     announce_within(&bus, Role::Bridge, args.barrier())?;
-    let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut last_check = Instant::now();
-    // One pass over what is queued: forwarded, and the status updated. Returns whether both
-    // end markers have been seen.
+    let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
+    // One pass over what is queued: the status updated, and what some subscriber wants sent.
+    // Returns whether both end markers have been seen.
     let mut pass = || -> anyhow::Result<bool> {
-        let mut st = json!({});
+        let (mut step, mut event, mut planning) = (None, None, None);
         observer.drain(|m| {
-            let v = m.json();
             match &m {
                 Message::Estimate(e) if e.t == END => ended_estimates = true,
-                Message::Estimate(e) => st["step"] = json!(e.t),
+                Message::Estimate(e) => step = Some(e.t),
                 Message::Event(e) => {
                     ended_events |= e.kind().is_none_or(EventKind::is_terminal);
-                    st["last_event"] = v.clone();
+                    event = Some(*e);
                 }
-                Message::Progress(_) => st["planning"] = v.clone(),
+                Message::Progress(p) => planning = Some(*p),
                 _ => {}
             }
-            let topic = m.topic().name;
-            *published.entry(topic).or_insert(0) += 1;
-            if tx.try_send((topic, v.to_string().into_bytes())).is_err() {
-                drops.fetch_add(1, Ordering::Relaxed);
+            let i = m.index();
+            if wanted[i].iter().any(|w| w.load(Ordering::Relaxed)) {
+                *published.entry(m.topic().name).or_insert(0) += 1;
+                if tx.try_send((i, m.json_bytes())).is_err() {
+                    drops.fetch_add(1, Ordering::Relaxed);
+                }
             }
             Ok(())
         })?;
-        if let Ok(mut s) = status.lock() {
-            for key in ["step", "last_event", "planning"] {
-                if let Some(v) = st.get(key) {
-                    s[key] = v.clone();
-                }
-            }
-            s["state"] = json!(if ended_events { "finished" } else { "running" });
-            s["drops"] = json!(drops.load(Ordering::Relaxed));
-            s["published"] = json!(published);
+        if let Ok(mut st) = status.lock() {
+            st.step = step.or(st.step);
+            st.last_event = event.or(st.last_event);
+            st.planning = planning.or(st.planning);
+            st.state = if ended_events { "finished" } else { "running" };
+            st.published.clone_from(&published);
         }
         Ok(ended_estimates && ended_events)
     };
-    let receivers = observer.receivers();
-    bus.wait_loop(
-        &receivers,
-        Duration::from_millis(100),
-        || -> anyhow::Result<bool> {
-            if pass()? {
+    let mut step = || -> anyhow::Result<bool> {
+        if pass()? {
+            return Ok(false);
+        }
+        match bus.beat() {
+            Ok(()) | Err(BusError::Terminated { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+        if bus.termination_requested() {
+            return Ok(false);
+        }
+        if last_check.elapsed() >= Duration::from_millis(100) {
+            last_check = Instant::now();
+            if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
+                // What the peers sent before leaving is still in the queues.
+                pass()?;
                 return Ok(false);
             }
-            match bus.beat() {
-                Ok(()) | Err(BusError::Terminated { .. }) => {}
-                Err(e) => return Err(e.into()),
-            }
-            if bus.termination_requested() {
-                return Ok(false);
-            }
-            if last_check.elapsed() >= Duration::from_millis(100) {
-                last_check = Instant::now();
-                if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
-                    // What the peers sent before leaving is still in the queues.
-                    pass()?;
-                    return Ok(false);
-                }
-            }
-            Ok(true)
-        },
-    )?;
+        }
+        Ok(true)
+    };
+    while step()? {
+        std::thread::sleep(POLL);
+    }
     if let Ok(mut d) = drain_until.lock() {
         *d = Some(Instant::now() + DRAIN);
     }
@@ -208,7 +267,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .map_err(|_| anyhow!("the zenoh publishing thread panicked"))?
         .context("zenoh bridge")?;
     let dropped = drops.load(Ordering::Relaxed);
-    crate::say!("{}", drops_line(dropped, published.values().sum()));
+    let sent: u64 = status.lock().map_or(0, |st| st.published.values().sum());
+    crate::say!("{}", drops_line(dropped, sent));
     drop(queryables);
     session
         .close()

@@ -239,6 +239,51 @@ fn ends_run(topic: &str, v: &serde_json::Value) -> bool {
         && v.get("t").and_then(serde_json::Value::as_u64) == Some(END)
 }
 
+/// The wall clock in nanoseconds since 1970: each message crosses with its send time in front
+/// (8 bytes, little-endian), so the receiving gateway measures the hop, exactly where the two
+/// hosts' clocks agree (one machine, or hosts synchronized by PTP) and roughly elsewhere.
+fn unix_nanos() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// One-way times of the messages of one topic from the other host (ns, up to a bound).
+#[derive(Debug, Default)]
+struct Latency {
+    samples: Vec<u64>,
+    count: u64,
+}
+
+/// Samples kept per topic for the percentiles: about a minute of the loop at its fastest.
+const LATENCY_SAMPLES: usize = 100_000;
+
+impl Latency {
+    fn add(&mut self, ns: u64) {
+        self.count += 1;
+        if self.samples.len() < LATENCY_SAMPLES {
+            self.samples.push(ns);
+        }
+    }
+
+    /// `topic: N messages, one-way p50 …, p99 …, max …`.
+    fn line(&mut self, topic: &str) -> Option<String> {
+        if self.samples.is_empty() {
+            return None;
+        }
+        self.samples.sort_unstable();
+        let n = self.samples.len();
+        let q = |p: f64| self.samples[((n - 1) as f64 * p).round() as usize] as f64 * 1e-3;
+        Some(format!(
+            "{topic}: {} messages, one-way p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+            self.count,
+            q(0.5),
+            q(0.99),
+            q(1.0)
+        ))
+    }
+}
+
 /// A bus receiver of any topic, drained as JSON.
 trait Outbound {
     fn wakeable(&self) -> &dyn Wakeable;
@@ -518,23 +563,34 @@ fn inbound_loop(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    let mut latency: Vec<Latency> = topics.iter().map(|_| Latency::default()).collect();
+    let mut deliver = |i: usize, framed: &[u8]| -> anyhow::Result<()> {
+        let (sent, bytes) = framed
+            .split_first_chunk::<8>()
+            .ok_or_else(|| anyhow!("a message on {} from the other host is cut", topics[i]))?;
+        if senders[i].send(bytes)? {
+            shared.ended.store(true, Ordering::Relaxed);
+        }
+        latency[i].add(unix_nanos().saturating_sub(u64::from_le_bytes(*sent)));
+        Ok(())
+    };
     let mut last_look = Instant::now();
-    loop {
+    let result = loop {
         match rx.recv_timeout(LOOK) {
             Ok((i, bytes)) => {
-                if senders[i].send(&bytes)? {
-                    shared.ended.store(true, Ordering::Relaxed);
+                if let Err(e) = deliver(i, &bytes) {
+                    break Err(e);
                 }
                 if last_look.elapsed() < LOOK {
                     continue;
                 }
             }
             Err(crossbeam::channel::RecvTimeoutError::Timeout) => {}
-            Err(crossbeam::channel::RecvTimeoutError::Disconnected) => return Ok(()),
+            Err(crossbeam::channel::RecvTimeoutError::Disconnected) => break Ok(()),
         }
         last_look = Instant::now();
         if shared.stop.load(Ordering::Relaxed) {
-            return Ok(());
+            break Ok(());
         }
         let remote = shared.remote.lock().map(|r| r.clone()).unwrap_or_default();
         let gone: Vec<Role> = stand_ins
@@ -545,9 +601,7 @@ fn inbound_loop(
         for role in gone {
             // What it sent before it left is still on its way: deliver what is queued first.
             while let Ok((i, bytes)) = rx.recv_timeout(Duration::from_millis(20)) {
-                if senders[i].send(&bytes)? {
-                    shared.ended.store(true, Ordering::Relaxed);
-                }
+                deliver(i, &bytes)?;
             }
             stand_ins.remove(&role);
             if !shared.ended.load(Ordering::Relaxed) {
@@ -562,7 +616,14 @@ fn inbound_loop(
             // Every remote role has ended after the run did.
             shared.stop.store(true, Ordering::Relaxed);
         }
+    };
+    drop(deliver);
+    for (l, t) in latency.iter_mut().zip(topics) {
+        if let Some(line) = l.line(t) {
+            crate::say!("gateway: from the other host, {line}");
+        }
     }
+    result
 }
 
 /// The bus side of what goes to the other host, this host's liveliness tokens, and the start
@@ -635,8 +696,11 @@ fn outbound_loop(
                 if ends {
                     shared.ended.store(true, Ordering::Relaxed);
                 }
+                let mut framed = Vec::with_capacity(8 + bytes.len());
+                framed.extend_from_slice(&unix_nanos().to_le_bytes());
+                framed.extend_from_slice(&bytes);
                 publisher
-                    .put(bytes)
+                    .put(framed)
                     .wait()
                     .map_err(|e| anyhow!("zenoh put on {}: {e}", topics[i]))
             })?;

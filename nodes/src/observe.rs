@@ -6,7 +6,7 @@ use nrb_bus::msg::{
     ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
     Trajectory, Tree, Truth,
 };
-use nrb_bus::{Bus, BusError, Message, Receiver, Wakeable, topic};
+use nrb_bus::{Bus, BusError, Message, Receiver, Wakeable, ZeroCopySend, topic};
 
 /// A receiver on every recorded topic of the run.
 #[derive(Debug)]
@@ -23,19 +23,46 @@ pub struct Observer {
     heartbeat: Receiver<Heartbeat>,
 }
 
+/// Makes the receivers: woken ones, or polled ones.
+struct Make<'a>(&'a Bus, bool);
+
+impl Make<'_> {
+    fn on<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+        &self,
+        t: nrb_bus::Topic<T>,
+    ) -> Result<Receiver<T>, BusError> {
+        if self.1 {
+            self.0.receiver(t)
+        } else {
+            self.0.polled_receiver(t)
+        }
+    }
+}
+
 impl Observer {
+    /// Receivers that wake the process (`Bus::wait_loop` over [`Observer::receivers`]).
     pub fn subscribe(bus: &Bus) -> Result<Self, BusError> {
+        Self::make(&Make(bus, true))
+    }
+
+    /// Receivers that wake nobody: the owner drains them every few milliseconds (the queues hold
+    /// 64 messages per topic, a few tens of milliseconds of the loop at its fastest).
+    pub fn subscribe_polled(bus: &Bus) -> Result<Self, BusError> {
+        Self::make(&Make(bus, false))
+    }
+
+    fn make(m: &Make<'_>) -> Result<Self, BusError> {
         Ok(Self {
-            truth: bus.receiver(topic::TRUTH)?,
-            measurement: bus.receiver(topic::MEASUREMENT)?,
-            estimate: bus.receiver(topic::ESTIMATE)?,
-            input: bus.receiver(topic::INPUT)?,
-            event: bus.receiver(topic::EVENT)?,
-            progress: bus.receiver(topic::PROGRESS)?,
-            request: bus.receiver(topic::REQUEST)?,
-            tree: bus.receiver(topic::TREE)?,
-            trajectory: bus.receiver(topic::TRAJECTORY)?,
-            heartbeat: bus.receiver(topic::HEARTBEAT)?,
+            truth: m.on(topic::TRUTH)?,
+            measurement: m.on(topic::MEASUREMENT)?,
+            estimate: m.on(topic::ESTIMATE)?,
+            input: m.on(topic::INPUT)?,
+            event: m.on(topic::EVENT)?,
+            progress: m.on(topic::PROGRESS)?,
+            request: m.on(topic::REQUEST)?,
+            tree: m.on(topic::TREE)?,
+            trajectory: m.on(topic::TRAJECTORY)?,
+            heartbeat: m.on(topic::HEARTBEAT)?,
         })
     }
 

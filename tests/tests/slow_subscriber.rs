@@ -82,8 +82,10 @@ fn a_slow_zenoh_subscriber_never_slows_the_loop_and_its_drops_are_counted() {
         .unwrap();
     let fast = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(out.status.code(), Some(0), "{fast}");
+    // Nobody subscribed: nothing was encoded or sent (the bridge publishes only what some
+    // subscriber matches).
     assert!(
-        summary_value(&fast, "zenoh bridge:").is_some_and(|l| l.starts_with("0 of ")),
+        summary_value(&fast, "zenoh bridge:").is_some_and(|l| l.starts_with("0 of 0 ")),
         "{fast}"
     );
 
