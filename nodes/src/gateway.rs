@@ -617,7 +617,6 @@ fn inbound_loop(
             shared.stop.store(true, Ordering::Relaxed);
         }
     };
-    drop(deliver);
     for (l, t) in latency.iter_mut().zip(topics) {
         if let Some(line) = l.line(t) {
             crate::say!("gateway: from the other host, {line}");
