@@ -39,9 +39,10 @@ const USER: &str = "nrb";
 /// The environment variable that holds the key when no `--key-file` is given.
 pub const KEY_ENV: &str = "NRB_KEY";
 
-/// A zenoh link with no traffic for this long is lost (zenoh's default is 10 s): a host that
-/// vanishes is noticed within about a second.
-const LEASE_MS: u64 = 1000;
+/// A zenoh link with no traffic for this long is lost (zenoh's default is 10 s): with the stop
+/// that follows, a host that vanishes ends the run within about a second. Keep-alives go every
+/// quarter of it, so a host must miss four in a row.
+const LEASE_MS: u64 = 500;
 
 /// How often the gateway looks at the liveness of its host's roles.
 const LOOK: Duration = Duration::from_millis(50);

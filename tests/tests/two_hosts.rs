@@ -3,8 +3,8 @@
 //! see each other's shared memory and everything crosses through the zenoh gateways, on
 //! loopback). For the planner, perception and the controller in turn on the other host, the
 //! estimate, input and trajectory streams must be bit-identical to the run on one host; a host
-//! with the wrong key is refused and never joins; and a remote process killed mid-run stops the
-//! run with exit 3 naming the role and its host.
+//! with the wrong key is refused and never joins; and a remote process killed mid-run, or the
+//! other host gone silent, stops the run with exit 3 naming the role and its host.
 //!
 //! Making the namespace needs the privilege to mount (root, as on CI); without it the test fails
 //! and says so.
@@ -184,6 +184,48 @@ fn a_host_without_the_key_is_refused_and_a_lost_remote_role_stops_the_run() {
     eprintln!(
         "the run stopped {:.2} s after the remote planner was killed",
         stopped.as_secs_f64()
+    );
+    std::fs::remove_dir_all(&a_out).unwrap();
+    std::fs::remove_dir_all(&b_out).unwrap();
+}
+
+/// The other host becomes unreachable mid-run without closing anything: its gateway is stopped
+/// (SIGSTOP), so no keep-alive reaches this host and the link's 0.5 s lease runs out. The run stops
+/// with exit 3 naming the lost role and its host.
+#[test]
+fn an_unreachable_host_stops_the_run() {
+    let (a_out, b_out) = (dir("a-lost"), dir("b-lost"));
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let a = host_a(&a_out, &endpoint, "planner", &["--realtime"]);
+    let b = host_b(&b_out, &endpoint, "planner", KEY);
+    let plan_log = b_out.join("logs/planner.log");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&plan_log).is_ok_and(|l| l.contains("planner: found")) {
+        assert!(Instant::now() < deadline, "no plan on the other host");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let gateway = child_pid(b.id(), "gateway").expect("the gateway runs under nrb join");
+    let stopped_at = Instant::now();
+    let _ = Command::new("kill")
+        .args(["-STOP", &gateway.to_string()])
+        .status();
+    let (a_code, a_err) = finish(a, "nrb run");
+    let noticed = stopped_at.elapsed();
+    let _ = Command::new("kill")
+        .args(["-CONT", &gateway.to_string()])
+        .status();
+    let (b_code, b_err) = finish(b, "nrb join");
+    assert_eq!(a_code, Some(3), "{a_err}");
+    assert!(
+        a_err.contains("process gateway failed") && a_err.contains("lost planner on host"),
+        "{a_err}"
+    );
+    // The other host finds this one gone in turn, and its planner says so.
+    assert_ne!(b_code, Some(0), "{b_err}");
+    eprintln!(
+        "the run stopped {:.2} s after the other host went silent",
+        noticed.as_secs_f64()
     );
     std::fs::remove_dir_all(&a_out).unwrap();
     std::fs::remove_dir_all(&b_out).unwrap();
