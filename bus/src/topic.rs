@@ -98,8 +98,19 @@ pub const RECORDED: [TopicInfo; 10] = [
     info(HEARTBEAT),
 ];
 
-/// The topics that are not recorded: the start barrier and the echo peer's.
-pub const UNRECORDED: [&str; 4] = [READY.name, GO.name, ECHO_IN.name, ECHO_OUT.name];
+/// The IPC benchmark's two topics (`nrb-ipc-bench`; its payload type varies by measurement).
+pub const BENCH_PING: &str = "ping";
+pub const BENCH_PONG: &str = "pong";
+
+/// The topics that are not recorded: the start barrier, the echo peer's and the benchmark's.
+pub const UNRECORDED: [&str; 6] = [
+    READY.name,
+    GO.name,
+    ECHO_IN.name,
+    ECHO_OUT.name,
+    BENCH_PING,
+    BENCH_PONG,
+];
 
 /// Whether `name` is a topic of this table (the bus opens no other service: what a killed
 /// process leaves of a run is found through this list, `sweep_run`).

@@ -31,7 +31,7 @@ use nrb_bus::{Bus, BusError, Receiver, Role, Sender, Topic, Wakeable, ZeroCopySe
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
-use crate::{Args, END, load_scenario, parse_roles};
+use crate::{Args, END, load_scenario};
 
 /// The user name of the run's key in zenoh's user/password authentication.
 const USER: &str = "nrb";
@@ -96,6 +96,7 @@ pub fn host_name() -> String {
 /// The run's key: the first line of `file`, else `$NRB_KEY`. At least 16 characters, so that it
 /// cannot be guessed in the time a run waits.
 pub fn key(file: Option<&Path>) -> anyhow::Result<String> {
+    let from = file.map_or(format!("${KEY_ENV}"), |f| f.display().to_string());
     let key = match file {
         Some(f) => std::fs::read_to_string(f)
             .with_context(|| format!("cannot read the key file {}", f.display()))?
@@ -110,7 +111,7 @@ pub fn key(file: Option<&Path>) -> anyhow::Result<String> {
             .to_string(),
     };
     if key.chars().count() < 16 || key.contains(':') || key.chars().any(char::is_whitespace) {
-        bail!("the key must be at least 16 characters, without spaces or ':'");
+        bail!("the key in {from} must be at least 16 characters, without spaces or ':'");
     }
     Ok(key)
 }
@@ -786,7 +787,10 @@ fn went_or_joined(went: bool, shared: &Shared) -> bool {
 
 /// Checks `--remote` / `--roles` names: roles of the loop only.
 pub fn parse_loop_roles(names: &[String]) -> anyhow::Result<Vec<Role>> {
-    let roles = parse_roles(names)?;
+    let roles = names
+        .iter()
+        .map(|n| Role::from_name(n).ok_or_else(|| anyhow!("unknown role {n:?}")))
+        .collect::<anyhow::Result<Vec<Role>>>()?;
     for r in &roles {
         if !Role::CORE.contains(r) {
             bail!(

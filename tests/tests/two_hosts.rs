@@ -1,7 +1,7 @@
 //! A run spread over two "hosts" on this machine: `nrb run --listen … --remote ROLES` here, and
 //! `nrb join` in a mount namespace with its own /dev/shm and /tmp/iceoryx2 (so the two cannot
 //! see each other's shared memory and everything crosses through the zenoh gateways, on
-//! loopback). For the planner, perception and the controller in turn on the other host, the
+//! loopback). For the planner, perception, the controller and the sim in turn on the other host, the
 //! estimate, input and trajectory streams must be bit-identical to the run on one host; a host
 //! with the wrong key is refused and never joins; and a remote process killed mid-run, or the
 //! other host gone silent, stops the run with exit 3 naming the role and its host.
@@ -100,7 +100,7 @@ fn local_run() -> String {
 fn any_role_on_the_other_host_gives_the_same_streams() {
     let local = local_run();
     assert!(local.contains("/perception/estimate") && local.contains("\"points\""));
-    for remote in ["planner", "perception", "controller"] {
+    for remote in ["planner", "perception", "controller", "sim"] {
         let (a_out, b_out) = (dir(&format!("a-{remote}")), dir(&format!("b-{remote}")));
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let a = host_a(&a_out, &endpoint, remote, &[]);

@@ -1,7 +1,8 @@
 //! `nrb-ipc-bench [--scale F]`: one-way latency (half the round trip; p50, p99) and throughput
 //! between two processes for the estimate (896 B) and reference trajectory (360 KB) messages,
 //! over iceoryx2 (our bus, with its event-driven waits), zenoh on loopback TCP, and a Unix
-//! socket, all measured in the same run. The second process is this program with `--echo`.
+//! socket, all measured in the same run, then what the zenoh gateway's JSON form costs for a full
+//! trajectory. The second process is this program with `--echo`.
 
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -86,8 +87,8 @@ macro_rules! iceoryx2_bench {
             for &mode in modes {
                 let run = format!("ipcbench{}-{}", std::process::id(), mode);
                 let bus = Bus::join(&run, "bench")?;
-                let tx = bus.sender(Topic::<$ty>::new("ping", "/ping"))?;
-                let rx = bus.receiver(Topic::<$ty>::new("pong", "/pong"))?;
+                let tx = bus.sender(Topic::<$ty>::new(topic::BENCH_PING, "/ping"))?;
+                let rx = bus.receiver(Topic::<$ty>::new(topic::BENCH_PONG, "/pong"))?;
                 let ready = bus.receiver(topic::READY)?;
                 let n = if mode == "throughput" { count } else { rounds };
                 let mut child = spawn(&[
@@ -132,8 +133,8 @@ macro_rules! iceoryx2_bench {
         fn $echo(run: &str, mode: &str, n: usize) -> anyhow::Result<()> {
             let make = $make;
             let bus = Bus::join(run, "echo")?;
-            let rx = bus.receiver(Topic::<$ty>::new("ping", "/ping"))?;
-            let tx = bus.sender(Topic::<$ty>::new("pong", "/pong"))?;
+            let rx = bus.receiver(Topic::<$ty>::new(topic::BENCH_PING, "/ping"))?;
+            let tx = bus.sender(Topic::<$ty>::new(topic::BENCH_PONG, "/pong"))?;
             // Kept alive: a publisher dropped before the subscriber connected loses its samples.
             let ready = bus.sender(topic::READY)?;
             ready.send(&Heartbeat {
@@ -356,6 +357,42 @@ fn zenoh_echo(endpoint: &str, mode: &str, n: usize) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The zenoh gateway carries each message as its JSON form: what encoding and decoding that
+/// costs for a full trajectory (every point distinct, as a real reference has), checked to come
+/// back bit for bit.
+fn gateway_form() -> anyhow::Result<()> {
+    let mut m = trajectory(MAX_REFERENCE as u64);
+    for (k, p) in m.points.iter_mut().enumerate() {
+        let f = k as f64 * 1e-3;
+        p.step = k as u64;
+        p.x = [f, 2.0 * f + 0.1, f.sin(), 0.0];
+        p.u = [0.3 + f, -0.2 * f];
+        p.p_xy = [1e-4 * (1.0 + f), 1e-6, 1e-6, 2e-4 * (1.0 + f)];
+    }
+    let (mut encode, mut decode, mut bytes) = (Vec::new(), Vec::new(), 0);
+    for _ in 0..21 {
+        let t0 = Instant::now();
+        let text = nrb_bus::json::encode_bytes(&*m);
+        encode.push(t0.elapsed().as_secs_f64());
+        bytes = text.len();
+        let t1 = Instant::now();
+        let v: serde_json::Value = serde_json::from_slice(&text)?;
+        let back = nrb_bus::json::decode::<Trajectory>(&v)?;
+        decode.push(t1.elapsed().as_secs_f64());
+        anyhow::ensure!(back == m, "the trajectory did not come back bit for bit");
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2] * 1e3
+    };
+    println!(
+        "\nThe gateway's JSON form of a trajectory of {MAX_REFERENCE} points ({bytes} bytes): encode {:.2} ms, decode {:.2} ms (medians of 21)",
+        median(encode),
+        median(decode)
+    );
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.first().map(String::as_str) == Some("--echo") {
@@ -403,5 +440,5 @@ fn main() -> anyhow::Result<()> {
             );
         }
     }
-    Ok(())
+    gateway_form()
 }
