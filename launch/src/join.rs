@@ -51,11 +51,9 @@ fn offer(o: &JoinOptions, key: &str) -> anyhow::Result<Offer> {
 pub fn join(o: &JoinOptions) -> Result<(), Failure> {
     let key = gateway::key(o.key_file.as_deref()).map_err(Failure::BadInput)?;
     let offer = offer(o, &key).map_err(Failure::BadInput)?;
-    let wanted: Vec<Role> = offer
-        .remote
-        .iter()
-        .filter_map(|r| Role::from_name(r))
-        .collect();
+    let wanted = gateway::parse_loop_roles(&offer.remote)
+        .context("the run waits for a role this version of nrb does not know")
+        .map_err(Failure::BadInput)?;
     let roles = if o.roles.is_empty() {
         wanted.clone()
     } else {

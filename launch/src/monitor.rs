@@ -122,7 +122,9 @@ fn samples_queue() -> (
     crossbeam::channel::Sender<zenoh::sample::Sample>,
     crossbeam::channel::Receiver<zenoh::sample::Sample>,
 ) {
-    crossbeam::channel::unbounded()
+    // Bounded as zenoh's own default handler is: a monitor that falls behind holds the network
+    // side back instead of growing without end.
+    crossbeam::channel::bounded(256)
 }
 
 #[derive(Debug, Default)]

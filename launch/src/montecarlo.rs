@@ -950,6 +950,14 @@ pub fn merge(a: &MergeArgs) -> Result<(), Failure> {
     if n == 0 {
         return Err(bad(format!("{}: shard count 0", first_path.display())));
     }
+    // N comes from a file: more shards than parts given means some are missing, said before
+    // anything the size of N is made.
+    if n > parts.len() {
+        return Err(bad(format!(
+            "missing shards: {} parts given, the study has {n}",
+            parts.len()
+        )));
+    }
     let mut seen = vec![None::<&Path>; n];
     for (path, p) in &parts {
         let differs = |what: &str| {

@@ -311,8 +311,6 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                         (Some(file), Some(key))
                     }
                 };
-            // Refused here, before anything starts, rather than in the gateway.
-            nrb_nodes::gateway::key(key_file.as_deref())?;
             let here: Vec<&str> = roles
                 .iter()
                 .copied()

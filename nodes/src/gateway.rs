@@ -31,7 +31,9 @@ use nrb_bus::{Bus, BusError, Receiver, Role, Sender, Topic, Wakeable, ZeroCopySe
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
-use crate::{Args, END, load_scenario};
+use nrb_core::Scenario;
+
+use crate::{Args, END};
 
 /// The user name of the run's key in zenoh's user/password authentication.
 const USER: &str = "nrb";
@@ -404,12 +406,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
 
     // The offer, on the listening side.
     let _offer = if args.listen.is_some() {
-        let s = load_scenario(&args.scenario)?;
+        let scenario_toml = std::fs::read_to_string(&args.scenario)
+            .with_context(|| format!("cannot read {}", args.scenario.display()))?;
+        let s = Scenario::from_toml_str(&scenario_toml, &args.scenario.display().to_string())?;
         let offer = Offer {
             run_id: run_id.clone(),
             host: host.clone(),
-            scenario_toml: std::fs::read_to_string(&args.scenario)
-                .with_context(|| format!("cannot read {}", args.scenario.display()))?,
+            scenario_toml,
             seed: args.seed(&s),
             iterations: args.iterations,
             replan_deviation: args.replan_deviation,
@@ -787,10 +790,7 @@ fn went_or_joined(went: bool, shared: &Shared) -> bool {
 
 /// Checks `--remote` / `--roles` names: roles of the loop only.
 pub fn parse_loop_roles(names: &[String]) -> anyhow::Result<Vec<Role>> {
-    let roles = names
-        .iter()
-        .map(|n| Role::from_name(n).ok_or_else(|| anyhow!("unknown role {n:?}")))
-        .collect::<anyhow::Result<Vec<Role>>>()?;
+    let roles = parse_gateway_roles(names)?;
     for r in &roles {
         if !Role::CORE.contains(r) {
             bail!(

@@ -70,6 +70,18 @@ fn finish(child: Child, what: &str) -> (Option<i32>, String) {
     (out.status.code(), err)
 }
 
+/// Waits until the planner on host B (logs in `b_out`) has sent its plan, and a little longer:
+/// the loop is then under way, and the planner idles.
+fn plan_made(b_out: &Path) {
+    let plan_log = b_out.join("logs/planner.log");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&plan_log).is_ok_and(|l| l.contains("planner: found")) {
+        assert!(Instant::now() < deadline, "no plan on the other host");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+}
+
 /// Estimates, inputs (without the solve time) and trajectories of a recording.
 fn streams(out: &Path) -> String {
     let rec = playback::read(&std::fs::read(out.join("run.mcap")).unwrap()).unwrap();
@@ -149,13 +161,7 @@ fn a_host_without_the_key_is_refused_and_a_lost_remote_role_stops_the_run() {
 
     let b = host_b(&b_out, &endpoint, "planner", KEY);
     // Once the plan is in, the planner idles on the other host: kill it there.
-    let plan_log = b_out.join("logs/planner.log");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !std::fs::read_to_string(&plan_log).is_ok_and(|l| l.contains("planner: found")) {
-        assert!(Instant::now() < deadline, "no plan on the other host");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(500));
+    plan_made(&b_out);
     // `nrb join` runs as the child of the namespace's `sh` (exec'd: the same pid).
     let join_pid = b.id();
     let planner = child_pid(join_pid, "planner").expect("the planner runs under nrb join");
@@ -198,13 +204,7 @@ fn an_unreachable_host_stops_the_run() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let a = host_a(&a_out, &endpoint, "planner", &["--realtime"]);
     let b = host_b(&b_out, &endpoint, "planner", KEY);
-    let plan_log = b_out.join("logs/planner.log");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !std::fs::read_to_string(&plan_log).is_ok_and(|l| l.contains("planner: found")) {
-        assert!(Instant::now() < deadline, "no plan on the other host");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_millis(500));
+    plan_made(&b_out);
     let gateway = child_pid(b.id(), "gateway").expect("the gateway runs under nrb join");
     let stopped_at = Instant::now();
     let _ = Command::new("kill")
