@@ -131,7 +131,10 @@ fn three_shards_merged_are_the_unsharded_run() {
         part("plain-2.json"),
         part("plain-3.json"),
     );
-    refused(&["montecarlo", "merge", &p1, &p2], "missing shards: 3/3");
+    refused(
+        &["montecarlo", "merge", &p1, &p2],
+        "missing shards: 2 parts given, the study has 3",
+    );
     refused(&["montecarlo", "merge", &p1, &p1, &p2, &p3], "given twice");
     let paper = part("paper-1.json");
     refused(
