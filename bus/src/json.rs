@@ -155,6 +155,26 @@ pub fn decode<T: Wire>(v: &Value) -> Result<Box<T>, FieldError> {
     T::from_json(j)
 }
 
+/// A message from its JSON text, read straight into its JSON form; the error names the field, or
+/// says where the text stops being JSON. Only a record that fails is read a second time, with the
+/// path tracked: tracking it on every record would cost as much again.
+pub fn decode_bytes<T: Wire>(bytes: &[u8]) -> Result<Box<T>, FieldError> {
+    match serde_json::from_slice::<T::Json>(bytes) {
+        Ok(j) => T::from_json(j),
+        Err(_) => {
+            let mut de = serde_json::Deserializer::from_slice(bytes);
+            let j: T::Json = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+                let path = e.path().to_string();
+                FieldError::new(path, e.into_inner().to_string())
+            })?;
+            de.end()
+                .map_err(|e| FieldError::new(".", format!("after the record: {e}")))?;
+            // Not reached: what fails once fails again.
+            T::from_json(j)
+        }
+    }
+}
+
 /// The JSON Schema (draft 2020-12) of a message's JSON form, titled with its schema name.
 pub fn schema<T: Wire>() -> String {
     let mut s = schemars::schema_for!(T::Json);
@@ -616,6 +636,21 @@ mod tests {
         t.points[1].x = [1.0, 2.0, 0.5, 0.0];
         t.len = 2;
         assert_eq!(*decode::<Trajectory>(&encode(&*t)).unwrap(), *t);
+        assert_eq!(*decode_bytes::<Trajectory>(&encode_bytes(&*t)).unwrap(), *t);
+        let back = decode_bytes::<StateEstimate>(text.as_bytes()).unwrap();
+        assert_eq!(back.mean[1].to_bits(), e.mean[1].to_bits());
+        assert!(back.mean[2].is_nan());
+    }
+
+    #[test]
+    fn text_that_is_not_one_record_is_refused_with_where() {
+        let e = decode_bytes::<Measurement>(br#"{"t": 1, "y": [0.5]"#).unwrap_err();
+        assert!(e.message.contains("EOF"), "{e}");
+        let e = decode_bytes::<Measurement>(br#"{"t": 1, "y": [0.5]} {}"#).unwrap_err();
+        assert_eq!(e.field, ".", "{e}");
+        assert!(e.message.starts_with("after the record"), "{e}");
+        let e = decode_bytes::<Measurement>(br#"{"t": 1, "y": [0.5, "x"]}"#).unwrap_err();
+        assert_eq!(e.field, "y[1]", "{e}");
     }
 
     #[test]

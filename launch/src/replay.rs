@@ -188,6 +188,12 @@ pub fn check(rec: &Recording, nodes: &[Role]) -> anyhow::Result<()> {
     if controller && rec.trajectories.is_empty() {
         bail!("the recording has no /planner/trajectory to give the controller (damaged or cut?)");
     }
+    if steps == 0 {
+        // Nothing to compare; and a process that starts only to be told the run is over may
+        // end before a reader here has connected to it (iceoryx2 connects a reader to a
+        // writer when it reads), which would read as a lost process.
+        bail!("the recording ends before the loop's first control input: nothing to replay (cut?)");
+    }
     if rec.estimates.len() < steps || (perception && rec.measurements.len() < steps) {
         bail!(
             "the recording holds {} inputs but only {} estimates and {} measurements: it was cut",

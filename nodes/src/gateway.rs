@@ -17,6 +17,7 @@
 //! `nrbgw/<run id>/offer` with the scenario, the seed and the roles to join; only peers with
 //! the run's key (zenoh's user/password authentication) can connect at all.
 
+use std::any::Any;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,9 +26,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
 use nrb_bus::json::{self, Wire};
-use nrb_bus::msg::Heartbeat;
+use nrb_bus::msg::{Heartbeat, Measurement, SimEvent, StateEstimate};
 use nrb_bus::topic::{self, ROUTES, Route, Visit};
-use nrb_bus::{Bus, BusError, Receiver, Role, Sender, Topic, Wakeable, ZeroCopySend};
+use nrb_bus::{Bus, BusError, EventKind, Receiver, Role, Sender, Topic, Wakeable, ZeroCopySend};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
@@ -192,7 +193,9 @@ fn log_refused_peers() {
     zenoh_util::init_log_with_callback(
         move |m| ours(m.target()) && m.level().as_str() != "TRACE",
         move |r| {
-            if let Some(m) = r.message.filter(|m| m.contains("UsrPwd")) {
+            // Its handshake errors ("… - Recv OpenSyn. Invalid password."), not its lines
+            // about the configuration ("… - From config. …").
+            if let Some(m) = r.message.filter(|m| m.contains("UsrPwd extension - Recv")) {
                 crate::say!("gateway: refused a peer without the run's key: {m}");
             }
         },
@@ -233,14 +236,21 @@ pub fn directions(
     Ok((out, inn))
 }
 
-/// Whether a message (its JSON form) is one of the run's end markers: a terminal event, or a
-/// measurement or estimate at `END`.
-fn ends_run(topic: &str, v: &serde_json::Value) -> bool {
+/// Whether a message is one of the run's end markers: a terminal event, or a measurement or
+/// estimate at `END`.
+fn ends_run<T: 'static>(topic: &str, m: &T) -> bool {
+    let m: &dyn Any = m;
     if topic == topic::EVENT.name {
-        return v.get("kind").and_then(|k| k.as_str()) != Some(nrb_bus::EventKind::Running.name());
+        return m
+            .downcast_ref::<SimEvent>()
+            .is_some_and(|e| EventKind::from_code(e.kind) != Some(EventKind::Running));
     }
-    (topic == topic::MEASUREMENT.name || topic == topic::ESTIMATE.name)
-        && v.get("t").and_then(serde_json::Value::as_u64) == Some(END)
+    if topic == topic::MEASUREMENT.name {
+        return m.downcast_ref::<Measurement>().is_some_and(|m| m.t == END);
+    }
+    topic == topic::ESTIMATE.name
+        && m.downcast_ref::<StateEstimate>()
+            .is_some_and(|e| e.t == END)
 }
 
 /// The wall clock in nanoseconds since 1970: each message crosses with its send time in front
@@ -250,6 +260,14 @@ fn unix_nanos() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// A message as it crosses: its send time, then its JSON.
+fn frame(json: &[u8]) -> Vec<u8> {
+    let mut framed = Vec::with_capacity(8 + json.len());
+    framed.extend_from_slice(&unix_nanos().to_le_bytes());
+    framed.extend_from_slice(json);
+    framed
 }
 
 /// One-way times of the messages of one topic from the other host (ns, up to a bound).
@@ -307,8 +325,7 @@ impl<T: Wire + ZeroCopySend> Outbound for Out<T> {
 
     fn drain(&self, f: &mut dyn FnMut(Vec<u8>, bool) -> anyhow::Result<()>) -> anyhow::Result<()> {
         while let Some(m) = self.rx.try_recv()? {
-            let v = json::encode(&m);
-            f(v.to_string().into_bytes(), ends_run(self.topic, &v))?;
+            f(json::encode_bytes(&m), ends_run(self.topic, &m))?;
         }
         Ok(())
     }
@@ -327,16 +344,10 @@ struct In<T: Wire + ZeroCopySend> {
 
 impl<T: Wire + ZeroCopySend> Inbound for In<T> {
     fn send(&self, bytes: &[u8]) -> anyhow::Result<bool> {
-        let v: serde_json::Value = serde_json::from_slice(bytes).with_context(|| {
-            format!(
-                "a message on {} from the other host is not JSON",
-                self.topic
-            )
-        })?;
-        let m = json::decode::<T>(&v)
+        let m = json::decode_bytes::<T>(bytes)
             .with_context(|| format!("a message on {} from the other host", self.topic))?;
         self.tx.send(&m)?;
-        Ok(ends_run(self.topic, &v))
+        Ok(ends_run(self.topic, &*m))
     }
 }
 
@@ -526,6 +537,103 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The time one message takes through the gateway's code on both sides, `rounds` times (what
+/// `nrb-ipc-bench` reports): from its send on one bus to its arrival on another, a second run id
+/// standing for the other host. On the way: the outbound side's receive, encoding and framing,
+/// two zenoh sessions on loopback TCP with the gateway's configuration and key, and the inbound
+/// side's decoding and send. Not on it: the gateways' thread wake-ups, which `nrb run` over two
+/// hosts measures in the gateways' logs.
+pub fn hop_times<T: Wire + ZeroCopySend + PartialEq>(
+    topic: Topic<T>,
+    m: &T,
+    rounds: usize,
+) -> anyhow::Result<Vec<Duration>> {
+    const WAIT: Duration = Duration::from_secs(10);
+    let key = new_key()?;
+    let run_a = format!("hop-a-{}", std::process::id());
+    let run_b = format!("hop-b-{}", std::process::id());
+    let a = Bus::stand_in(&run_a, "hop-out")?;
+    let b = Bus::stand_in(&run_b, "hop-in")?;
+    let source = a.sender(topic)?;
+    let out = Out {
+        rx: a.receiver(topic)?,
+        topic: topic.name,
+    };
+    let inn = In {
+        tx: b.sender(topic)?,
+        topic: topic.name,
+    };
+    let sink = b.receiver(topic)?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let here = listen(&endpoint, &key, &run_a)?;
+    let there = connect(&endpoint, &key)?;
+    let data = data_key(&run_a, topic.name);
+    let publisher = here
+        .declare_publisher(data.clone())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow!("zenoh: cannot declare {data}: {e}"))?;
+    let (tx, rx) = crossbeam::channel::bounded::<Vec<u8>>(INBOUND_QUEUE);
+    let _subscriber = there
+        .declare_subscriber(&data)
+        .callback(move |sample| {
+            let _ = tx.send(sample.payload().to_bytes().into_owned());
+        })
+        .wait()
+        .map_err(|e| anyhow!("zenoh: cannot subscribe to {data}: {e}"))?;
+    let matched = Instant::now();
+    while !publisher
+        .matching_status()
+        .wait()
+        .map_err(|e| anyhow!("zenoh matching status: {e}"))?
+        .matching()
+    {
+        if matched.elapsed() > WAIT {
+            bail!("the second zenoh session did not match within {WAIT:?}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut times = Vec::with_capacity(rounds);
+    for _ in 0..rounds {
+        let t0 = Instant::now();
+        source.send(m)?;
+        let mut sent = 0;
+        while sent == 0 {
+            out.drain(&mut |bytes, _| {
+                sent += 1;
+                publisher
+                    .put(frame(&bytes))
+                    .wait()
+                    .map_err(|e| anyhow!("zenoh put on {}: {e}", topic.name))
+            })?;
+        }
+        let framed = rx
+            .recv_timeout(WAIT)
+            .map_err(|e| anyhow!("nothing came through zenoh: {e}"))?;
+        let (_, bytes) = framed
+            .split_first_chunk::<8>()
+            .ok_or_else(|| anyhow!("a framed message is cut"))?;
+        inn.send(bytes)?;
+        let got = loop {
+            if let Some(got) = sink.try_recv()? {
+                break got;
+            }
+            if t0.elapsed() > WAIT {
+                bail!("the message did not reach the second bus");
+            }
+        };
+        times.push(t0.elapsed());
+        anyhow::ensure!(got == *m, "the message did not come through bit for bit");
+    }
+    drop(publisher);
+    let _ = there.close().wait();
+    let _ = here.close().wait();
+    Ok(times)
+}
+
 fn parse_gateway_roles(names: &[String]) -> anyhow::Result<Vec<Role>> {
     names
         .iter()
@@ -700,11 +808,8 @@ fn outbound_loop(
                 if ends {
                     shared.ended.store(true, Ordering::Relaxed);
                 }
-                let mut framed = Vec::with_capacity(8 + bytes.len());
-                framed.extend_from_slice(&unix_nanos().to_le_bytes());
-                framed.extend_from_slice(&bytes);
                 publisher
-                    .put(framed)
+                    .put(frame(&bytes))
                     .wait()
                     .map_err(|e| anyhow!("zenoh put on {}: {e}", topics[i]))
             })?;
@@ -800,4 +905,32 @@ pub fn parse_loop_roles(names: &[String]) -> anyhow::Result<Vec<Role>> {
         }
     }
     Ok(roles)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_end_markers_are_the_terminal_event_and_the_end_step_only() {
+        let mut e = SimEvent {
+            t: 5,
+            kind: EventKind::Running.code(),
+            obstacle: -1,
+            clearance: 1.0,
+        };
+        assert!(!ends_run(topic::EVENT.name, &e));
+        e.kind = EventKind::Collision.code();
+        assert!(ends_run(topic::EVENT.name, &e));
+        let mut y = Measurement {
+            t: 5,
+            len: 0,
+            _reserved: 0,
+            y: [0.0; nrb_bus::msg::MAX_OUTPUTS],
+        };
+        assert!(!ends_run(topic::MEASUREMENT.name, &y));
+        y.t = END;
+        assert!(ends_run(topic::MEASUREMENT.name, &y));
+        assert!(!ends_run(topic::ESTIMATE.name, &y), "not an estimate");
+    }
 }

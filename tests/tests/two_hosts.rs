@@ -137,6 +137,11 @@ fn any_role_on_the_other_host_gives_the_same_streams() {
             "{remote} on the other host changed the streams"
         );
         assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
+        let gateway_log = std::fs::read_to_string(a_out.join("logs/gateway.log")).unwrap();
+        assert!(
+            !gateway_log.contains("refused"),
+            "a host with the key was reported refused: {gateway_log}"
+        );
         std::fs::remove_dir_all(&a_out).unwrap();
         std::fs::remove_dir_all(&b_out).unwrap();
     }

@@ -2,7 +2,8 @@
 //! between two processes for the estimate (896 B) and reference trajectory (360 KB) messages,
 //! over iceoryx2 (our bus, with its event-driven waits), zenoh on loopback TCP, and a Unix
 //! socket, all measured in the same run, then what the zenoh gateway's JSON form costs for a full
-//! trajectory. The second process is this program with `--echo`.
+//! trajectory and the time to move one through the gateway's code. The second process is this
+//! program with `--echo`.
 
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -369,16 +370,22 @@ fn gateway_form() -> anyhow::Result<()> {
         p.u = [0.3 + f, -0.2 * f];
         p.p_xy = [1e-4 * (1.0 + f), 1e-6, 1e-6, 2e-4 * (1.0 + f)];
     }
-    let (mut encode, mut decode, mut bytes) = (Vec::new(), Vec::new(), 0);
+    let (mut encode, mut decode, mut via_value, mut bytes) =
+        (Vec::new(), Vec::new(), Vec::new(), 0);
     for _ in 0..21 {
         let t0 = Instant::now();
         let text = nrb_bus::json::encode_bytes(&*m);
         encode.push(t0.elapsed().as_secs_f64());
         bytes = text.len();
         let t1 = Instant::now();
+        let back = nrb_bus::json::decode_bytes::<Trajectory>(&text)?;
+        decode.push(t1.elapsed().as_secs_f64());
+        anyhow::ensure!(back == m, "the trajectory did not come back bit for bit");
+        // What the gateway did before: parse into a `Value`, then read the message from it.
+        let t2 = Instant::now();
         let v: serde_json::Value = serde_json::from_slice(&text)?;
         let back = nrb_bus::json::decode::<Trajectory>(&v)?;
-        decode.push(t1.elapsed().as_secs_f64());
+        via_value.push(t2.elapsed().as_secs_f64());
         anyhow::ensure!(back == m, "the trajectory did not come back bit for bit");
     }
     let median = |mut v: Vec<f64>| {
@@ -386,9 +393,20 @@ fn gateway_form() -> anyhow::Result<()> {
         v[v.len() / 2] * 1e3
     };
     println!(
-        "\nThe gateway's JSON form of a trajectory of {MAX_REFERENCE} points ({bytes} bytes): encode {:.2} ms, decode {:.2} ms (medians of 21)",
+        "\nThe gateway's JSON form of a trajectory of {MAX_REFERENCE} points ({bytes} bytes): encode {:.2} ms, decode {:.2} ms (through a serde_json::Value: {:.2} ms; medians of 21)",
         median(encode),
-        median(decode)
+        median(decode),
+        median(via_value)
+    );
+    let mut hops: Vec<f64> = nrb_nodes::gateway::hop_times(topic::TRAJECTORY, &*m, 41)?
+        .iter()
+        .map(Duration::as_secs_f64)
+        .collect();
+    hops.sort_by(f64::total_cmp);
+    println!(
+        "Moving it from one bus to another through the gateway's code and zenoh on loopback: p50 {:.2} ms, max {:.2} ms (41 trips)",
+        hops[hops.len() / 2] * 1e3,
+        hops[hops.len() - 1] * 1e3
     );
     Ok(())
 }
