@@ -115,6 +115,41 @@ def steering_problems(name, rng, count):
     return problems
 
 
+def wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def user_problems(name, rng, count):
+    """Steering problems of the class a planner poses: start and target anywhere in the free
+    world, any headings (the target's taken at its turn nearest the start's, as nrb steer does),
+    the bicycle at rest at the start in half of them and arriving at rest, from the straight-line
+    guess with zero inputs. A moving bicycle whose first step leaves the world whatever its inputs
+    (its next position depends on its state alone) is drawn again: that problem has no solution."""
+    model = MODELS[name]
+    w = model["steer"]
+    N = w["N"]
+    lo, hi = model["x_min"], model["x_max"]
+    problems = []
+    while len(problems) < count:
+        x0 = [rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]), rng.uniform(-math.pi, math.pi)]
+        target = [rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]), 0.0]
+        target[2] = x0[2] + wrap(rng.uniform(-math.pi, math.pi) - x0[2])
+        if name == "bicycle":
+            x0.append(0.0 if rng.uniform() < 0.5 else rng.uniform(0.0, 3.0))
+            target.append(0.0)
+            first = np.array(step(model, x0, [0.0, 0.0])).reshape(-1)
+            if not all(lo[i] <= first[i] <= hi[i] for i in range(2)):
+                continue
+        x0, target = np.array(x0), np.array(target)
+        refs = [target] * (N + 1)
+        guess_x = [(x0 + (target - x0) * k / N).tolist() for k in range(N + 1)]
+        guess_u = [[float(np.clip(0.0, model["u_min"][i], model["u_max"][i])) for i in range(2)] for _ in range(N)]
+        res = solve(model, w, x0, refs, guess_x, guess_u)
+        problems.append({"x0": x0.tolist(), "references": [r.tolist() for r in refs],
+                         "guess_states": guess_x, "guess_inputs": guess_u, **res})
+    return problems
+
+
 def tracking_problems(name, rng, count):
     model = MODELS[name]
     w = model["track"]
@@ -162,6 +197,10 @@ def main():
     write("steer_bicycle", "bicycle", "steer", steering_problems("bicycle", rng, 20))
     write("track_unicycle", "unicycle", "track", tracking_problems("unicycle", rng, 10))
     write("track_bicycle", "bicycle", "track", tracking_problems("bicycle", rng, 10))
+    # Their own generator, so that the sets above stay as they were.
+    rng = np.random.default_rng(2026)
+    write("steer_random_unicycle", "unicycle", "steer", user_problems("unicycle", rng, 60))
+    write("steer_random_bicycle", "bicycle", "steer", user_problems("bicycle", rng, 60))
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
 //! The NMPC against CasADi + IPOPT on the committed fixtures of
 //! `controller/reference/casadi_nmpc.py`: 20 seeded steering problems per model and 10 tracking
-//! problems per model, same formulation, bounds and initial guess. Where both reach the same
-//! local optimum (state trajectories within 1e-2), the objectives agree to 1e-6 relative; every
-//! solution of ours is feasible to 1e-8, and every converged one passes our KKT check (stationarity
-//! relative to the gradient ≤ 1e-6). Some bicycle problems are degenerate (the steering angle is
-//! nearly free where the speed is nearly zero): there the SQP can stop at its iteration cap, with
-//! the objective already at IPOPT's to 1e-6; that is reported as `MaxIterations` and counted.
+//! problems per model, same formulation, bounds and initial guess, and 60 random steering
+//! problems per model of the class a planner poses (at the end of this file). Where both reach
+//! the same local optimum (state trajectories within 1e-2), the objectives agree to 1e-6
+//! relative; every solution of ours is feasible to 1e-8, and every converged one passes our KKT
+//! check (stationarity relative to the gradient ≤ 1e-6). Some bicycle problems are degenerate
+//! (the steering angle is nearly free where the speed is nearly zero): there the SQP can stop at
+//! its iteration cap, with the objective already at IPOPT's to 1e-6; that is reported as
+//! `MaxIterations` and counted.
 
 use nalgebra::{SMatrix, SVector};
 use nrb_controller::{Nmpc, NmpcConfig, SolveStatus, Terminal};
@@ -220,4 +222,107 @@ fn bicycle_tracking_matches_ipopt() {
     let s = run::<4>("track_bicycle");
     assert_eq!(s.converged, s.problems);
     assert_eq!(s.same_optimum, s.problems);
+}
+
+/// One random problem's outcome: our status, our objective against IPOPT's (signed, relative:
+/// negative is better than IPOPT's).
+#[derive(Debug)]
+struct Outcome {
+    status: SolveStatus,
+    relative: f64,
+    violation: f64,
+}
+
+/// The problems of `case` solved as `nrb steer` solves them: the steering configuration of the
+/// scenario file (checked to be the fixture's problem), the target, the straight-line guess.
+fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
+    let doc = fixture(case);
+    let path = format!("{}/../scenarios/{scenario}", env!("CARGO_MANIFEST_DIR"));
+    let s =
+        nrb_core::Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+    let cfg = NmpcConfig::<NX, 2>::from_scenario(&s, &s.steering, Terminal::Free).unwrap();
+    let diag = |k: &str| {
+        SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from_column_slice(&floats(&doc[k])))
+    };
+    assert_eq!(cfg.q, diag("Q"), "{case} is not {scenario}'s problem");
+    assert_eq!(cfg.q_terminal, diag("Q_terminal"));
+    assert_eq!(cfg.r.diagonal().as_slice(), floats(&doc["R"]).as_slice());
+    assert_eq!(cfg.u_min.as_slice(), floats(&doc["u_min"]).as_slice());
+    assert_eq!(cfg.u_max.as_slice(), floats(&doc["u_max"]).as_slice());
+    assert_eq!(
+        cfg.x_min.as_slice(),
+        bound(&doc["x_min"], f64::NEG_INFINITY).as_slice()
+    );
+    assert_eq!(
+        cfg.x_max.as_slice(),
+        bound(&doc["x_max"], f64::INFINITY).as_slice()
+    );
+    assert_eq!(cfg.dt_s, doc["dt"].as_f64().unwrap());
+    assert_eq!(s.steering.horizon as u64, doc["horizon"].as_u64().unwrap());
+    let mut nmpc = Nmpc::<NX, 2>::new(s.robot(), cfg, s.steering.horizon).unwrap();
+    let mut out = Vec::new();
+    for (i, p) in doc["problems"].as_array().unwrap().iter().enumerate() {
+        assert!(p["ipopt_converged"].as_bool().unwrap(), "{case} #{i}");
+        let target = SVector::<f64, NX>::from_column_slice(&floats(&p["references"][0]));
+        nmpc.set_target(&target);
+        let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
+        nmpc.initialize_straight_line(&x0);
+        let r = nmpc.solve(&x0, &mut || false);
+        let theirs = p["objective"].as_f64().unwrap();
+        let o = Outcome {
+            status: r.status,
+            relative: (r.cost - theirs) / theirs.abs().max(1e-12),
+            violation: r.constraint_violation,
+        };
+        if o.relative > 1e-4 || o.status != SolveStatus::Converged {
+            eprintln!(
+                "{case} #{i}: {o:?}, ours {} against IPOPT's {theirs}",
+                r.cost
+            );
+        }
+        out.push(o);
+    }
+    out
+}
+
+/// Problems of the class a planner poses (`user_problems` in the reference script): start and
+/// target anywhere in the world, any headings, the bicycle at rest at the start in half of them.
+/// What is asserted is where the solver stands, so that it cannot slip back unseen; the issue's
+/// target (95% within 1e-4 of IPOPT's objective or better, none unconverged) is not reached.
+/// Each converged solution of ours that is worse is a local minimum of its own: IPOPT started on
+/// it (bound push off) stays within 1e-7 of its objective. They are other manoeuvres (another
+/// direction of turn or of driving, as IPOPT's own are on the problems where ours is better). A
+/// few bicycle solves stop at the 100-iteration cap in the flat valleys at rest, where the
+/// steering angle has no effect.
+fn random_steering<const NX: usize>(case: &str, scenario: &str, at_least: usize) {
+    let o = outcomes::<NX>(case, scenario);
+    assert!(o.len() >= 50, "{case}: {} problems", o.len());
+    for (i, o) in o.iter().enumerate() {
+        assert!(o.violation <= 1e-8, "{case} #{i}: {o:?}");
+    }
+    let good = o.iter().filter(|o| o.relative <= 1e-4).count();
+    let better = o.iter().filter(|o| o.relative < -1e-4).count();
+    let converged = o
+        .iter()
+        .filter(|o| o.status == SolveStatus::Converged)
+        .count();
+    eprintln!(
+        "{case}: {good}/{} within 1e-4 of IPOPT's objective or better ({better} better by more), {converged} converged",
+        o.len()
+    );
+    assert!(
+        good >= at_least,
+        "{case}: {good} of {} at IPOPT's objective or better",
+        o.len()
+    );
+}
+
+#[test]
+fn random_unicycle_steering_against_ipopt() {
+    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57);
+}
+
+#[test]
+fn random_bicycle_steering_against_ipopt() {
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 40);
 }
