@@ -72,6 +72,11 @@ impl From<EstimatorArg> for nrb_core::scenario::PropagationEstimator {
     }
 }
 
+/// `--neighbors NAME` through the one table of names.
+fn parse_neighbors(name: &str) -> Result<nrb_core::scenario::Neighbors, String> {
+    nrb_core::scenario::Neighbors::try_from(name.to_string())
+}
+
 /// Bad input when `--iterations N` asks for more than the scenario limits allow
 /// (`nrb_core::scenario::limits`, the same check validation applies to `planner.iterations`).
 pub fn check_iterations(s: &Scenario, iterations: Option<usize>) -> Result<(), Failure> {
@@ -131,6 +136,10 @@ pub struct Args {
     /// `planner.estimator`).
     #[arg(long, value_enum)]
     pub estimator: Option<EstimatorArg>,
+    /// The near nodes: `radius` (within the shrinking radius) or `k_nearest` (default: the
+    /// scenario's `planner.neighbors`).
+    #[arg(long, value_parser = parse_neighbors)]
+    pub neighbors: Option<nrb_core::scenario::Neighbors>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -153,6 +162,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         allocation,
         covariance,
         estimator,
+        neighbors,
         threads,
         goal_nodes,
         out,
@@ -170,6 +180,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     }
     if let Some(e) = estimator {
         s.planner.estimator = e.into();
+    }
+    if let Some(n) = neighbors {
+        s.planner.neighbors = n;
     }
     check_iterations(&s, iterations)?;
     if !supported(&s) {

@@ -1,5 +1,6 @@
 //! `Grid`: a uniform grid over the world for the tree's positions, so NearestNode and NearNodes
-//! visit the cells around a query instead of every node (no quadratic growth with the tree).
+//! (within a radius, or the k nearest) visit the cells around a query instead of every node (no
+//! quadratic growth with the tree).
 //! Cells and their contents are kept in a fixed order, so queries are deterministic.
 
 use nrb_core::Rect;
@@ -112,6 +113,54 @@ impl Grid {
         }
         best.map(|(_, id)| id)
     }
+
+    /// The `k` ids with the smallest `dist(id)` (under the same condition as [`Grid::nearest`]),
+    /// sorted by id; ties at the k-th distance go to the smaller ids. Rings of cells are
+    /// searched outward until no unvisited cell can hold anything closer than the k-th found.
+    pub fn k_nearest(
+        &self,
+        p: [f64; 2],
+        k: usize,
+        mut dist: impl FnMut(usize) -> f64,
+    ) -> Vec<usize> {
+        if k == 0 {
+            return Vec::new();
+        }
+        let (c, r) = self.coords(p);
+        // The best found so far, ordered by (distance, id), at most k.
+        let mut best: Vec<(f64, usize)> = Vec::with_capacity(k + 1);
+        let max_ring = self.cols.max(self.rows) as isize;
+        for ring in 0..=max_ring {
+            if best.len() == k && best[k - 1].0 < (ring - 1).max(0) as f64 * self.cell {
+                break;
+            }
+            for dr in -ring..=ring {
+                for dc in -ring..=ring {
+                    if dr.abs() != ring && dc.abs() != ring {
+                        continue;
+                    }
+                    let (rr, cc) = (r as isize + dr, c as isize + dc);
+                    if rr < 0 || cc < 0 || rr >= self.rows as isize || cc >= self.cols as isize {
+                        continue;
+                    }
+                    for &id in &self.cells[rr as usize * self.cols + cc as usize] {
+                        let d = dist(id);
+                        if !d.is_finite() {
+                            continue;
+                        }
+                        let at = best.partition_point(|&(bd, bid)| bd < d || (bd == d && bid < id));
+                        if at < k {
+                            best.insert(at, (d, id));
+                            best.truncate(k);
+                        }
+                    }
+                }
+            }
+        }
+        let mut ids: Vec<usize> = best.into_iter().map(|(_, id)| id).collect();
+        ids.sort_unstable();
+        ids
+    }
 }
 
 #[cfg(test)]
@@ -149,6 +198,13 @@ mod tests {
             near.sort();
             let brute_near: Vec<usize> = (0..pts.len()).filter(|&i| d(pts[i], q) <= 1.3).collect();
             assert_eq!(near, brute_near);
+            for k in [1, 7, 30, 300, 400] {
+                let mut by_distance: Vec<usize> = (0..pts.len()).collect();
+                by_distance.sort_by(|&a, &b| d(pts[a], q).total_cmp(&d(pts[b], q)).then(a.cmp(&b)));
+                let mut brute_k: Vec<usize> = by_distance.into_iter().take(k).collect();
+                brute_k.sort();
+                assert_eq!(g.k_nearest(q, k, |i| d(pts[i], q)), brute_k, "k = {k}");
+            }
         }
     }
 }

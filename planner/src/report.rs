@@ -81,6 +81,8 @@ pub struct PlanReport {
     pub covariance: &'static str,
     /// `ukf` or `ekf`: the filter that propagated the distributions along the edges.
     pub estimator: &'static str,
+    /// `radius` or `k_nearest`: how the near nodes were chosen.
+    pub neighbors: &'static str,
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
@@ -201,6 +203,7 @@ impl PlanReport {
             check: planner.checker().kind.name(),
             covariance: s.planner.covariance.name(),
             estimator: s.planner.estimator.name(),
+            neighbors: s.planner.neighbors.name(),
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,

@@ -14,7 +14,7 @@
 //! gathered by candidate index, so the tree is the same for any thread count.
 
 use nalgebra::SVector;
-use nrb_core::scenario::{DistanceMetric, Scenario};
+use nrb_core::scenario::{DistanceMetric, Neighbors, Scenario};
 use nrb_core::{CheckKind, Rect, Rng};
 use nrb_perception::Gaussian;
 
@@ -149,6 +149,7 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     saturation: f64,
     gamma: f64,
     mu_max: f64,
+    neighbors: Neighbors,
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
     /// either way, which a test checks with it off).
     pub prune_by_bound: bool,
@@ -231,6 +232,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             saturation: p.saturation_m,
             gamma: p.gamma,
             mu_max: p.mu_max,
+            neighbors: p.neighbors,
             prune_by_bound: true,
             stats: PlanStats::default(),
             rejections,
@@ -325,6 +327,28 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     pub fn radius(&self) -> f64 {
         let n = self.node_count().max(2) as f64;
         (self.gamma * (n.ln() / n).powf(1.0 / 3.0)).min(self.mu_max)
+    }
+
+    /// The k of the k-nearest form: `⌈e (1 + 1/d) log n⌉` with d = 2 (the dimension the radius
+    /// form uses), the smallest k for which k-nearest RRT* is asymptotically optimal.
+    pub fn k(&self) -> usize {
+        let n = self.node_count().max(2) as f64;
+        (std::f64::consts::E * 1.5 * n.ln()).ceil() as usize
+    }
+
+    /// NearNodes(target), sorted by id: within [`Planner::radius`], or the [`Planner::k`] nearest
+    /// in the planner's metric (`planner.neighbors`).
+    fn near(&self, target: &SVector<f64, NX>) -> Vec<usize> {
+        match self.neighbors {
+            Neighbors::Radius => self.near_nodes(target, self.radius()),
+            Neighbors::KNearest => self.grid.k_nearest([target[0], target[1]], self.k(), |id| {
+                if self.alive(id) {
+                    self.distance(id, target)
+                } else {
+                    f64::INFINITY
+                }
+            }),
+        }
     }
 
     fn near_nodes(&self, target: &SVector<f64, NX>, radius: f64) -> Vec<usize> {
@@ -478,10 +502,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             return;
         };
         let target = self.saturate(nearest, sample);
-        let radius = self.radius();
         // All near nodes are rewiring candidates (the nearest too, unless it becomes the parent);
         // the nearest is steered first for choose-parent, the others after it.
-        let all_near = self.near_nodes(&target, radius);
+        let all_near = self.near(&target);
         // Each other near node with its cost and the lower bound of its connection's cost.
         let near: Vec<(usize, f64, f64)> = all_near
             .iter()
@@ -874,5 +897,39 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         path.extend(self.ancestors(id));
         path.reverse();
         path
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// In the k-nearest form, the near nodes of any target are the k live nodes nearest to it
+    /// in the planner's metric (ties to the smaller id), as a search of every node finds them.
+    #[test]
+    fn the_k_nearest_are_the_nearest_in_the_metric() {
+        let path = format!(
+            "{}/../tests/fixtures/plan_small.toml",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let mut s = Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path)
+            .unwrap();
+        s.planner.neighbors = Neighbors::KNearest;
+        let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, 5, 1).unwrap();
+        p.run(150, None, &mut |_| false);
+        let k = p.k();
+        assert!(p.node_count() > k);
+        for _ in 0..50 {
+            let target = p.sample();
+            let mut all: Vec<usize> = (0..p.nodes.len()).filter(|&i| p.alive(i)).collect();
+            all.sort_by(|&a, &b| {
+                p.distance(a, &target)
+                    .total_cmp(&p.distance(b, &target))
+                    .then(a.cmp(&b))
+            });
+            all.truncate(k);
+            all.sort_unstable();
+            assert_eq!(p.near(&target), all);
+        }
     }
 }

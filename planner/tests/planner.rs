@@ -1,7 +1,7 @@
 //! NRB-RRT* properties on a small world: the tree invariant (every node is exactly what steering
 //! from its parent's terminal distribution to its target gives, DR-feasible, and its path's risk
-//! the parent's plus its edge's, within β), under every risk allocation, the same tree for any
-//! thread count, and a best cost that never increases.
+//! the parent's plus its edge's, within β), under every risk allocation and both forms of near
+//! nodes, the same tree for any thread count, and a best cost that never increases.
 
 use nrb_core::{Allocation, CheckKind, Scenario};
 use nrb_planner::{Planner, Steerer};
@@ -42,6 +42,14 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
         tree_invariant(&with_allocation(allocation));
     }
     tree_invariant(&closed_loop());
+    tree_invariant(&k_nearest());
+}
+
+/// The uniform allocation with the k nearest as near nodes.
+fn k_nearest() -> Scenario {
+    let mut s = fixture();
+    s.planner.neighbors = nrb_core::scenario::Neighbors::KNearest;
+    s
 }
 
 /// The iterative allocation checked on the closed-loop covariance.
@@ -90,6 +98,25 @@ fn same_tree_and_counters_for_any_thread_count() {
         same_tree_for_any_thread_count(&with_allocation(allocation));
     }
     same_tree_for_any_thread_count(&closed_loop());
+    same_tree_for_any_thread_count(&k_nearest());
+}
+
+/// The k-nearest form's k is `⌈e (1 + 1/d) log n⌉` (d = 2), and its near nodes grow a tree of
+/// their own (which nodes they are is tested in `rrt.rs`).
+#[test]
+fn the_k_nearest_form_grows_its_own_tree() {
+    let radius = {
+        let mut p = P::new(&fixture(), CheckKind::Dr, 5, 2).unwrap();
+        p.run(150, None, &mut |_| false);
+        p.nodes.iter().map(|n| n.parent).collect::<Vec<_>>()
+    };
+    let mut p = P::new(&k_nearest(), CheckKind::Dr, 5, 2).unwrap();
+    p.run(150, None, &mut |_| false);
+    let n = p.node_count();
+    assert_eq!(p.k(), (std::f64::consts::E * 1.5 * (n as f64).ln()).ceil() as usize);
+    assert!(n > p.k(), "{n} nodes");
+    let parents = p.nodes.iter().map(|n| n.parent).collect::<Vec<_>>();
+    assert_ne!(parents, radius, "the near nodes must make a difference");
 }
 
 fn same_tree_for_any_thread_count(s: &Scenario) {

@@ -246,6 +246,53 @@ impl PropagationEstimator {
     }
 }
 
+/// Which tree nodes the planner connects a new node to and rewires through (its "near nodes").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum Neighbors {
+    /// Those within the shrinking radius `min(γ (log n / n)^{1/(d+1)}, μ_max)` (the paper's).
+    Radius,
+    /// The `⌈e (1 + 1/d) log n⌉` nearest in the planner's metric (Karaman and Frazzoli's
+    /// k-nearest RRT*, also asymptotically optimal): a count that grows like the logarithm of
+    /// the tree, where the radius form's grows like its square root.
+    KNearest,
+}
+
+impl Neighbors {
+    /// Every value, with its name in scenarios and flags (the one table of this enum).
+    pub const ALL: [(Neighbors, &'static str); 2] = [
+        (Neighbors::Radius, "radius"),
+        (Neighbors::KNearest, "k_nearest"),
+    ];
+
+    pub fn name(self) -> &'static str {
+        Self::ALL
+            .iter()
+            .find(|(n, _)| *n == self)
+            .map_or("", |(_, name)| name)
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.iter().find(|(_, s)| *s == name).map(|(n, _)| *n)
+    }
+}
+
+impl TryFrom<String> for Neighbors {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        Self::from_name(&s).ok_or_else(|| {
+            let names: Vec<&str> = Self::ALL.iter().map(|(_, n)| *n).collect();
+            format!("unknown variant `{s}`, expected one of {names:?}")
+        })
+    }
+}
+
+impl From<Neighbors> for &'static str {
+    fn from(n: Neighbors) -> Self {
+        n.name()
+    }
+}
+
 /// The planner's distance metric (paper eq. nonhol_dist).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -282,6 +329,8 @@ pub struct PlannerSettings {
     pub covariance: CovarianceModel,
     /// The filter that propagates the distributions along an edge (default `ukf`).
     pub estimator: PropagationEstimator,
+    /// The near nodes: within the shrinking radius, or the k nearest (default `radius`).
+    pub neighbors: Neighbors,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

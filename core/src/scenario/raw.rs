@@ -8,7 +8,7 @@ use serde::Deserialize;
 
 use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
-use crate::scenario::{CovarianceModel, PropagationEstimator};
+use crate::scenario::{CovarianceModel, Neighbors, PropagationEstimator};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -161,6 +161,7 @@ pub(crate) struct RawPlanner {
     pub time_budget_s: Option<f64>,
     pub covariance: Option<CovarianceModel>,
     pub estimator: Option<PropagationEstimator>,
+    pub neighbors: Option<Neighbors>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -819,6 +819,7 @@ fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSe
         time_budget_s: rp.time_budget_s,
         covariance: rp.covariance.unwrap_or(CovarianceModel::Estimate),
         estimator: rp.estimator.unwrap_or(PropagationEstimator::Ukf),
+        neighbors: rp.neighbors.unwrap_or(Neighbors::Radius),
     })
 }
 
