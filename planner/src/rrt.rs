@@ -912,8 +912,8 @@ mod tests {
             "{}/../tests/fixtures/plan_small.toml",
             env!("CARGO_MANIFEST_DIR")
         );
-        let mut s = Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path)
-            .unwrap();
+        let mut s =
+            Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
         s.planner.neighbors = Neighbors::KNearest;
         let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, 5, 1).unwrap();
         p.run(150, None, &mut |_| false);

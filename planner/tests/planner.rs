@@ -113,7 +113,10 @@ fn the_k_nearest_form_grows_its_own_tree() {
     let mut p = P::new(&k_nearest(), CheckKind::Dr, 5, 2).unwrap();
     p.run(150, None, &mut |_| false);
     let n = p.node_count();
-    assert_eq!(p.k(), (std::f64::consts::E * 1.5 * (n as f64).ln()).ceil() as usize);
+    assert_eq!(
+        p.k(),
+        (std::f64::consts::E * 1.5 * (n as f64).ln()).ceil() as usize
+    );
     assert!(n > p.k(), "{n} nodes");
     let parents = p.nodes.iter().map(|n| n.parent).collect::<Vec<_>>();
     assert_ne!(parents, radius, "the near nodes must make a difference");
