@@ -49,32 +49,32 @@ pub fn inspect(path: &Path, as_json: bool) -> anyhow::Result<bool> {
             "topics": topics,
             "damaged": damaged,
         });
-        println!("{}", serde_json::to_string_pretty(&doc)?);
+        outln!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
-        println!("file:      {}", path.display());
+        outln!("file:      {}", path.display());
         match &rec.truncated {
-            None => println!("status:    complete"),
+            None => outln!("status:    complete"),
             Some(why) => {
-                println!("status:    TRUNCATED — read up to the last complete chunk ({why})")
+                outln!("status:    TRUNCATED — read up to the last complete chunk ({why})")
             }
         }
-        println!(
+        outln!(
             "scenario:  {}   seed: {}   program: {}",
             run.get("scenario_name").map_or("?", String::as_str),
             run.get("seed").map_or("?", String::as_str),
             run.get("program").map_or("?", String::as_str)
         );
         if let (Some(a), Some(b)) = (first, last) {
-            println!(
+            outln!(
                 "time:      {:.3} s of wall clock ({} .. {} ns since 1970)",
                 (b - a) as f64 * 1e-9,
                 a,
                 b
             );
         }
-        println!("messages:  {}", rec.messages.len());
+        outln!("messages:  {}", rec.messages.len());
         if !damaged.is_empty() {
-            println!(
+            outln!(
                 "damaged:   {} messages do not fit their topic's type; the first: {}",
                 damaged.len(),
                 damaged[0]
@@ -82,7 +82,7 @@ pub fn inspect(path: &Path, as_json: bool) -> anyhow::Result<bool> {
         }
         for (t, n) in &counts {
             let (schema, encoding) = schema_of(t);
-            println!("  {t:<24} {n:>8}  {schema} ({encoding})");
+            outln!("  {t:<24} {n:>8}  {schema} ({encoding})");
         }
     }
     if !damaged.is_empty() {

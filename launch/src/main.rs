@@ -10,6 +10,27 @@ use nrb_bus::{EventKind, Role};
 use nrb_controller::Terminal;
 use nrb_core::Scenario;
 
+/// `println!` for what a command prints for other programs to read: when the reader has closed
+/// the pipe (`nrb inspect run.mcap | head`), the command ends quietly with exit 0, as Unix tools
+/// do, instead of panicking on the write.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout().lock(), $($arg)*) {
+            $crate::stdout_failed(e)
+        }
+    }};
+}
+
+/// Ends the process after a failed write to standard output (see `outln!`).
+pub(crate) fn stdout_failed(e: std::io::Error) -> ! {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("error: cannot write to standard output: {e}");
+    std::process::exit(i32::from(EXIT_PROCESS_FAILED));
+}
+
 mod inspect;
 mod join;
 mod monitor;
@@ -176,6 +197,9 @@ enum Command {
         /// The image to write (.png or .svg).
         #[arg(long)]
         out: PathBuf,
+        /// The drawing alone: no axes, ticks or legend.
+        #[arg(long)]
+        bare: bool,
     },
     /// Solve one steering problem with the scenario's steering NMPC and print it as JSON.
     Steer {
@@ -463,12 +487,17 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let json = serde_json::to_string_pretty(&s)
                 .context("cannot serialize the scenario")
                 .map_err(Failure::BadInput)?;
-            println!("{json}");
+            outln!("{json}");
             Ok(())
         }
         Command::Plan(args) => plan::command(&args),
-        Command::Plot { plan, out } => {
-            plot::plot(&plan, &out).map_err(Failure::BadInput)?;
+        Command::Plot { plan, out, bare } => {
+            let frame = if bare {
+                plot::Frame::Bare
+            } else {
+                plot::Frame::Labelled
+            };
+            plot::plot(&plan, &out, frame).map_err(Failure::BadInput)?;
             eprintln!("wrote {}", out.display());
             if plan.len() > 1 {
                 for (k, p) in plan.iter().enumerate() {
@@ -490,7 +519,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
             let json = serde_json::to_string_pretty(&out)
                 .context("cannot serialize the solution")
                 .map_err(Failure::Internal)?;
-            println!("{json}");
+            outln!("{json}");
             Ok(())
         }
     }

@@ -246,7 +246,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         Some(path) => std::fs::write(&path, json)
             .with_context(|| format!("cannot write {}", path.display()))
             .map_err(Failure::Internal)?,
-        None => println!("{json}"),
+        None => outln!("{json}"),
     }
     if report.status == "found" {
         Ok(())

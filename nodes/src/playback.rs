@@ -95,11 +95,13 @@ fn record_end(b: &[u8], i: usize) -> Option<usize> {
 
 /// Where the intact part of a recording ends, and why it ends early: the offset of the first
 /// top-level record that runs past the end of the file, or of the first chunk whose content does
-/// not unpack to its stated size and checksum, or whose records do not fit in it. The mcap
-/// reader trusts the lengths inside a chunk and allocates what a damaged one asks for (a flipped
-/// bit made it ask for exabytes), so every chunk is checked here first and the reader sees only
-/// the intact prefix. The check unpacks each chunk once more than the reader does: a read
-/// costs up to twice its decompression.
+/// not unpack to its stated size and checksum, or whose records do not fit in it, or of the first
+/// message index that does not match the chunk before it. The mcap reader trusts the lengths
+/// inside a chunk and allocates what a damaged one asks for (a flipped bit made it ask for
+/// exabytes), so every chunk is checked here first and the reader sees only the intact prefix.
+/// The checks unpack each chunk once more than the reader does: a read costs up to twice its
+/// decompression. Damage the records cannot place (a checksum of the data section or of the
+/// summary that does not match) leaves the whole file to read, and is said.
 fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
     let records_fit = |b: &[u8]| -> bool {
         let mut i = 0;
@@ -121,29 +123,55 @@ fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
         let records = body.get(at + 8..(at + 8).checked_add(records_len)?)?;
         Some((size, crc, name, records))
     }
-    let chunk_fault = |body: &[u8]| -> Option<String> {
+    // A chunk's unpacked records, or what is wrong with it (`Ok(None)`: a compression the mcap
+    // reader reports itself).
+    let chunk_content = |body: &[u8]| -> Result<Option<Vec<u8>>, String> {
         let Some((size, crc, name, records)) = header(body) else {
-            return Some("its header does not fit in it".to_string());
+            return Err("its header does not fit in it".to_string());
         };
         if size > MAX_CHUNK_BYTES {
-            return Some(format!("it claims {size} bytes unpacked"));
+            return Err(format!("it claims {size} bytes unpacked"));
         }
         let content = match name {
-            b"" => std::borrow::Cow::Borrowed(records),
-            b"zstd" => match zstd::bulk::decompress(records, size as usize) {
-                Ok(c) => std::borrow::Cow::Owned(c),
-                Err(e) => return Some(format!("its zstd data does not unpack: {e}")),
-            },
-            // Another compression: the mcap reader reports it.
-            _ => return None,
+            b"" => records.to_vec(),
+            b"zstd" => zstd::bulk::decompress(records, size as usize)
+                .map_err(|e| format!("its zstd data does not unpack: {e}"))?,
+            _ => return Ok(None),
         };
         if content.len() as u64 != size {
-            return Some(format!("it unpacks to {} bytes, not {size}", content.len()));
+            return Err(format!("it unpacks to {} bytes, not {size}", content.len()));
         }
         if crc != 0 && crc32fast::hash(&content) != crc {
-            return Some("its checksum does not match".to_string());
+            return Err("its checksum does not match".to_string());
         }
-        (!records_fit(&content)).then(|| "its records do not fit in it".to_string())
+        if !records_fit(&content) {
+            return Err("its records do not fit in it".to_string());
+        }
+        Ok(Some(content))
+    };
+    // A message index (channel, then (log time, offset) pairs) matches its chunk when every
+    // entry points at a message of that channel and log time in it.
+    let index_matches = |body: &[u8], content: &[u8]| -> bool {
+        const MESSAGE: u8 = 0x05;
+        let (Some(channel), Some(len)) = (body.get(..2), u32_at(body, 2)) else {
+            return false;
+        };
+        let entries = &body[6.min(body.len())..];
+        if entries.len() != len as usize || !entries.len().is_multiple_of(16) {
+            return false;
+        }
+        entries.chunks_exact(16).all(|e| {
+            let (Some(time), Some(offset)) = (u64_at(e, 0), u64_at(e, 8)) else {
+                return false;
+            };
+            let Ok(at) = usize::try_from(offset) else {
+                return false;
+            };
+            content.get(at) == Some(&MESSAGE)
+                && record_end(content, at).is_some()
+                && content.get(at + 9..at + 11) == Some(channel)
+                && u64_at(content, at + 15) == Some(time)
+        })
     };
     let cut = |i: usize| {
         (
@@ -153,23 +181,66 @@ fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
             )),
         )
     };
+    const CHUNK: u8 = 0x06;
+    const MESSAGE_INDEX: u8 = 0x07;
+    const DATA_END: u8 = 0x0F;
+    const FOOTER: u8 = 0x02;
+    let mut last_chunk: Option<Vec<u8>> = None;
+    let mut unplaced: Option<String> = None;
     let mut i = mcap::MAGIC.len();
     while i < bytes.len() {
         if &bytes[i..] == mcap::MAGIC {
-            return (bytes.len(), None);
+            return (bytes.len(), unplaced);
         }
         let (Some(&op), Some(end)) = (bytes.get(i), record_end(bytes, i)) else {
             return cut(i);
         };
-        const CHUNK: u8 = 0x06;
-        if op == CHUNK
-            && let Some(why) = chunk_fault(&bytes[i + 9..end])
-        {
-            return (i, Some(format!("a damaged chunk at byte {i}: {why}")));
+        let body = &bytes[i + 9..end];
+        match op {
+            CHUNK => match chunk_content(body) {
+                Ok(content) => last_chunk = content,
+                Err(why) => return (i, Some(format!("a damaged chunk at byte {i}: {why}"))),
+            },
+            MESSAGE_INDEX => {
+                if let Some(content) = &last_chunk
+                    && !index_matches(body, content)
+                {
+                    return (
+                        i,
+                        Some(format!(
+                            "a damaged message index at byte {i}: it does not match its chunk"
+                        )),
+                    );
+                }
+            }
+            DATA_END => {
+                let crc = u32_at(body, 0).unwrap_or(0);
+                if crc != 0 && crc32fast::hash(&bytes[..i]) != crc {
+                    unplaced.get_or_insert_with(|| {
+                        "the data section's checksum does not match: a record outside the chunks is damaged".to_string()
+                    });
+                }
+            }
+            FOOTER => {
+                // The summary's checksum covers it up to the footer's own checksum field.
+                let (start, crc) = (u64_at(body, 0).unwrap_or(0), u32_at(body, 16).unwrap_or(0));
+                let covered = (body.len() >= 20).then_some(i + 9 + 16);
+                let checked = usize::try_from(start)
+                    .ok()
+                    .zip(covered)
+                    .filter(|&(s, upto)| s > 0 && s <= upto)
+                    .map(|(s, upto)| crc32fast::hash(&bytes[s..upto]));
+                if crc != 0 && checked != Some(crc) {
+                    unplaced.get_or_insert_with(|| {
+                        "the summary's checksum does not match: the index at the end of the file is damaged".to_string()
+                    });
+                }
+            }
+            _ => {}
         }
         i = end;
     }
-    (bytes.len(), None)
+    (bytes.len(), unplaced)
 }
 
 /// Reads an MCAP recording from its bytes. Errors if the file is not MCAP at all (it does not

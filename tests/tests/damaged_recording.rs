@@ -47,8 +47,9 @@ fn damaged_recordings_are_reported_never_a_crash() {
     let whole = nrb_nodes::playback::read(&src).unwrap();
     assert!(whole.truncated.is_none(), "{:?}", whole.truncated);
 
-    // The library on 2000 cases: a result, never a panic; a changed file is never complete
-    // with every message (a flip may land in padding or a timestamp, and then reads as data).
+    // The library on 2000 cases: a result, never a panic; a changed file never reads as
+    // complete, wherever the change is (a chunk, a message index, the summary: the file's
+    // checksums cover every byte).
     let mut rng = Rng::seed_from_u64(7);
     let (mut refused, mut truncated) = (0, 0);
     for case in 0..2000 {
@@ -58,7 +59,7 @@ fn damaged_recordings_are_reported_never_a_crash() {
             Ok(Err(_)) => refused += 1,
             Ok(Ok(r)) if r.truncated.is_some() => truncated += 1,
             Ok(Ok(r)) => assert!(
-                kind == "flip" || bytes == src,
+                bytes == src,
                 "case {case} ({kind}): a damaged file read as complete ({} messages)",
                 r.messages.len()
             ),

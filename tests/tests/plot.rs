@@ -1,5 +1,5 @@
-//! `nrb plot` through the real program: a plan from `nrb plan` becomes a PNG or an SVG; anything
-//! else exits 2.
+//! `nrb plot` through the real program: a plan from `nrb plan` becomes a PNG or an SVG, with axes
+//! and a legend unless `--bare`; anything else exits 2.
 
 use nrb_tests::nrb;
 
@@ -46,6 +46,35 @@ fn plan_to_png_and_svg() {
     assert_eq!(out.status.code(), Some(0));
     let text = std::fs::read_to_string(&svg).unwrap();
     assert!(text.contains("<svg") && text.contains("polyline"));
+    // Axes in metres and a legend of what is drawn; `--bare` draws neither.
+    for label in [
+        "x [m]",
+        "y [m]",
+        "tree",
+        "reference",
+        "2σ ellipses",
+        "goal",
+        "start",
+    ] {
+        assert!(
+            text.lines().any(|l| l.trim() == label),
+            "no {label:?} in the picture"
+        );
+    }
+    let bare = dir.join("bare.svg");
+    let out = nrb(&[
+        "plot",
+        plan.to_str().unwrap(),
+        "--bare",
+        "--out",
+        bare.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0));
+    let bare = std::fs::read_to_string(&bare).unwrap();
+    assert!(
+        bare.contains("polyline") && !bare.contains("<text"),
+        "a bare picture has no text"
+    );
     let out = nrb(&[
         "plot",
         plan.to_str().unwrap(),
