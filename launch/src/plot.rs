@@ -121,7 +121,8 @@ where
             path_colour.stroke_width(3),
         )))
         .map_err(err)?;
-    let (path_name, ellipse_name) = names.unzip();
+    // A plan without a path (`not_found`) has nothing of its own in the legend.
+    let (path_name, ellipse_name) = names.filter(|_| traj.len() > 1).unzip();
     if let Some(name) = path_name {
         drawn
             .label(name)

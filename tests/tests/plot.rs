@@ -47,20 +47,16 @@ fn plan_to_png_and_svg() {
     let text = std::fs::read_to_string(&svg).unwrap();
     assert!(text.contains("<svg") && text.contains("polyline"));
     // Axes in metres and a legend of what is drawn; `--bare` draws neither.
-    for label in [
-        "x [m]",
-        "y [m]",
-        "tree",
-        "reference",
-        "2σ ellipses",
-        "goal",
-        "start",
-    ] {
-        assert!(
-            text.lines().any(|l| l.trim() == label),
-            "no {label:?} in the picture"
-        );
+    let found = std::fs::read_to_string(&plan)
+        .unwrap()
+        .contains("\"status\":\"found\"");
+    let has = |label: &str| text.lines().any(|l| l.trim() == label);
+    for label in ["x [m]", "y [m]", "tree", "goal", "start"] {
+        assert!(has(label), "no {label:?} in the picture");
     }
+    // A path and its ellipses are in the legend exactly when the plan has one.
+    assert_eq!(has("reference"), found);
+    assert_eq!(has("2σ ellipses"), found);
     let bare = dir.join("bare.svg");
     let out = nrb(&[
         "plot",
