@@ -88,6 +88,17 @@ def solve(model, weights, x0, refs, guess_x, guess_u):
     }
 
 
+def steering_problem(model, w, x0, target):
+    """Steering from x0 to target from the straight-line guess with zero inputs, solved."""
+    N = w["N"]
+    refs = [target] * (N + 1)
+    guess_x = [(x0 + (target - x0) * k / N).tolist() for k in range(N + 1)]
+    guess_u = [[float(np.clip(0.0, model["u_min"][i], model["u_max"][i])) for i in range(2)] for _ in range(N)]
+    res = solve(model, w, x0, refs, guess_x, guess_u)
+    return {"x0": x0.tolist(), "references": [r.tolist() for r in refs],
+            "guess_states": guess_x, "guess_inputs": guess_u, **res}
+
+
 def steering_problems(name, rng, count):
     model = MODELS[name]
     w = model["steer"]
@@ -106,12 +117,7 @@ def steering_problems(name, rng, count):
                            rng.uniform(0.0, 2.0)])
             target = np.array([np.clip(x0[0] + rng.uniform(-3, 3), -81.5, -74.5),
                                np.clip(x0[1] - rng.uniform(2, 8), -83, -44), 1.5 * math.pi + rng.uniform(-0.5, 0.5), 0.0])
-        refs = [target] * (N + 1)
-        guess_x = [(x0 + (target - x0) * k / N).tolist() for k in range(N + 1)]
-        guess_u = [[float(np.clip(0.0, model["u_min"][i], model["u_max"][i])) for i in range(2)] for _ in range(N)]
-        res = solve(model, w, x0, refs, guess_x, guess_u)
-        problems.append({"x0": x0.tolist(), "references": [r.tolist() for r in refs],
-                         "guess_states": guess_x, "guess_inputs": guess_u, **res})
+        problems.append(steering_problem(model, w, x0, target))
     return problems
 
 
@@ -141,12 +147,7 @@ def user_problems(name, rng, count):
             if not all(lo[i] <= first[i] <= hi[i] for i in range(2)):
                 continue
         x0, target = np.array(x0), np.array(target)
-        refs = [target] * (N + 1)
-        guess_x = [(x0 + (target - x0) * k / N).tolist() for k in range(N + 1)]
-        guess_u = [[float(np.clip(0.0, model["u_min"][i], model["u_max"][i])) for i in range(2)] for _ in range(N)]
-        res = solve(model, w, x0, refs, guess_x, guess_u)
-        problems.append({"x0": x0.tolist(), "references": [r.tolist() for r in refs],
-                         "guess_states": guess_x, "guess_inputs": guess_u, **res})
+        problems.append(steering_problem(model, w, x0, target))
     return problems
 
 

@@ -75,47 +75,15 @@ impl Grid {
         }
     }
 
-    /// The id minimizing `dist(id)` among all ids, where `dist(id) ≥` the Euclidean distance from
-    /// `p` to the node (`euclid(id)`): rings of cells are searched outward until no unvisited
-    /// cell can hold anything closer. Ties go to the smaller id.
-    pub fn nearest(&self, p: [f64; 2], mut dist: impl FnMut(usize) -> f64) -> Option<usize> {
-        let (c, r) = self.coords(p);
-        let mut best: Option<(f64, usize)> = None;
-        let max_ring = self.cols.max(self.rows) as isize;
-        for ring in 0..=max_ring {
-            // Every point in ring ≥ `ring` is at least (ring − 1) cells away.
-            if let Some((d, _)) = best
-                && d < (ring - 1).max(0) as f64 * self.cell
-            {
-                break;
-            }
-            for dr in -ring..=ring {
-                for dc in -ring..=ring {
-                    if dr.abs() != ring && dc.abs() != ring {
-                        continue;
-                    }
-                    let (rr, cc) = (r as isize + dr, c as isize + dc);
-                    if rr < 0 || cc < 0 || rr >= self.rows as isize || cc >= self.cols as isize {
-                        continue;
-                    }
-                    for &id in &self.cells[rr as usize * self.cols + cc as usize] {
-                        let d = dist(id);
-                        let better = match best {
-                            None => true,
-                            Some((bd, bid)) => d < bd || (d == bd && id < bid),
-                        };
-                        if better {
-                            best = Some((d, id));
-                        }
-                    }
-                }
-            }
-        }
-        best.map(|(_, id)| id)
+    /// The id minimizing `dist(id)` among all ids with a finite one, where `dist(id) ≥` the
+    /// Euclidean distance from `p` to the node: [`Grid::k_nearest`] with k = 1. Ties go to the
+    /// smaller id.
+    pub fn nearest(&self, p: [f64; 2], dist: impl FnMut(usize) -> f64) -> Option<usize> {
+        self.k_nearest(p, 1, dist).first().copied()
     }
 
-    /// The `k` ids with the smallest `dist(id)` (under the same condition as [`Grid::nearest`]),
-    /// sorted by id; ties at the k-th distance go to the smaller ids. Rings of cells are
+    /// The `k` ids with the smallest finite `dist(id)`, where `dist(id) ≥` the Euclidean distance
+    /// from `p` to the node, sorted by id; ties at the k-th distance go to the smaller ids. Rings of cells are
     /// searched outward until no unvisited cell can hold anything closer than the k-th found.
     pub fn k_nearest(
         &self,
