@@ -101,6 +101,8 @@ code_table! {
         /// A host's zenoh gateway (`nrb run --listen`, `nrb join`), which also stands in for
         /// the roles that run on the other host.
         Gateway = 9, "gateway";
+        /// The live Foxglove WebSocket server (`nrb run --foxglove`).
+        Foxglove = 10, "foxglove";
     }
 }
 

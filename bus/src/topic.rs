@@ -134,7 +134,7 @@ pub struct Route {
     pub to: &'static [Role],
 }
 
-const WATCHERS: [Role; 2] = [Role::Recorder, Role::Bridge];
+const WATCHERS: [Role; 3] = [Role::Recorder, Role::Bridge, Role::Foxglove];
 
 /// Every topic of a run with its publisher and its readers (`nrb run`'s own progress reads
 /// truth, estimate, event and progress).
@@ -142,32 +142,60 @@ pub const ROUTES: [Route; 12] = [
     Route {
         name: TRUTH.name,
         from: Some(Role::Sim),
-        to: &[Role::Launch, Role::Recorder, Role::Bridge],
+        to: &[Role::Launch, Role::Recorder, Role::Bridge, Role::Foxglove],
     },
     Route {
         name: MEASUREMENT.name,
         from: Some(Role::Sim),
-        to: &[Role::Perception, Role::Recorder, Role::Bridge],
+        to: &[
+            Role::Perception,
+            Role::Recorder,
+            Role::Bridge,
+            Role::Foxglove,
+        ],
     },
     Route {
         name: EVENT.name,
         from: Some(Role::Sim),
-        to: &[Role::Planner, Role::Launch, Role::Recorder, Role::Bridge],
+        to: &[
+            Role::Planner,
+            Role::Launch,
+            Role::Recorder,
+            Role::Bridge,
+            Role::Foxglove,
+        ],
     },
     Route {
         name: ESTIMATE.name,
         from: Some(Role::Perception),
-        to: &[Role::Controller, Role::Launch, Role::Recorder, Role::Bridge],
+        to: &[
+            Role::Controller,
+            Role::Launch,
+            Role::Recorder,
+            Role::Bridge,
+            Role::Foxglove,
+        ],
     },
     Route {
         name: INPUT.name,
         from: Some(Role::Controller),
-        to: &[Role::Sim, Role::Perception, Role::Recorder, Role::Bridge],
+        to: &[
+            Role::Sim,
+            Role::Perception,
+            Role::Recorder,
+            Role::Bridge,
+            Role::Foxglove,
+        ],
     },
     Route {
         name: TRAJECTORY.name,
         from: Some(Role::Planner),
-        to: &[Role::Controller, Role::Recorder, Role::Bridge],
+        to: &[
+            Role::Controller,
+            Role::Recorder,
+            Role::Bridge,
+            Role::Foxglove,
+        ],
     },
     Route {
         name: TREE.name,
@@ -177,12 +205,12 @@ pub const ROUTES: [Route; 12] = [
     Route {
         name: PROGRESS.name,
         from: Some(Role::Planner),
-        to: &[Role::Launch, Role::Recorder, Role::Bridge],
+        to: &[Role::Launch, Role::Recorder, Role::Bridge, Role::Foxglove],
     },
     Route {
         name: REQUEST.name,
         from: Some(Role::Controller),
-        to: &[Role::Planner, Role::Recorder, Role::Bridge],
+        to: &[Role::Planner, Role::Recorder, Role::Bridge, Role::Foxglove],
     },
     Route {
         name: HEARTBEAT.name,

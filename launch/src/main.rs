@@ -36,6 +36,7 @@ mod join;
 mod monitor;
 mod montecarlo;
 mod plan;
+mod play;
 mod plot;
 mod progress;
 mod replay;
@@ -84,6 +85,19 @@ enum Command {
         /// it drops (and counts) the newest.
         #[arg(long, default_value_t = nrb_nodes::bridge::DEFAULT_QUEUE, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
         zenoh_queue: u32,
+        /// Serve the run live to Foxglove (or Lichtblick) over the Foxglove WebSocket protocol
+        /// on this address (port 0: one the system picks, named in logs/foxglove.log): the
+        /// recording's channels and schemas, `/foxglove/scene` included. Read-only.
+        #[arg(long, num_args = 0..=1, default_missing_value = nrb_nodes::foxglove::DEFAULT_ADDR, value_name = "ADDR:PORT")]
+        foxglove: Option<String>,
+        /// With --foxglove: how many messages the server holds for its sending thread before
+        /// it drops (and counts) the newest.
+        #[arg(long, default_value_t = nrb_nodes::foxglove::DEFAULT_QUEUE, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+        foxglove_queue: u32,
+        /// With --foxglove: how many messages the server holds for each client before that
+        /// client loses its oldest (a client that stalls costs at most this much memory).
+        #[arg(long, default_value_t = nrb_nodes::foxglove::CLIENT_BACKLOG as u64, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+        foxglove_backlog: u64,
         /// Planner iterations (default: the scenario's).
         #[arg(long)]
         iterations: Option<usize>,
@@ -157,6 +171,22 @@ enum Command {
     /// Closed-loop tracking of a planned reference under sampled noise, many trials in parallel:
     /// collisions, goal reached, mean run time, mean cost ratio.
     Montecarlo(montecarlo::Cli),
+    /// Serve a recording to Foxglove (or Lichtblick) over the Foxglove WebSocket protocol, on
+    /// the recording's clock: its channels and schemas as recorded, each message at its log
+    /// time, with play, pause, speed and seek from the app. Runs until stopped (Ctrl-C).
+    Play {
+        /// The recording (`run.mcap`).
+        file: PathBuf,
+        /// The address to serve on (port 0: one the system picks, printed at the start).
+        #[arg(long, default_value = nrb_nodes::foxglove::DEFAULT_ADDR, value_name = "ADDR:PORT")]
+        foxglove: String,
+        /// Playback speed (1: as recorded; the app can change it).
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        /// Start again from the beginning at the end.
+        #[arg(long = "loop")]
+        looped: bool,
+    },
     /// Show the live state of a run through its zenoh bridge (`nrb run --zenoh`).
     Monitor {
         /// The bridge's endpoint.
@@ -332,6 +362,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
             realtime,
             zenoh,
             zenoh_queue,
+            foxglove,
+            foxglove_queue,
+            foxglove_backlog,
             iterations,
             replan_deviation,
             quiet,
@@ -341,6 +374,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
             join_timeout,
         } => {
             let s = load_scenario(&scenario)?;
+            if let Some(a) = &foxglove {
+                nrb_nodes::foxglove::parse_addr(a).map_err(Failure::BadInput)?;
+            }
             let remote =
                 nrb_nodes::gateway::parse_loop_roles(&remote).map_err(Failure::BadInput)?;
             if !(join_timeout.is_finite() && join_timeout > 0.0) {
@@ -377,6 +413,9 @@ fn run(cli: Cli) -> Result<(), Failure> {
                 realtime,
                 zenoh,
                 zenoh_queue,
+                foxglove,
+                foxglove_queue,
+                foxglove_backlog,
                 iterations,
                 replan_deviation,
                 quiet,
@@ -387,6 +426,21 @@ fn run(cli: Cli) -> Result<(), Failure> {
             };
             let end = run::run(&s, &options).map_err(Failure::Internal)?;
             run_end(end)
+        }
+        Command::Play {
+            file,
+            foxglove,
+            rate,
+            looped,
+        } => {
+            let o = play::PlayOptions {
+                file,
+                addr: foxglove,
+                rate,
+                looped,
+            };
+            let loaded = play::load(&o).map_err(Failure::BadInput)?;
+            play::serve(&o, loaded).map_err(Failure::Internal)
         }
         Command::Join {
             endpoint,
@@ -535,6 +589,7 @@ fn main() -> ExitCode {
             Some(Role::Planner) => nrb_nodes::planner::run(args),
             Some(Role::Recorder) => nrb_nodes::recorder::run(args),
             Some(Role::Bridge) => nrb_nodes::bridge::run(args),
+            Some(Role::Foxglove) => nrb_nodes::foxglove::run(args),
             Some(Role::Gateway) => nrb_nodes::gateway::run(args),
             _ => Err(anyhow::anyhow!("unknown process role {role:?}")),
         };

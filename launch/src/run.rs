@@ -33,6 +33,10 @@ pub struct RunOptions {
     pub realtime: bool,
     pub zenoh: Option<String>,
     pub zenoh_queue: u32,
+    /// `--foxglove`: the live Foxglove server's address.
+    pub foxglove: Option<String>,
+    pub foxglove_queue: u32,
+    pub foxglove_backlog: u64,
     pub iterations: Option<usize>,
     pub replan_deviation: Option<f64>,
     pub quiet: bool,
@@ -211,6 +215,9 @@ struct Live {
     swept: usize,
     /// The zenoh bridge's messages dropped for slow subscribers, and published.
     bridge: Option<(u64, u64)>,
+    /// The Foxglove server's address, its messages dropped in its queue and published, and
+    /// whether a client fell behind.
+    foxglove: Option<(String, Option<nrb_nodes::foxglove::Summary>)>,
 }
 
 fn dist_to_rect(r: &nrb_core::Rect, p: [f64; 2]) -> f64 {
@@ -284,6 +291,9 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
     .collect();
     if o.zenoh.is_some() {
         roles.push(Role::Bridge);
+    }
+    if o.foxglove.is_some() {
+        roles.push(Role::Foxglove);
     }
     if o.listen.is_some() {
         roles.push(Role::Gateway);
@@ -372,6 +382,16 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                 extra.extend(["--zenoh".into(), o.zenoh.clone().unwrap_or_default().into()]);
                 extra.extend(["--zenoh-queue".into(), o.zenoh_queue.to_string().into()]);
             }
+            Role::Foxglove => {
+                let addr = o.foxglove.clone().unwrap_or_default();
+                extra.extend(["--foxglove".into(), addr.into()]);
+                extra.extend([
+                    "--foxglove-queue".into(),
+                    o.foxglove_queue.to_string().into(),
+                ]);
+                let backlog = o.foxglove_backlog.to_string();
+                extra.extend(["--foxglove-backlog".into(), backlog.into()]);
+            }
             Role::Gateway => extra.extend(gateway_flags.iter().cloned()),
             _ => {}
         }
@@ -394,6 +414,11 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
     let mut end: Option<RunEnd> = None;
     if let Some(line) = &key_line {
         progress_line.message(line);
+    }
+    if let Some(addr) = &o.foxglove {
+        progress_line.message(&format!(
+            "serving Foxglove on ws://{addr} (in the app: Open connection → Foxglove WebSocket)"
+        ));
     }
     let barrier = Duration::from_secs_f64(if o.listen.is_some() {
         o.join_timeout + JOIN_SLACK_S
@@ -510,6 +535,16 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             .tail(5)
             .lines()
             .find_map(nrb_nodes::bridge::parse_drops);
+    }
+    if let Some(p) = procs.iter_mut().find(|p| p.name == Role::Foxglove) {
+        let tail = p.log.tail(20);
+        let addr = tail
+            .lines()
+            .find_map(nrb_nodes::foxglove::parse_serving)
+            .or(o.foxglove.clone())
+            .unwrap_or_default();
+        let counts = tail.lines().find_map(nrb_nodes::foxglove::parse_summary);
+        live.foxglove = Some((addr, counts));
     }
     live.exits = procs
         .iter()
@@ -674,6 +709,21 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
         eprintln!(
             "zenoh bridge:     {dropped} of {published} messages dropped for slow subscribers"
         );
+    }
+    if let Some((addr, counts)) = &live.foxglove {
+        match counts {
+            Some(c) => eprintln!(
+                "foxglove:         ws://{addr}: {} of {} messages dropped in the queue{}",
+                c.dropped,
+                c.published,
+                if c.fell_behind {
+                    "; a client fell behind and lost its oldest messages"
+                } else {
+                    ""
+                }
+            ),
+            None => eprintln!("foxglove:         ws://{addr}: ended before its summary"),
+        }
     }
     if live.swept > 0 {
         eprintln!(

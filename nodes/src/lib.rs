@@ -15,6 +15,7 @@
 
 pub mod bridge;
 pub mod controller;
+pub mod foxglove;
 pub mod gateway;
 pub mod inprocess;
 pub mod mission;
@@ -78,6 +79,17 @@ pub struct Args {
     /// For the bridge: how many messages it holds for slow zenoh subscribers before it drops.
     #[arg(long, default_value_t = bridge::DEFAULT_QUEUE)]
     pub zenoh_queue: u32,
+    /// For the Foxglove server: the address to listen on (default 127.0.0.1:8765).
+    #[arg(long)]
+    pub foxglove: Option<String>,
+    /// For the Foxglove server: how many messages it holds for its sending thread before it
+    /// drops.
+    #[arg(long, default_value_t = foxglove::DEFAULT_QUEUE)]
+    pub foxglove_queue: u32,
+    /// For the Foxglove server: how many messages it holds for each client before that
+    /// client loses its oldest.
+    #[arg(long, default_value_t = foxglove::CLIENT_BACKLOG)]
+    pub foxglove_backlog: usize,
     /// How long the start barrier waits for every participant (seconds).
     #[arg(long, default_value_t = BARRIER_TIMEOUT.as_secs_f64())]
     pub barrier_timeout: f64,

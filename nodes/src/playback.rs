@@ -309,3 +309,74 @@ pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
     }
     Ok(out)
 }
+
+/// A recording as it is served (`nrb play`): its channels and its messages' bytes untouched.
+#[derive(Debug, Default)]
+pub struct Raw {
+    pub channels: Vec<crate::foxglove::Spec>,
+    /// Log time, index into `channels`, bytes; in log-time order.
+    pub messages: Vec<(u64, usize, Vec<u8>)>,
+    /// Why reading stopped before the end of the file, if it did.
+    pub truncated: Option<String>,
+}
+
+/// Every message of the intact part of `bytes`, with its channel.
+pub fn read_raw(bytes: &[u8]) -> anyhow::Result<Raw> {
+    if !bytes.starts_with(mcap::MAGIC) {
+        anyhow::bail!("not an MCAP file: it does not start with the MCAP magic bytes");
+    }
+    let (intact, damage) = intact_prefix(bytes);
+    let options = mcap::read::Options::IgnoreEndMagic;
+    let stream = mcap::MessageStream::new_with_options(&bytes[..intact], options.into())
+        .map_err(|e| anyhow::anyhow!("not an MCAP file: {e}"))?;
+    let mut out = Raw::default();
+    let mut index: BTreeMap<u16, usize> = BTreeMap::new();
+    let spec = |c: &mcap::Channel<'_>| {
+        let (schema_name, schema_encoding, schema) =
+            c.schema.as_ref().map_or_else(Default::default, |s| {
+                (s.name.clone(), s.encoding.clone(), s.data.to_vec())
+            });
+        crate::foxglove::Spec {
+            topic: c.topic.clone(),
+            encoding: c.message_encoding.clone(),
+            schema_name,
+            schema_encoding,
+            schema,
+        }
+    };
+    // An intact file's summary names every channel, those without a message too (a run that
+    // never replanned has no `/planner/request` message, but a layout may show it).
+    if damage.is_none()
+        && let Ok(Some(summary)) = mcap::Summary::read(bytes)
+    {
+        let mut ids: Vec<u16> = summary.channels.keys().copied().collect();
+        ids.sort_unstable();
+        for id in ids {
+            out.channels.push(spec(&summary.channels[&id]));
+            index.insert(id, out.channels.len() - 1);
+        }
+    }
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                out.truncated = Some(e.to_string());
+                break;
+            }
+        };
+        let i = *index.entry(m.channel.id).or_insert_with(|| {
+            out.channels.push(spec(&m.channel));
+            out.channels.len() - 1
+        });
+        out.messages.push((m.log_time, i, m.data.into_owned()));
+    }
+    // Stable: messages of one log time keep the file's order.
+    out.messages.sort_by_key(|m| m.0);
+    if let Some(why) = damage {
+        out.truncated = Some(why);
+    }
+    if out.truncated.is_none() && !bytes.ends_with(mcap::MAGIC) {
+        out.truncated = Some("the file has no footer".to_string());
+    }
+    Ok(out)
+}

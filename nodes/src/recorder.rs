@@ -12,7 +12,6 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use nrb_bus::msg::{StateEstimate, Tree, Truth};
 use nrb_bus::{Bus, BusError, EventKind, Message, Role, topic};
 use nrb_core::Scenario;
 use serde_json::Value;
@@ -38,6 +37,34 @@ pub fn scenario_schema() -> String {
     let mut s = schemars::schema_for!(ScenarioRecord);
     s.insert("title".into(), Value::from("nrb.Scenario"));
     serde_json::to_string(&s).unwrap_or_default()
+}
+
+/// A channel of a run as recorded and as served live: JSON messages with a JSON schema.
+#[derive(Debug, Clone)]
+pub struct Channel {
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema: String,
+}
+
+/// Every channel of a run, in the recording's order: `/scenario`, the bus topics, the scene.
+pub fn channels() -> Vec<Channel> {
+    let mut c = vec![Channel {
+        topic: SCENARIO_TOPIC,
+        schema_name: "nrb.Scenario",
+        schema: scenario_schema(),
+    }];
+    c.extend(topic::RECORDED.iter().map(|t| Channel {
+        topic: t.mcap,
+        schema_name: t.schema_name,
+        schema: (t.schema)(),
+    }));
+    c.push(Channel {
+        topic: scene::TOPIC,
+        schema_name: scene::SCHEMA_NAME,
+        schema: scene::schema(),
+    });
+    c
 }
 
 /// Where the recording is written until its start is on disk.
@@ -119,20 +146,11 @@ impl Recording {
             .chunk_size(Some(CHUNK_BYTES))
             .create(BufWriter::new(file))?;
         let mut channels = BTreeMap::new();
-        let mut topics = vec![(SCENARIO_TOPIC, "nrb.Scenario", scenario_schema())];
-        topics.extend(
-            topic::RECORDED
-                .iter()
-                .map(|t| (t.mcap, t.schema_name, (t.schema)())),
-        );
-        for (topic, name, schema) in topics {
-            let id = writer.add_schema(name, "jsonschema", schema.as_bytes())?;
-            let ch = writer.add_channel(id, topic, "json", &BTreeMap::new())?;
-            channels.insert(topic.to_string(), ch);
+        for c in self::channels() {
+            let id = writer.add_schema(c.schema_name, "jsonschema", c.schema.as_bytes())?;
+            let ch = writer.add_channel(id, c.topic, "json", &BTreeMap::new())?;
+            channels.insert(c.topic.to_string(), ch);
         }
-        let id = writer.add_schema(scene::SCHEMA_NAME, "jsonschema", scene::schema().as_bytes())?;
-        let ch = writer.add_channel(id, scene::TOPIC, "json", &BTreeMap::new())?;
-        channels.insert(scene::TOPIC.to_string(), ch);
         let resolved = serde_json::to_string(s)?;
         let mut run = options.clone();
         run.extend(BTreeMap::from([
@@ -251,59 +269,24 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let mut rec = Recording::create(&path, &s, &toml, seed, &args.run, &options)?;
     announce_within(&bus, Role::Recorder, args.barrier())?;
 
-    let moving = s
-        .obstacles
-        .iter()
-        .any(|o| o.tracked.is_some() || o.velocity_mps != [0.0, 0.0]);
-    // Truths by step, until the estimate of the same step is drawn with them.
-    let mut truths: BTreeMap<u64, Truth> = BTreeMap::new();
-    let mut to_draw: Vec<StateEstimate> = Vec::new();
-    let mut last_tree: Option<Box<Tree>> = None;
+    let mut painter = scene::Painter::new(&s);
     let (mut ended_estimates, mut ended_events) = (false, false);
     let mut ended = "complete";
     let mut last_check = Instant::now();
-    // One pass over what is queued: written, and the robot drawn once the truth of the
-    // estimate's step is in. Returns whether both end markers have been seen.
+    // One pass over what is queued: each message written, then the scene it completes.
+    // Returns whether both end markers have been seen.
     let mut pass = || -> anyhow::Result<bool> {
         observer.drain(|m| {
             rec.write(m.topic().mcap, &m.json())?;
-            match m {
-                Message::Truth(m) => {
-                    if moving {
-                        let z = &m.z[..m.len as usize];
-                        rec.write(scene::TOPIC, &scene::world(&s, now_ns(), m.t, Some(z)))?;
-                    }
-                    truths.insert(m.t, m);
-                }
+            match &m {
                 Message::Estimate(m) if m.t == END => ended_estimates = true,
-                Message::Estimate(m) => to_draw.push(m),
                 Message::Event(m) => {
                     ended_events |= m.kind().is_none_or(EventKind::is_terminal);
                 }
-                Message::Tree(m) => last_tree = Some(m),
-                Message::Trajectory(m) => {
-                    if let Some(t) = &last_tree {
-                        rec.write(scene::TOPIC, &scene::plan(now_ns(), t, Some(&m)))?;
-                    }
-                }
                 _ => {}
             }
-            Ok(())
+            painter.feed(&m, now_ns(), true, |_, v| rec.write(scene::TOPIC, &v))
         })?;
-        let mut k = 0;
-        while k < to_draw.len() {
-            let m = &to_draw[k];
-            if let Some(tr) = truths.get(&m.t) {
-                let n = m.len as usize;
-                let est = (&m.mean[..n], &m.covariance[..n * n]);
-                let v = scene::robot(&s, now_ns(), &tr.z[..tr.len as usize], Some(est));
-                rec.write(scene::TOPIC, &v)?;
-                truths = truths.split_off(&m.t);
-                to_draw.remove(k);
-            } else {
-                k += 1;
-            }
-        }
         rec.maybe_flush()?;
         Ok(ended_estimates && ended_events)
     };

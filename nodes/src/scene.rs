@@ -1,7 +1,12 @@
 //! `foxglove.SceneUpdate` messages (JSON) for the recording: the world, obstacles, goal, tree,
 //! path with 2σ ellipses, and the robot (true disc, estimated pose, estimate 2σ ellipse), so that
-//! Foxglove's 3D panel draws a run without any plug-in.
+//! Foxglove's 3D panel draws a run without any plug-in. [`Painter`] turns a run's message
+//! stream into these updates, for the recorder and the live Foxglove server alike.
 
+use std::collections::BTreeMap;
+
+use nrb_bus::Message;
+use nrb_bus::msg::{StateEstimate, Tree, Truth};
 use nrb_core::Scenario;
 use serde_json::{Value, json};
 
@@ -154,6 +159,101 @@ pub fn robot(s: &Scenario, ns: u64, truth: &[f64], estimate: Option<(&[f64], &[f
         lines.push(line(1, &ellipse([mean[0], mean[1]], p), 0.02, ESTIMATE));
     }
     update(vec![entity(ns, "robot", lines)])
+}
+
+/// Which part of the scene an update redraws: each replaces the previous one of its part (the
+/// entities keep their ids), so the latest of each part is the whole scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Part {
+    /// World bounds, goal and obstacles.
+    World,
+    /// Tree, reference path and its ellipses.
+    Plan,
+    /// The robot's true disc and its estimate.
+    Robot,
+}
+
+/// The scene of a run, from its messages in the order the bus delivers them.
+#[derive(Debug)]
+pub struct Painter<'a> {
+    s: &'a Scenario,
+    /// Obstacles that move are redrawn at every truth.
+    moving: bool,
+    /// Truths by step, until the estimate of the same step is drawn with them.
+    truths: BTreeMap<u64, Truth>,
+    /// Estimates whose truth has not come yet.
+    waiting: Vec<StateEstimate>,
+    last_tree: Option<Box<Tree>>,
+}
+
+impl<'a> Painter<'a> {
+    pub fn new(s: &'a Scenario) -> Self {
+        Self {
+            s,
+            moving: s
+                .obstacles
+                .iter()
+                .any(|o| o.tracked.is_some() || o.velocity_mps != [0.0, 0.0]),
+            truths: BTreeMap::new(),
+            waiting: Vec::new(),
+            last_tree: None,
+        }
+    }
+
+    /// The scene before the first message: the world at step 0.
+    pub fn start(&self, ns: u64) -> Value {
+        world(self.s, ns, 0, None)
+    }
+
+    /// The updates that `m` completes, handed to `out` (stamped `ns`). With `live` false the
+    /// parts redrawn at every step (the robot, moving obstacles) are not drawn, as nobody
+    /// watches them, though the state they are drawn from is kept.
+    pub fn feed(
+        &mut self,
+        m: &Message,
+        ns: u64,
+        live: bool,
+        mut out: impl FnMut(Part, Value) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        match m {
+            Message::Truth(m) => {
+                if self.moving && live {
+                    let z = &m.z[..m.len as usize];
+                    out(Part::World, world(self.s, ns, m.t, Some(z)))?;
+                }
+                self.truths.insert(m.t, *m);
+            }
+            Message::Estimate(m) if m.t != crate::END => self.waiting.push(*m),
+            Message::Tree(m) => self.last_tree = Some(m.clone()),
+            Message::Trajectory(m) => {
+                if let Some(t) = &self.last_tree {
+                    out(Part::Plan, plan(ns, t, Some(m.as_ref())))?;
+                }
+            }
+            _ => {}
+        }
+        // An estimate is drawn with the truth of its step (which the bus delivers first, though
+        // possibly in an earlier pass).
+        let mut k = 0;
+        while k < self.waiting.len() {
+            let m = &self.waiting[k];
+            if let Some(tr) = self.truths.get(&m.t) {
+                if live {
+                    let n = m.len as usize;
+                    let est = (&m.mean[..n], &m.covariance[..n * n]);
+                    out(
+                        Part::Robot,
+                        self::robot(self.s, ns, &tr.z[..tr.len as usize], Some(est)),
+                    )?;
+                }
+                self.truths = self.truths.split_off(&m.t);
+                self.waiting.remove(k);
+            } else {
+                k += 1;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// A JSON schema good enough for tools that validate; Foxglove picks the renderer by the name.
