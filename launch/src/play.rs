@@ -223,6 +223,7 @@ pub fn serve(o: &PlayOptions, loaded: Loaded) -> anyhow::Result<()> {
                 player: Some(Arc::new(Shared(Arc::clone(&clock)))),
             })),
             backlog: None,
+            low_priority: false,
         },
     )?;
     eprintln!(

@@ -1,5 +1,6 @@
 //! Recorder write throughput: one control input (the most frequent small message) converted to
-//! JSON and written to MCAP (zstd chunks), and the MCAP writer alone on the same bytes.
+//! JSON and written to MCAP (zstd chunks), the MCAP writer alone on the same bytes, and the
+//! robot's scene update (the most frequent scene message, drawn at every step) to JSON.
 
 use std::collections::BTreeMap;
 use std::hint::black_box;
@@ -36,7 +37,7 @@ fn benches(c: &mut Criterion) {
                 iterations: 2,
                 solve_ns: 12_000,
             };
-            rec.write("/controller/input", black_box(&json::encode(&m)))
+            rec.write_bytes("/controller/input", black_box(&json::encode_bytes(&m)))
                 .unwrap();
         })
     });
@@ -73,6 +74,21 @@ fn benches(c: &mut Criterion) {
         })
     });
     w.finish().unwrap();
+    let n = s.model.state_dim();
+    let truth = vec![1.0; n];
+    let mean = vec![1.01; n];
+    let mut cov = vec![0.0; n * n];
+    for i in 0..n {
+        cov[i * n + i] = 1e-4;
+    }
+    let mut ns = 0u64;
+    c.bench_function("scene: the robot's update to JSON", |b| {
+        b.iter(|| {
+            ns += 1;
+            let u = nrb_nodes::scene::robot(&s, ns, black_box(&truth), Some((&mean, &cov)));
+            black_box(serde_json::to_vec(&u).unwrap())
+        })
+    });
     drop(rec);
     let _ = std::fs::remove_dir_all(&dir);
 }

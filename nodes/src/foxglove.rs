@@ -3,10 +3,11 @@
 //! (the `foxglove` process, `nrb run --foxglove`) or from a recording (`nrb play`, through
 //! [`Server`]). Read-only: the server declares no capability that lets a client publish, set
 //! parameters or call services, so the SDK refuses each of them. The live process is fed the way
-//! the zenoh bridge is: the bus side hands encoded messages to the serving thread through a
-//! bounded queue and counts what it has to drop, so a slow or stalled client never slows the
-//! loop; each client has its own backlog in the server, which drops its oldest messages when
-//! that client falls behind.
+//! the zenoh bridge is: the bus side moves each message into a bounded queue and counts what it
+//! has to drop, and the serving thread encodes, paints the scene and sends, so a slow or stalled
+//! client never slows the loop (the bus side, which the loop waits for when its queues are full,
+//! does no more than a move per message); each client has its own backlog in the server, which
+//! drops its oldest messages when that client falls behind.
 
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -48,6 +49,21 @@ const DRAIN: Duration = Duration::from_secs(1);
 /// is still in the clients' backlogs (which the SDK does not let us watch), and stopping the
 /// server drops it. A client that has taken the end of the run and leaves ends the wait.
 pub const LINGER: Duration = Duration::from_secs(5);
+
+/// How long stopping waits for the clients to take their close. The SDK sends each a close
+/// frame and waits for it to be written; to a client that never reads, it never is.
+const CLOSE_WAIT: Duration = Duration::from_secs(1);
+
+/// The nice value of the live server's sending thread and of its runtime's threads: on a
+/// loaded machine the loop's processes go first, and the bounded queue (drops counted) takes the
+/// difference. On Linux a nice value is a thread's own, so the thread that drains the bus (whose
+/// full queues the loop would wait for) keeps its priority.
+const VIEWER_NICE: i32 = 19;
+
+fn lower_priority() {
+    // Best effort: a thread that stays at its priority only competes with the loop as before.
+    let _ = rustix::process::setpriority_process(None, VIEWER_NICE);
+}
 
 /// One channel as served: what an MCAP channel and its schema say of it.
 #[derive(Debug, Clone)]
@@ -100,6 +116,8 @@ pub struct Options {
     pub listener: Option<Arc<dyn ServerListener>>,
     /// Messages held for each client (default [`CLIENT_BACKLOG`]).
     pub backlog: Option<usize>,
+    /// Run the server's threads at the lowest CPU priority (the live server).
+    pub low_priority: bool,
 }
 
 impl std::fmt::Debug for Options {
@@ -108,6 +126,7 @@ impl std::fmt::Debug for Options {
             .field("playback", &self.playback)
             .field("listener", &self.listener.is_some())
             .field("backlog", &self.backlog)
+            .field("low_priority", &self.low_priority)
             .finish()
     }
 }
@@ -139,10 +158,15 @@ impl Server {
         let (host, port, mut bound) = parse_addr(addr)?;
         // Its own runtime with one worker: the server's tasks are small, and the machine's
         // other core belongs to the loop.
-        let runtime = tokio::runtime::Builder::new_multi_thread()
+        let mut runtime = tokio::runtime::Builder::new_multi_thread();
+        runtime
             .worker_threads(1)
             .thread_name("foxglove")
-            .enable_all()
+            .enable_all();
+        if options.low_priority {
+            runtime.on_thread_start(lower_priority);
+        }
+        let runtime = runtime
             .build()
             .context("cannot start the Foxglove server's runtime")?;
         let ctx = Context::new();
@@ -228,18 +252,23 @@ impl Server {
         }
     }
 
-    /// Closes every connection and waits for the server's tasks.
-    pub fn stop(mut self) {
-        self.shutdown();
+    /// Closes every connection and waits for the server's tasks, at most [`CLOSE_WAIT`].
+    /// Returns whether every client took its close; those that did not are cut off (their
+    /// connections dropped with the runtime).
+    pub fn stop(mut self) -> bool {
+        self.shutdown()
     }
 
-    fn shutdown(&mut self) {
-        if let Some(h) = self.handle.take() {
-            h.stop().wait_blocking();
+    fn shutdown(&mut self) -> bool {
+        let mut closed = true;
+        if let (Some(h), Some(rt)) = (self.handle.take(), self.runtime.as_ref()) {
+            let wait = h.stop().wait();
+            closed = rt.block_on(async { tokio::time::timeout(CLOSE_WAIT, wait).await.is_ok() });
         }
         if let Some(rt) = self.runtime.take() {
             rt.shutdown_timeout(Duration::from_secs(1));
         }
+        closed
     }
 }
 
@@ -333,13 +362,16 @@ const LATCHED: [&str; 4] = [
 /// A latched message kept for late subscribers: its scene part, bytes and log time.
 type Kept = (Option<Part>, Vec<u8>, u64);
 
-/// One message for the serving thread.
-struct Item {
-    channel: usize,
-    /// For the scene: the part it redraws (each part's last is sent again).
-    part: Option<Part>,
-    bytes: Vec<u8>,
-    t: u64,
+/// One message for the serving thread, which encodes it (and paints the scene from it): the bus
+/// side only moves it into the queue, so it drains the bus as fast as the bus fills.
+// Nearly every item is a bus message: boxing it would add an allocation per message to the
+// thread the loop waits for, to save space only in the one scenario item.
+#[allow(clippy::large_enum_variant)]
+enum Item {
+    /// The `/scenario` record, as the recorder writes it.
+    Scenario(Vec<u8>),
+    /// A bus message and when it was taken off the bus (ns since the epoch).
+    Bus(Message, u64),
 }
 
 /// Which channels a client has just subscribed to, for the serving thread to send their
@@ -444,6 +476,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             playback: None,
             listener: Some(listener),
             backlog: Some(args.foxglove_backlog),
+            low_priority: true,
         },
     )?);
     crate::say!("{}", serving_line(server.addr()));
@@ -466,16 +499,39 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let (tx, rx) = crossbeam::channel::bounded::<Item>(args.foxglove_queue.max(1) as usize);
     let drops = Arc::new(AtomicU64::new(0));
     let drain_until: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let t0 = recorder::now_ns();
     let serving = {
         let (server, resend, drops) =
             (Arc::clone(&server), Arc::clone(&resend), Arc::clone(&drops));
         let drain_until = Arc::clone(&drain_until);
         let latched = latched.clone();
+        let s = s.clone();
         std::thread::Builder::new()
             .name("foxglove-send".into())
-            .spawn(move || {
+            .spawn(move || -> anyhow::Result<()> {
+                lower_priority();
+                let mut painter = scene::Painter::new(&s);
                 // The last message of each latched channel (of each part, for the scene).
                 let mut last: Vec<Vec<Kept>> = latched.iter().map(|_| Vec::new()).collect();
+                let serve = |last: &mut Vec<Vec<Kept>>,
+                             channel: usize,
+                             part: Option<Part>,
+                             bytes: Vec<u8>,
+                             t: u64| {
+                    server.log(channel, &bytes, t);
+                    if latched[channel] {
+                        let kept = &mut last[channel];
+                        kept.retain(|(p, _, _)| *p != part);
+                        kept.push((part, bytes, t));
+                    }
+                };
+                serve(
+                    &mut last,
+                    scene_channel,
+                    Some(Part::World),
+                    serde_json::to_vec(&painter.start(t0))?,
+                    t0,
+                );
                 loop {
                     let item = rx.recv_timeout(Duration::from_millis(50));
                     for (i, kept) in last.iter().enumerate() {
@@ -500,13 +556,31 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                         drops.fetch_add(left, Ordering::Relaxed);
                         break;
                     }
-                    server.log(item.channel, &item.bytes, item.t);
-                    if latched[item.channel] {
-                        let kept = &mut last[item.channel];
-                        kept.retain(|(p, _, _)| *p != item.part);
-                        kept.push((item.part, item.bytes, item.t));
+                    let (m, t) = match item {
+                        Item::Scenario(bytes) => {
+                            serve(&mut last, scenario_channel, None, bytes, t0);
+                            continue;
+                        }
+                        Item::Bus(m, t) => (m, t),
+                    };
+                    let channel = topic_channel[m.index()];
+                    // Encoded only for a subscriber, or to be sent again to a late one.
+                    if latched[channel] || server.wanted(channel) {
+                        serve(&mut last, channel, None, m.json_bytes(), t);
                     }
+                    let live = server.wanted(scene_channel);
+                    painter.feed(&m, t, live, |part, u| {
+                        serve(
+                            &mut last,
+                            scene_channel,
+                            Some(part),
+                            serde_json::to_vec(&u)?,
+                            t,
+                        );
+                        Ok(())
+                    })?;
                 }
+                Ok(())
             })
             .context("cannot start the Foxglove sending thread")?
     };
@@ -517,25 +591,12 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             drops.fetch_add(1, Ordering::Relaxed);
         }
     };
-    let t0 = recorder::now_ns();
     let record = ScenarioRecord {
         scenario: serde_json::to_value(&s)?,
         toml,
         seed: args.seed(&s),
     };
-    send(Item {
-        channel: scenario_channel,
-        part: None,
-        bytes: serde_json::to_vec(&record)?,
-        t: t0,
-    });
-    let mut painter = scene::Painter::new(&s);
-    send(Item {
-        channel: scene_channel,
-        part: Some(Part::World),
-        bytes: serde_json::to_vec(&painter.start(t0))?,
-        t: t0,
-    });
+    send(Item::Scenario(serde_json::to_vec(&record)?));
 
     announce_within(&bus, Role::Foxglove, args.barrier())?;
     let (mut ended_estimates, mut ended_events) = (false, false);
@@ -547,27 +608,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 Message::Event(e) => ended_events |= e.kind().is_none_or(EventKind::is_terminal),
                 _ => {}
             }
-            let t = recorder::now_ns();
-            let channel = topic_channel[m.index()];
-            // Encoded only for a subscriber, or to be sent again to a late one.
-            if latched[channel] || server.wanted(channel) {
-                send(Item {
-                    channel,
-                    part: None,
-                    bytes: m.json_bytes(),
-                    t,
-                });
-            }
-            let live = server.wanted(scene_channel);
-            painter.feed(&m, t, live, |part, v| {
-                send(Item {
-                    channel: scene_channel,
-                    part: Some(part),
-                    bytes: serde_json::to_vec(&v)?,
-                    t,
-                });
-                Ok(())
-            })
+            send(Item::Bus(m, recorder::now_ns()));
+            Ok(())
         })?;
         Ok(ended_estimates && ended_events)
     };
@@ -600,23 +642,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     drop(tx);
     serving
         .join()
-        .map_err(|_| anyhow!("the Foxglove sending thread panicked"))?;
+        .map_err(|_| anyhow!("the Foxglove sending thread panicked"))??;
     let linger = Instant::now() + LINGER;
     while server.clients() > 0 && Instant::now() < linger {
         std::thread::sleep(Duration::from_millis(20));
     }
+    let closed = match Arc::try_unwrap(server) {
+        Ok(server) => server.stop(),
+        Err(_) => bail!("the Foxglove server is still in use"),
+    };
+    if !closed {
+        crate::say!("a client took no close within {CLOSE_WAIT:?}: its connection was cut");
+    }
+    // A client that could not take its close had not read what was sent before it either.
     crate::say!(
         "{}",
         summary_line(
             drops.load(Ordering::Relaxed),
             published,
-            fell_behind.load(Ordering::Relaxed)
+            fell_behind.load(Ordering::Relaxed) || !closed
         )
     );
-    match Arc::try_unwrap(server) {
-        Ok(server) => server.stop(),
-        Err(_) => bail!("the Foxglove server is still in use"),
-    }
     Ok(())
 }
 
@@ -650,5 +696,116 @@ mod tests {
             let e = parse_addr(bad).unwrap_err().to_string();
             assert!(e.contains(says), "{bad}: {e}");
         }
+    }
+
+    /// A WebSocket client by hand, so that its receive buffer can be made small: it connects,
+    /// subscribes to the one channel and never reads again.
+    fn stalled_client(addr: SocketAddr) -> std::net::TcpStream {
+        use std::io::{Read, Write};
+        let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None)
+            .expect("socket");
+        sock.set_recv_buffer_size(4096).expect("SO_RCVBUF");
+        sock.connect(&addr.into()).expect("connect");
+        let mut s: std::net::TcpStream = sock.into();
+        write!(
+            s,
+            "GET / HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+             Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+             Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+        )
+        .expect("upgrade request");
+        // The answer, then frames (a server's are unmasked) until the advertisement.
+        let mut buf = Vec::new();
+        let mut chunk = [0u8; 4096];
+        let mut at = None;
+        let channel = loop {
+            let n = s.read(&mut chunk).expect("read");
+            assert!(
+                n > 0,
+                "the server closed: {}",
+                String::from_utf8_lossy(&buf)
+            );
+            buf.extend_from_slice(&chunk[..n]);
+            let start = match at {
+                Some(a) => a,
+                None => match buf.windows(4).position(|w| w == b"\r\n\r\n") {
+                    Some(p) => {
+                        assert!(buf.starts_with(b"HTTP/1.1 101"), "{buf:?}");
+                        p + 4
+                    }
+                    None => continue,
+                },
+            };
+            let mut p = start;
+            let mut found = None;
+            while buf.len() >= p + 2 {
+                let (op, len7) = (buf[p] & 0x0f, usize::from(buf[p + 1] & 0x7f));
+                let (len, head) = match len7 {
+                    126 if buf.len() >= p + 4 => {
+                        (usize::from(u16::from_be_bytes([buf[p + 2], buf[p + 3]])), 4)
+                    }
+                    127 if buf.len() >= p + 10 => {
+                        let b: [u8; 8] = buf[p + 2..p + 10].try_into().expect("8 bytes");
+                        (usize::try_from(u64::from_be_bytes(b)).expect("length"), 10)
+                    }
+                    126 | 127 => break,
+                    n => (n, 2),
+                };
+                if buf.len() < p + head + len {
+                    break;
+                }
+                let payload = &buf[p + head..p + head + len];
+                if op == 1 {
+                    let v: serde_json::Value = serde_json::from_slice(payload).expect("json");
+                    if v["op"] == "advertise" {
+                        found = v["channels"][0]["id"].as_u64();
+                    }
+                }
+                p += head + len;
+            }
+            at = Some(p);
+            if let Some(id) = found {
+                break id;
+            }
+        };
+        let sub =
+            format!(r#"{{"op":"subscribe","subscriptions":[{{"id":1,"channelId":{channel}}}]}}"#);
+        // Masked with the zero key, which leaves the payload as it is.
+        let mut frame = vec![0x81, 0x80 | u8::try_from(sub.len()).expect("short")];
+        frame.extend_from_slice(&[0, 0, 0, 0]);
+        frame.extend_from_slice(sub.as_bytes());
+        s.write_all(&frame).expect("subscribe");
+        s
+    }
+
+    #[test]
+    fn a_client_that_never_reads_does_not_hold_the_stop() {
+        let spec = Spec {
+            topic: "/x".into(),
+            encoding: "json".into(),
+            schema_name: "x".into(),
+            schema_encoding: "jsonschema".into(),
+            schema: b"{}".to_vec(),
+        };
+        let server = Server::start("127.0.0.1:0", &[spec], Options::default()).expect("start");
+        let _client = stalled_client(server.addr());
+        while !server.wanted(0) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // Far more than the kernel's buffers (4 KiB to receive, at most 4 MiB to send) and the
+        // client's backlog hold: the socket is full, and the close frame cannot be written.
+        let msg = vec![b' '; 16 * 1024];
+        for i in 0..2000u64 {
+            server.log(0, &msg, i);
+            if i % 100 == 0 {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || tx.send(server.stop()));
+        let closed = rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("stop did not return with a client that never reads");
+        assert!(!closed, "the stalled client took its close");
     }
 }

@@ -186,12 +186,21 @@ impl Recording {
             toml: toml.to_string(),
             seed,
         };
-        rec.write(SCENARIO_TOPIC, &serde_json::to_value(&scenario)?)?;
+        rec.write(SCENARIO_TOPIC, &scenario)?;
         rec.write(scene::TOPIC, &scene::world(s, now_ns(), 0, None))?;
         Ok(rec)
     }
 
-    pub fn write(&mut self, topic: &str, v: &Value) -> anyhow::Result<()> {
+    pub fn write<T: serde::Serialize + ?Sized>(
+        &mut self,
+        topic: &str,
+        v: &T,
+    ) -> anyhow::Result<()> {
+        self.write_bytes(topic, &serde_json::to_vec(v)?)
+    }
+
+    /// Writes a message already in its JSON form.
+    pub fn write_bytes(&mut self, topic: &str, json: &[u8]) -> anyhow::Result<()> {
         let channel_id = *self
             .channels
             .get(topic)
@@ -206,7 +215,7 @@ impl Recording {
                     log_time: t,
                     publish_time: t,
                 },
-                &serde_json::to_vec(v)?,
+                json,
             )
             .with_context(|| format!("cannot write the recording {}", self.path.display()))?;
         *count += 1;
@@ -277,7 +286,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     // Returns whether both end markers have been seen.
     let mut pass = || -> anyhow::Result<bool> {
         observer.drain(|m| {
-            rec.write(m.topic().mcap, &m.json())?;
+            rec.write_bytes(m.topic().mcap, &m.json_bytes())?;
             match &m {
                 Message::Estimate(m) if m.t == END => ended_estimates = true,
                 Message::Event(m) => {

@@ -8,52 +8,202 @@ use std::collections::BTreeMap;
 use nrb_bus::Message;
 use nrb_bus::msg::{StateEstimate, Tree, Truth};
 use nrb_core::Scenario;
-use serde_json::{Value, json};
+use schemars::JsonSchema;
+use serde::Serialize;
 
 pub const TOPIC: &str = "/foxglove/scene";
 pub const SCHEMA_NAME: &str = "foxglove.SceneUpdate";
 
-type Rgba = [f64; 4];
-const WORLD: Rgba = [0.6, 0.6, 0.6, 1.0];
-const OBSTACLE: Rgba = [0.85, 0.2, 0.2, 1.0];
-const GOAL: Rgba = [0.1, 0.7, 0.2, 1.0];
-const TREE: Rgba = [0.5, 0.6, 0.9, 0.6];
-const PATH: Rgba = [0.1, 0.2, 0.9, 1.0];
-const ROBOT: Rgba = [0.1, 0.1, 0.1, 1.0];
-const ESTIMATE: Rgba = [0.9, 0.5, 0.0, 1.0];
+// The part of Foxglove's SceneUpdate schema that the scene uses, as types: written straight to
+// JSON (building `serde_json::Value` maps for every point cost the recorder and the live server
+// most of their time), and the channel's JSON schema generated from them.
 
-fn time(ns: u64) -> Value {
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
+/// An update of the 3D panel's scene (Foxglove's `foxglove.SceneUpdate`).
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct SceneUpdate {
+    /// Always empty: each update replaces entities by id.
+    pub deletions: Vec<SceneEntityDeletion>,
+    pub entities: Vec<SceneEntity>,
 }
 
-fn pt(p: [f64; 2]) -> Value {
-    json!({"x": p[0], "y": p[1], "z": 0.0})
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct SceneEntityDeletion {
+    pub timestamp: Time,
+    /// 0: the entity `id`; 1: all entities.
+    #[serde(rename = "type")]
+    pub kind: u32,
+    pub id: String,
 }
+
+/// A time or duration in Foxglove's form.
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct Time {
+    pub sec: u64,
+    pub nsec: u64,
+}
+
+impl Time {
+    fn from_ns(ns: u64) -> Self {
+        Self {
+            sec: ns / 1_000_000_000,
+            nsec: ns % 1_000_000_000,
+        }
+    }
+}
+
+/// One drawn object; the scene draws everything with lines.
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct SceneEntity {
+    pub timestamp: Time,
+    pub frame_id: &'static str,
+    pub id: &'static str,
+    /// Zero: until replaced.
+    pub lifetime: Time,
+    pub frame_locked: bool,
+    pub metadata: Unused,
+    pub arrows: Unused,
+    pub cubes: Unused,
+    pub spheres: Unused,
+    pub cylinders: Unused,
+    pub lines: Vec<LinePrimitive>,
+    pub triangles: Unused,
+    pub texts: Unused,
+    pub models: Unused,
+}
+
+/// A primitive list the scene never fills, written as `[]` (Foxglove expects every list).
+#[derive(Debug, Clone, Copy)]
+pub struct Unused;
+
+impl Serialize for Unused {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeSeq;
+        s.serialize_seq(Some(0))?.end()
+    }
+}
+
+impl JsonSchema for Unused {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Unused".into()
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({"type": "array", "maxItems": 0})
+    }
+}
+
+#[derive(Debug, Clone, Serialize, JsonSchema)]
+pub struct LinePrimitive {
+    /// 0: strip, 1: loop, 2: list of segments.
+    #[serde(rename = "type")]
+    pub kind: u32,
+    pub pose: Pose,
+    pub thickness: f64,
+    pub scale_invisible: bool,
+    pub points: Vec<Point3>,
+    pub color: Color,
+    /// Per-point colours: none, `color` for all.
+    pub colors: Vec<Color>,
+    /// Indices into `points`: none, all in order.
+    pub indices: Vec<u32>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct Pose {
+    pub position: Point3,
+    pub orientation: Quaternion,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct Point3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, JsonSchema)]
+pub struct Color {
+    pub r: f64,
+    pub g: f64,
+    pub b: f64,
+    pub a: f64,
+}
+
+const fn rgba(r: f64, g: f64, b: f64, a: f64) -> Color {
+    Color { r, g, b, a }
+}
+const WORLD: Color = rgba(0.6, 0.6, 0.6, 1.0);
+const OBSTACLE: Color = rgba(0.85, 0.2, 0.2, 1.0);
+const GOAL: Color = rgba(0.1, 0.7, 0.2, 1.0);
+const TREE: Color = rgba(0.5, 0.6, 0.9, 0.6);
+const PATH: Color = rgba(0.1, 0.2, 0.9, 1.0);
+const ROBOT: Color = rgba(0.1, 0.1, 0.1, 1.0);
+const ESTIMATE: Color = rgba(0.9, 0.5, 0.0, 1.0);
 
 /// A line primitive: kind 0 strip, 1 loop, 2 list.
-fn line(kind: u32, points: &[[f64; 2]], thickness: f64, c: Rgba) -> Value {
-    json!({
-        "type": kind,
-        "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                 "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-        "thickness": thickness, "scale_invisible": false,
-        "points": points.iter().map(|&p| pt(p)).collect::<Vec<_>>(),
-        "color": {"r": c[0], "g": c[1], "b": c[2], "a": c[3]},
-        "colors": [], "indices": []
-    })
+fn line(kind: u32, points: &[[f64; 2]], thickness: f64, color: Color) -> LinePrimitive {
+    LinePrimitive {
+        kind,
+        pose: Pose {
+            position: Point3 {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+            },
+            orientation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            },
+        },
+        thickness,
+        scale_invisible: false,
+        points: points
+            .iter()
+            .map(|p| Point3 {
+                x: p[0],
+                y: p[1],
+                z: 0.0,
+            })
+            .collect(),
+        color,
+        colors: Vec::new(),
+        indices: Vec::new(),
+    }
 }
 
-fn entity(ns: u64, id: &str, lines: Vec<Value>) -> Value {
-    json!({
-        "timestamp": time(ns), "frame_id": "world", "id": id,
-        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
-        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": lines,
-        "triangles": [], "texts": [], "models": []
-    })
+fn entity(ns: u64, id: &'static str, lines: Vec<LinePrimitive>) -> SceneEntity {
+    SceneEntity {
+        timestamp: Time::from_ns(ns),
+        frame_id: "world",
+        id,
+        lifetime: Time { sec: 0, nsec: 0 },
+        frame_locked: false,
+        metadata: Unused,
+        arrows: Unused,
+        cubes: Unused,
+        spheres: Unused,
+        cylinders: Unused,
+        lines,
+        triangles: Unused,
+        texts: Unused,
+        models: Unused,
+    }
 }
 
-pub fn update(entities: Vec<Value>) -> Value {
-    json!({"deletions": [], "entities": entities})
+pub fn update(entities: Vec<SceneEntity>) -> SceneUpdate {
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    }
 }
 
 fn rect(r: &nrb_core::Rect) -> Vec<[f64; 2]> {
@@ -87,7 +237,7 @@ pub fn ellipse(c: [f64; 2], p: [f64; 4]) -> Vec<[f64; 2]> {
 
 /// World bounds, goal, and the obstacles where they are at step `t` (tracked ones from the
 /// true joint state `z`, the others on their constant-velocity path).
-pub fn world(s: &Scenario, ns: u64, t: u64, z: Option<&[f64]>) -> Value {
+pub fn world(s: &Scenario, ns: u64, t: u64, z: Option<&[f64]>) -> SceneUpdate {
     let mut obstacles = Vec::new();
     for o in &s.obstacles {
         let c = o.polygon.centroid();
@@ -113,7 +263,7 @@ pub fn plan(
     ns: u64,
     tree: &nrb_bus::msg::Tree,
     reference: Option<&nrb_bus::msg::Trajectory>,
-) -> Value {
+) -> SceneUpdate {
     let nodes = &tree.nodes[..tree.len as usize];
     let mut segments = Vec::with_capacity(2 * nodes.len());
     for n in nodes {
@@ -139,7 +289,12 @@ pub fn plan(
 }
 
 /// The robot: its true disc and heading, and the estimated position's 2σ ellipse.
-pub fn robot(s: &Scenario, ns: u64, truth: &[f64], estimate: Option<(&[f64], &[f64])>) -> Value {
+pub fn robot(
+    s: &Scenario,
+    ns: u64,
+    truth: &[f64],
+    estimate: Option<(&[f64], &[f64])>,
+) -> SceneUpdate {
     let (x, y, th) = (truth[0], truth[1], truth[2]);
     let disc: Vec<[f64; 2]> = (0..24)
         .map(|k| {
@@ -201,7 +356,7 @@ impl<'a> Painter<'a> {
     }
 
     /// The scene before the first message: the world at step 0.
-    pub fn start(&self, ns: u64) -> Value {
+    pub fn start(&self, ns: u64) -> SceneUpdate {
         world(self.s, ns, 0, None)
     }
 
@@ -213,7 +368,7 @@ impl<'a> Painter<'a> {
         m: &Message,
         ns: u64,
         live: bool,
-        mut out: impl FnMut(Part, Value) -> anyhow::Result<()>,
+        mut out: impl FnMut(Part, SceneUpdate) -> anyhow::Result<()>,
     ) -> anyhow::Result<()> {
         match m {
             Message::Truth(m) => {
@@ -246,8 +401,12 @@ impl<'a> Painter<'a> {
                         self::robot(self.s, ns, &tr.z[..tr.len as usize], Some(est)),
                     )?;
                 }
-                self.truths = self.truths.split_off(&m.t);
-                self.waiting.remove(k);
+                let drawn = m.t;
+                self.truths = self.truths.split_off(&drawn);
+                // This one, and any older one whose truth never came (a live server's full
+                // queue drops messages) and now never will.
+                self.waiting.retain(|w| w.t > drawn);
+                k = 0;
             } else {
                 k += 1;
             }
@@ -256,19 +415,10 @@ impl<'a> Painter<'a> {
     }
 }
 
-/// A JSON schema good enough for tools that validate; Foxglove picks the renderer by the name.
+/// The channel's JSON schema, generated from [`SceneUpdate`] and titled with the schema name
+/// by which Foxglove picks its renderer.
 pub fn schema() -> String {
-    json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": SCHEMA_NAME,
-        "type": "object",
-        "properties": {
-            "deletions": {"type": "array", "items": {"type": "object"}},
-            "entities": {"type": "array", "items": {"type": "object", "properties": {
-                "timestamp": {"type": "object"}, "frame_id": {"type": "string"},
-                "id": {"type": "string"}, "lines": {"type": "array"}}}}
-        },
-        "required": ["deletions", "entities"]
-    })
-    .to_string()
+    let mut s = schemars::schema_for!(SceneUpdate);
+    s.insert("title".into(), serde_json::Value::from(SCHEMA_NAME));
+    serde_json::to_string(&s).unwrap_or_default()
 }

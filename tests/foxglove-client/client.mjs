@@ -136,6 +136,7 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     const msg = JSON.parse(decoder.decode(data));
     if (typeof msg.t === "number") rec.t = msg.t;
     if (Array.isArray(msg.entities)) rec.ids = msg.entities.map((e) => e.id);
+    if (msg !== null && typeof msg === "object") rec.keys = Object.keys(msg);
   } catch (e) {
     rec.unparsed = String(e);
   }

@@ -165,6 +165,35 @@ fn recorded_channels(file: &Path) -> BTreeMap<String, [String; 4]> {
         .collect()
 }
 
+/// What `docs/foxglove-layout.json` reads: (topic, plotted field) for each plot path, and
+/// (topic, None) for the topics its 3D and raw-message panels show.
+fn layout_uses() -> Vec<(String, Option<String>)> {
+    let layout: Value = serde_json::from_str(
+        &std::fs::read_to_string(repo_root().join("docs/foxglove-layout.json")).unwrap(),
+    )
+    .unwrap();
+    let mut uses = Vec::new();
+    for panel in layout["configById"].as_object().unwrap().values() {
+        for path in panel["paths"].as_array().into_iter().flatten() {
+            let (topic, field) = path["value"].as_str().unwrap().split_once('.').unwrap();
+            let name = field.split('[').next().unwrap();
+            uses.push((topic.to_string(), Some(name.to_string())));
+        }
+        for topic in panel["topics"]
+            .as_object()
+            .into_iter()
+            .flat_map(|t| t.keys())
+        {
+            uses.push((topic.clone(), None));
+        }
+        if let Some(topic) = panel["topicPath"].as_str() {
+            uses.push((topic.to_string(), None));
+        }
+    }
+    assert!(uses.len() >= 8, "{uses:?}");
+    uses
+}
+
 #[test]
 fn a_live_run_is_served_to_the_protocol_client_and_a_stalled_client_costs_it_nothing() {
     // A client that reads everything, and tries to publish and to set a parameter.
@@ -254,9 +283,29 @@ fn a_live_run_is_served_to_the_protocol_client_and_a_stalled_client_costs_it_not
         );
     }
     assert!(of(&ev, "message").any(|e| e["topic"] == "/scenario"));
+    // The shipped layout works unchanged on the live server: every topic it shows is advertised,
+    // and every field it plots is in the messages this client got.
+    let advertised_topics = advertised(&ev);
+    for (topic, field) in layout_uses() {
+        assert!(
+            advertised_topics.contains_key(&topic),
+            "layout: {topic} not advertised"
+        );
+        if let Some(field) = field {
+            let has = of(&ev, "message")
+                .filter(|e| e["topic"] == topic.as_str())
+                .any(|e| {
+                    e["keys"]
+                        .as_array()
+                        .is_some_and(|k| k.contains(&field.clone().into()))
+                });
+            assert!(has, "layout: no {topic} with {field} reached the client");
+        }
+    }
 
     // A client that subscribes to everything and never reads, with a backlog of 8 messages so
-    // that it is surely left behind whatever the kernel buffers.
+    // that it is surely left behind whatever the kernel buffers. The run must end all the same
+    // (that the server's stop returns with such a client is nodes' foxglove unit test).
     let stalled_dir = out_dir("stalled");
     let mut run = start_run(&stalled_dir, &["--foxglove-backlog", "8"]);
     let url = wait_for_line(
@@ -265,6 +314,15 @@ fn a_live_run_is_served_to_the_protocol_client_and_a_stalled_client_costs_it_not
         &mut run,
     );
     let mut stalled = client(&url, &["--stall"]);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while run.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = run.kill();
+            let _ = stalled.kill();
+            panic!("the run did not end with a stalled Foxglove client connected");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let out = run.wait_with_output().unwrap();
     let stalled_stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(out.status.code(), Some(0), "{stalled_stderr}");
