@@ -712,16 +712,7 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
     }
     if let Some((addr, counts)) = &live.foxglove {
         match counts {
-            Some(c) => eprintln!(
-                "foxglove:         ws://{addr}: {} of {} messages dropped in the queue{}",
-                c.dropped,
-                c.published,
-                if c.fell_behind {
-                    "; a client fell behind and lost its oldest messages"
-                } else {
-                    ""
-                }
-            ),
+            Some(c) => eprintln!("foxglove:         ws://{addr}: {c}"),
             None => eprintln!("foxglove:         ws://{addr}: ended before its summary"),
         }
     }

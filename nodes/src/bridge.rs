@@ -28,8 +28,8 @@ pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 /// Messages waiting for the network side before the bridge starts dropping (`--zenoh-queue`).
 pub const DEFAULT_QUEUE: u32 = 4096;
 
-/// How often the bridge drains its queues: the loop's fastest (about 2000 steps/s) fills a
-/// topic's 64-message queue in 30 ms.
+/// How often the bridge drains its queues: the loop's fastest seen (about 7,000 steps/s) fills a
+/// topic's 64-message queue in 9 ms.
 const POLL: Duration = Duration::from_millis(3);
 
 /// How long the network side may go on sending what is queued once the run has ended: a slow

@@ -35,11 +35,12 @@ pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
 pub const DEFAULT_QUEUE: u32 = 4096;
 
 /// Messages the server holds for each client: a client further behind loses the oldest. About
-/// two seconds of the loop at its fastest, and the SDK's own default.
+/// 190 steps of a run (some 5.4 messages a step): 38 s of a `--realtime` run at dt = 0.2 s, a
+/// few tens of milliseconds at the loop's full speed. The SDK's own default.
 pub const CLIENT_BACKLOG: usize = 1024;
 
 /// How often the live server drains its queues (as the bridge: a topic's 64-message queue
-/// fills in about 30 ms at the loop's fastest).
+/// fills in about 9 ms at 7,000 steps/s, the loop's fastest seen).
 const POLL: Duration = Duration::from_millis(3);
 
 /// How long the serving thread may go on taking what is queued once the run has ended.
@@ -305,14 +306,12 @@ fn hear_sdk(fell_behind: Arc<AtomicBool>) {
 
 /// The live server's last line, which `nrb run`'s summary reads back (`parse_summary`).
 fn summary_line(dropped: u64, published: u64, fell_behind: bool) -> String {
-    format!(
-        "foxglove: done, {dropped} of {published} messages dropped in the queue{}",
-        if fell_behind {
-            "; a client fell behind and lost its oldest messages"
-        } else {
-            ""
-        }
-    )
+    let s = Summary {
+        dropped,
+        published,
+        fell_behind,
+    };
+    format!("foxglove: done, {s}")
 }
 
 /// What the live server's last line says.
@@ -323,6 +322,21 @@ pub struct Summary {
     pub published: u64,
     /// Some client fell behind and lost its oldest messages.
     pub fell_behind: bool,
+}
+
+/// As `nrb run`'s summary says it: `N of M messages dropped in the queue[; a client fell …]`.
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} of {} messages dropped in the queue",
+            self.dropped, self.published
+        )?;
+        if self.fell_behind {
+            write!(f, "; a client fell behind and lost its oldest messages")?;
+        }
+        Ok(())
+    }
 }
 
 pub fn parse_summary(line: &str) -> Option<Summary> {

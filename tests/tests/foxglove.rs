@@ -418,11 +418,18 @@ fn play_serves_the_recording(file: &Path) {
     same_channels(&advertised(&ev), &recorded_channels(file));
 
     // Before the seek, log times never go back (what is sent again to a late subscriber is
-    // stamped with the playback time), and neither does the server's time.
+    // stamped with the playback time), and neither does the server's time. The seek's own
+    // messages may reach the client before the server's answer to it (the SDK sends data and
+    // control on two queues), so "before" ends where the client asked.
+    assert!(
+        ev.iter()
+            .any(|e| e["event"] == "playbackState" && e["didSeek"] == true),
+        "the server answered the seek"
+    );
     let seek_at = ev
         .iter()
-        .position(|e| e["event"] == "playbackState" && e["didSeek"] == true)
-        .expect("the server answered the seek");
+        .position(|e| e["event"] == "seekSent")
+        .expect("the client asked for a seek");
     let before: Vec<u64> = ev[..seek_at]
         .iter()
         .filter(|e| e["event"] == "message")
