@@ -185,14 +185,21 @@ pub fn check(rec: &Recording, nodes: &[Role]) -> anyhow::Result<()> {
         bail!("--nodes: choose perception, controller or both");
     }
     let steps = rec.inputs.len();
+    // Why a message is missing, where the reader found out: a damaged or cut file.
+    let why = rec
+        .truncated
+        .as_ref()
+        .map_or("damaged or cut?".to_string(), |w| format!("it is cut: {w}"));
     if controller && rec.trajectories.is_empty() {
-        bail!("the recording has no /planner/trajectory to give the controller (damaged or cut?)");
+        bail!("the recording has no /planner/trajectory to give the controller ({why})");
     }
     if steps == 0 {
         // Nothing to compare; and a process that starts only to be told the run is over may
         // end before a reader here has connected to it (iceoryx2 connects a reader to a
         // writer when it reads), which would read as a lost process.
-        bail!("the recording ends before the loop's first control input: nothing to replay (cut?)");
+        bail!(
+            "the recording ends before the loop's first control input: nothing to replay ({why})"
+        );
     }
     if rec.estimates.len() < steps || (perception && rec.measurements.len() < steps) {
         bail!(

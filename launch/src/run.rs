@@ -415,11 +415,6 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
     if let Some(line) = &key_line {
         progress_line.message(line);
     }
-    if let Some(addr) = &o.foxglove {
-        progress_line.message(&format!(
-            "serving Foxglove on ws://{addr} (in the app: Open connection → Foxglove WebSocket)"
-        ));
-    }
     let barrier = Duration::from_secs_f64(if o.listen.is_some() {
         o.join_timeout + JOIN_SLACK_S
     } else {
@@ -446,6 +441,18 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
         })?;
         if !went {
             return Ok(());
+        }
+        // The live server said where it listens before it joined the barrier: the address it
+        // bound (the system's choice for a port 0), not the one asked for.
+        if let Some(p) = procs.iter().find(|p| p.name == Role::Foxglove) {
+            let addr = p
+                .log
+                .find_line(Duration::from_secs(1), nrb_nodes::foxglove::parse_serving)
+                .or(o.foxglove.clone())
+                .unwrap_or_default();
+            progress_line.message(&format!(
+                "serving Foxglove on ws://{addr} (in the app: Open connection → Foxglove WebSocket)"
+            ));
         }
         let mut last_rss = Instant::now() - Duration::from_secs(1);
         let receivers: [&dyn nrb_bus::Wakeable; 4] = [&estimates, &events, &truth, &progress];

@@ -87,6 +87,25 @@ impl Log {
         })
     }
 
+    /// The first of the lines copied so far (the last [`TAIL_LINES`]) for which `f` says
+    /// something, waiting up to `within` for it while the process runs: a line the process
+    /// wrote just before it told its peers may still be in the pipe.
+    pub fn find_line<T>(&self, within: Duration, f: impl Fn(&str) -> Option<T>) -> Option<T> {
+        let deadline = Instant::now() + within;
+        loop {
+            let found = self
+                .tail
+                .lock()
+                .ok()
+                .and_then(|t| t.last.iter().find_map(|l| f(l)));
+            let running = self.copier.as_ref().is_some_and(|c| !c.is_finished());
+            if found.is_some() || !running || Instant::now() >= deadline {
+                return found;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// The last `lines` lines, once the process is gone: waits up to a second for the copier to
     /// reach the end of the pipe, so that the lines written just before the exit are in.
     pub fn tail(&mut self, lines: usize) -> String {

@@ -15,11 +15,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, anyhow};
 use nrb_bus::msg::{PlanProgress, SimEvent};
 use nrb_bus::topic::RECORDED;
-use nrb_bus::{Bus, BusError, EventKind, Message, Role, json};
+use nrb_bus::{Bus, EventKind, Message, Role, json};
 use serde_json::json;
 use zenoh::Wait;
 
-use crate::observe::Observer;
+use crate::observe::{Observer, Seen};
 use crate::{Args, END, announce_within, load_scenario};
 
 /// The default endpoint (docs/design.md §4).
@@ -27,10 +27,6 @@ pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
 /// Messages waiting for the network side before the bridge starts dropping (`--zenoh-queue`).
 pub const DEFAULT_QUEUE: u32 = 4096;
-
-/// How often the bridge drains its queues: the loop's fastest seen (about 7,000 steps/s) fills a
-/// topic's 64-message queue in 9 ms.
-const POLL: Duration = Duration::from_millis(3);
 
 /// How long the network side may go on sending what is queued once the run has ended: a slow
 /// subscriber must not hold the run's end hostage; what is left then counts as dropped.
@@ -198,66 +194,43 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     });
 
     announce_within(&bus, Role::Bridge, args.barrier())?;
-    let (mut ended_estimates, mut ended_events) = (false, false);
-    let mut last_check = Instant::now();
     let mut published: BTreeMap<&'static str, u64> = BTreeMap::new();
-    // One pass over what is queued: the status updated, and what some subscriber wants sent.
-    // Returns whether both end markers have been seen.
-    let mut pass = || -> anyhow::Result<bool> {
-        let (mut step, mut event, mut planning) = (None, None, None);
-        observer.drain(|m| {
-            match &m {
-                Message::Estimate(e) if e.t == END => ended_estimates = true,
-                Message::Estimate(e) => step = Some(e.t),
-                Message::Event(e) => {
-                    ended_events |= e.kind().is_none_or(EventKind::is_terminal);
-                    event = Some(*e);
+    // The status is updated once a pass (what it last saw of each kind), and what some
+    // subscriber wants is queued for the network side.
+    let (mut step, mut event, mut planning) = (None, None, None);
+    let mut finished = false;
+    observer.watch(&bus, |seen| {
+        match seen {
+            Seen::Message(m) => {
+                match &m {
+                    Message::Estimate(e) if e.t != END => step = Some(e.t),
+                    Message::Event(e) => {
+                        finished |= e.kind().is_none_or(EventKind::is_terminal);
+                        event = Some(*e);
+                    }
+                    Message::Progress(p) => planning = Some(*p),
+                    _ => {}
                 }
-                Message::Progress(p) => planning = Some(*p),
-                _ => {}
-            }
-            let i = m.index();
-            if wanted[i].iter().any(|w| w.load(Ordering::Relaxed)) {
-                *published.entry(m.topic().name).or_insert(0) += 1;
-                if tx.try_send((i, m.json_bytes())).is_err() {
-                    drops.fetch_add(1, Ordering::Relaxed);
+                let i = m.index();
+                if wanted[i].iter().any(|w| w.load(Ordering::Relaxed)) {
+                    *published.entry(m.topic().name).or_insert(0) += 1;
+                    if tx.try_send((i, m.json_bytes())).is_err() {
+                        drops.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
             }
-            Ok(())
-        })?;
-        if let Ok(mut st) = status.lock() {
-            st.step = step.or(st.step);
-            st.last_event = event.or(st.last_event);
-            st.planning = planning.or(st.planning);
-            st.state = if ended_events { "finished" } else { "running" };
-            st.published.clone_from(&published);
-        }
-        Ok(ended_estimates && ended_events)
-    };
-    let mut step = || -> anyhow::Result<bool> {
-        if pass()? {
-            return Ok(false);
-        }
-        match bus.beat() {
-            Ok(()) | Err(BusError::Terminated { .. }) => {}
-            Err(e) => return Err(e.into()),
-        }
-        if bus.termination_requested() {
-            return Ok(false);
-        }
-        if last_check.elapsed() >= Duration::from_millis(100) {
-            last_check = Instant::now();
-            if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
-                // What the peers sent before leaving is still in the queues.
-                pass()?;
-                return Ok(false);
+            Seen::Passed => {
+                if let Ok(mut st) = status.lock() {
+                    st.step = step.take().or(st.step);
+                    st.last_event = event.take().or(st.last_event);
+                    st.planning = planning.take().or(st.planning);
+                    st.state = if finished { "finished" } else { "running" };
+                    st.published.clone_from(&published);
+                }
             }
         }
-        Ok(true)
-    };
-    while step()? {
-        std::thread::sleep(POLL);
-    }
+        Ok(())
+    })?;
     if let Ok(mut d) = drain_until.lock() {
         *d = Some(Instant::now() + DRAIN);
     }

@@ -20,12 +20,12 @@ pub use foxglove::websocket::{
     PlaybackCommand, PlaybackControlRequest, PlaybackState, PlaybackStatus,
 };
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use nrb_bus::{Bus, BusError, EventKind, Message, Role};
+use nrb_bus::{Bus, Message, Role};
 
-use crate::observe::Observer;
+use crate::observe::{Observer, Seen};
 use crate::recorder::{self, ScenarioRecord};
 use crate::scene::{self, Part};
-use crate::{Args, END, announce_within, load_scenario};
+use crate::{Args, announce_within, load_scenario};
 
 /// The default address (docs/design.md §7).
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
@@ -38,10 +38,6 @@ pub const DEFAULT_QUEUE: u32 = 4096;
 /// 190 steps of a run (some 5.4 messages a step): 38 s of a `--realtime` run at dt = 0.2 s, a
 /// few tens of milliseconds at the loop's full speed. The SDK's own default.
 pub const CLIENT_BACKLOG: usize = 1024;
-
-/// How often the live server drains its queues (as the bridge: a topic's 64-message queue
-/// fills in about 9 ms at 7,000 steps/s, the loop's fastest seen).
-const POLL: Duration = Duration::from_millis(3);
 
 /// How long the serving thread may go on taking what is queued once the run has ended.
 const DRAIN: Duration = Duration::from_secs(1);
@@ -605,51 +601,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             drops.fetch_add(1, Ordering::Relaxed);
         }
     };
-    let record = ScenarioRecord {
-        scenario: serde_json::to_value(&s)?,
-        toml,
-        seed: args.seed(&s),
-    };
+    let record = ScenarioRecord::new(&s, &toml, args.seed(&s))?;
     send(Item::Scenario(serde_json::to_vec(&record)?));
 
     announce_within(&bus, Role::Foxglove, args.barrier())?;
-    let (mut ended_estimates, mut ended_events) = (false, false);
-    let mut last_check = Instant::now();
-    let mut pass = || -> anyhow::Result<bool> {
-        observer.drain(|m| {
-            match &m {
-                Message::Estimate(e) if e.t == END => ended_estimates = true,
-                Message::Event(e) => ended_events |= e.kind().is_none_or(EventKind::is_terminal),
-                _ => {}
-            }
+    observer.watch(&bus, |seen| {
+        if let Seen::Message(m) = seen {
             send(Item::Bus(m, recorder::now_ns()));
-            Ok(())
-        })?;
-        Ok(ended_estimates && ended_events)
-    };
-    let mut step = || -> anyhow::Result<bool> {
-        if pass()? {
-            return Ok(false);
         }
-        match bus.beat() {
-            Ok(()) | Err(BusError::Terminated { .. }) => {}
-            Err(e) => return Err(e.into()),
-        }
-        if bus.termination_requested() {
-            return Ok(false);
-        }
-        if last_check.elapsed() >= Duration::from_millis(100) {
-            last_check = Instant::now();
-            if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
-                pass()?;
-                return Ok(false);
-            }
-        }
-        Ok(true)
-    };
-    while step()? {
-        std::thread::sleep(POLL);
-    }
+        Ok(())
+    })?;
     if let Ok(mut d) = drain_until.lock() {
         *d = Some(Instant::now() + DRAIN);
     }

@@ -1,16 +1,66 @@
 //! Every recorded topic of a run, subscribed by one process that must see all of it (the
-//! recorder, the bridge): one receiver per topic of [`nrb_bus::topic::RECORDED`], drained in
-//! the loop's causal order.
+//! recorder, the bridge, the Foxglove server): one receiver per topic of
+//! [`nrb_bus::topic::RECORDED`], drained in the loop's causal order, and the one loop those
+//! watchers run until the run ends ([`Observer::watch`]).
 
 use nrb_bus::msg::{
     ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
     Trajectory, Tree, Truth,
 };
-use nrb_bus::{Bus, BusError, Message, Receiver, Wakeable, ZeroCopySend, topic};
+use std::time::{Duration, Instant};
+
+use nrb_bus::{Bus, BusError, EventKind, Message, Receiver, Role, Wakeable, ZeroCopySend, topic};
+
+use crate::END;
+
+/// How often a polled observer drains its queues: the loop's fastest seen (about 7,000 steps/s)
+/// fills a topic's 64-message queue in 9 ms.
+const POLL: Duration = Duration::from_millis(3);
+
+/// How often a watcher looks whether every loop process has left (a look reads the bus's
+/// heartbeat table).
+const LOOK: Duration = Duration::from_millis(100);
+
+/// What [`Observer::watch`] hands its watcher.
+#[derive(Debug)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "moved once into the watcher, never stored: a box would cost an allocation a message"
+)]
+pub enum Seen {
+    /// The next message, in [`Observer::drain`]'s order.
+    Message(Message),
+    /// A pass over the queues is over.
+    Passed,
+}
+
+/// Why [`Observer::watch`] returned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ended {
+    /// Both end markers seen: the estimates' (perception's last) and a terminal sim event.
+    Complete,
+    /// `nrb run` asked the run to stop; what was queued then was handed on.
+    Stopped,
+    /// Every loop process left without both end markers (what they sent is handed on).
+    PeersGone,
+}
+
+impl Ended {
+    /// The recording's `ended` metadata value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Ended::Complete => "complete",
+            Ended::Stopped => "stopped",
+            Ended::PeersGone => "peers_gone",
+        }
+    }
+}
 
 /// A receiver on every recorded topic of the run.
 #[derive(Debug)]
 pub struct Observer {
+    /// Whether the receivers wake the process (else they are polled every [`POLL`]).
+    woken: bool,
     truth: Receiver<Truth>,
     measurement: Receiver<Measurement>,
     estimate: Receiver<StateEstimate>,
@@ -53,6 +103,7 @@ impl Observer {
 
     fn make(m: &Make<'_>) -> Result<Self, BusError> {
         Ok(Self {
+            woken: m.1,
             truth: m.on(topic::TRUTH)?,
             measurement: m.on(topic::MEASUREMENT)?,
             estimate: m.on(topic::ESTIMATE)?,
@@ -127,5 +178,68 @@ impl Observer {
                 return Ok(());
             }
         }
+    }
+
+    /// The watchers' loop, until the run ends: every message to `seen` as [`Observer::drain`]
+    /// hands it on, then [`Seen::Passed`] after each pass (the recorder flushes, the bridge
+    /// updates its status). It beats the heartbeat, ends on both end markers, on a stop request (a stop is
+    /// not an error: the file is finished, the last messages sent), and when every loop process
+    /// has left; in the last two cases one more pass hands on what was still queued.
+    pub fn watch(
+        &self,
+        bus: &Bus,
+        mut seen: impl FnMut(Seen) -> anyhow::Result<()>,
+    ) -> anyhow::Result<Ended> {
+        let (mut ended_estimates, mut ended_events) = (false, false);
+        let mut pass = || -> anyhow::Result<bool> {
+            self.drain(|m| {
+                match &m {
+                    Message::Estimate(e) if e.t == END => ended_estimates = true,
+                    Message::Event(e) => {
+                        ended_events |= e.kind().is_none_or(EventKind::is_terminal);
+                    }
+                    _ => {}
+                }
+                seen(Seen::Message(m))
+            })?;
+            seen(Seen::Passed)?;
+            Ok(ended_estimates && ended_events)
+        };
+        let mut ended = Ended::Complete;
+        let mut last_look = Instant::now();
+        let mut step = || -> anyhow::Result<bool> {
+            if pass()? {
+                return Ok(false);
+            }
+            match bus.beat() {
+                Ok(()) | Err(BusError::Terminated { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+            if bus.termination_requested() {
+                pass()?;
+                ended = Ended::Stopped;
+                return Ok(false);
+            }
+            if last_look.elapsed() >= LOOK {
+                last_look = Instant::now();
+                if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
+                    // The last messages may have arrived between the pass above and this look:
+                    // the peers are gone, but what they sent is still in the queues.
+                    if !pass()? {
+                        ended = Ended::PeersGone;
+                    }
+                    return Ok(false);
+                }
+            }
+            Ok(true)
+        };
+        if self.woken {
+            bus.wait_loop(&self.receivers(), LOOK, &mut step)?;
+        } else {
+            while step()? {
+                std::thread::sleep(POLL);
+            }
+        }
+        Ok(ended)
     }
 }

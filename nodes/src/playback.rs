@@ -243,20 +243,35 @@ fn intact_prefix(bytes: &[u8]) -> (usize, Option<String>) {
     (bytes.len(), unplaced)
 }
 
-/// Reads an MCAP recording from its bytes. Errors if the file is not MCAP at all (it does not
-/// start with the MCAP magic); a cut or damaged file is read up to its last intact chunk, and
-/// `truncated` says why reading stopped.
-pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
+/// The intact part of a recording and, when that is not the whole file, why (a damaged or cut
+/// record): what both readers below start from.
+fn intact(bytes: &[u8]) -> anyhow::Result<(mcap::MessageStream<'_>, &[u8], Option<String>)> {
     if !bytes.starts_with(mcap::MAGIC) {
         anyhow::bail!("not an MCAP file: it does not start with the MCAP magic bytes");
     }
     let (intact, damage) = intact_prefix(bytes);
-    let whole = bytes;
-    let bytes = &bytes[..intact];
-    let options = mcap::read::Options::IgnoreEndMagic;
-    let mut out = Recorded::default();
-    let stream = mcap::MessageStream::new_with_options(bytes, options.into())
+    let stream = mcap::MessageStream::new_with_options(&bytes[..intact], READ.into())
         .map_err(|e| anyhow::anyhow!("not an MCAP file: {e}"))?;
+    Ok((stream, &bytes[..intact], damage))
+}
+
+/// A cut recording has no end magic: its intact part is read all the same.
+const READ: mcap::read::Options = mcap::read::Options::IgnoreEndMagic;
+
+/// Why the reading of `whole` stopped short: the damage found before reading, else the record
+/// that failed to read (`stopped`), else a missing footer; `None` for a whole file.
+fn why_cut(damage: Option<String>, stopped: Option<String>, whole: &[u8]) -> Option<String> {
+    damage
+        .or(stopped)
+        .or_else(|| (!whole.ends_with(mcap::MAGIC)).then(|| "the file has no footer".to_string()))
+}
+
+/// Reads an MCAP recording from its bytes. Errors if the file is not MCAP at all (it does not
+/// start with the MCAP magic); a cut or damaged file is read up to its last intact chunk, and
+/// `truncated` says why reading stopped.
+pub fn read(whole: &[u8]) -> anyhow::Result<Recorded> {
+    let (stream, bytes, damage) = intact(whole)?;
+    let mut out = Recorded::default();
     for m in stream {
         match m {
             Ok(m) => {
@@ -287,7 +302,7 @@ pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
             }
         }
     }
-    if let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, options.into()) {
+    if let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, READ.into()) {
         for record in reader {
             match record {
                 Ok(mcap::records::Record::Metadata(m)) => {
@@ -301,12 +316,7 @@ pub fn read(bytes: &[u8]) -> anyhow::Result<Recorded> {
             }
         }
     }
-    if let Some(why) = damage {
-        out.truncated = Some(why);
-    }
-    if out.truncated.is_none() && !whole.ends_with(mcap::MAGIC) {
-        out.truncated = Some("the file has no footer".to_string());
-    }
+    out.truncated = why_cut(damage, out.truncated, whole);
     Ok(out)
 }
 
@@ -322,13 +332,7 @@ pub struct Raw {
 
 /// Every message of the intact part of `bytes`, with its channel.
 pub fn read_raw(bytes: &[u8]) -> anyhow::Result<Raw> {
-    if !bytes.starts_with(mcap::MAGIC) {
-        anyhow::bail!("not an MCAP file: it does not start with the MCAP magic bytes");
-    }
-    let (intact, damage) = intact_prefix(bytes);
-    let options = mcap::read::Options::IgnoreEndMagic;
-    let stream = mcap::MessageStream::new_with_options(&bytes[..intact], options.into())
-        .map_err(|e| anyhow::anyhow!("not an MCAP file: {e}"))?;
+    let (stream, _, damage) = intact(bytes)?;
     let mut out = Raw::default();
     let mut index: BTreeMap<u16, usize> = BTreeMap::new();
     let spec = |c: &mcap::Channel<'_>| {
@@ -372,11 +376,6 @@ pub fn read_raw(bytes: &[u8]) -> anyhow::Result<Raw> {
     }
     // Stable: messages of one log time keep the file's order.
     out.messages.sort_by_key(|m| m.0);
-    if let Some(why) = damage {
-        out.truncated = Some(why);
-    }
-    if out.truncated.is_none() && !bytes.ends_with(mcap::MAGIC) {
-        out.truncated = Some("the file has no footer".to_string());
-    }
+    out.truncated = why_cut(damage, out.truncated, bytes);
     Ok(out)
 }

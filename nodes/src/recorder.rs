@@ -12,12 +12,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use nrb_bus::{Bus, BusError, EventKind, Message, Role, topic};
+use nrb_bus::{Bus, Role, topic};
 use nrb_core::Scenario;
 use serde_json::Value;
 
-use crate::observe::Observer;
-use crate::{Args, END, announce_within, load_scenario, scene};
+use crate::observe::{Observer, Seen};
+use crate::{Args, announce_within, load_scenario, scene};
 
 /// The channel of the scenario record, written once at the start.
 pub const SCENARIO_TOPIC: &str = "/scenario";
@@ -30,6 +30,17 @@ pub struct ScenarioRecord {
     /// The scenario file's text.
     pub toml: String,
     pub seed: u64,
+}
+
+impl ScenarioRecord {
+    /// The record of scenario `s`, read from the file text `toml`, run with the sim's `seed`.
+    pub fn new(s: &Scenario, toml: &str, seed: u64) -> Result<Self, serde_json::Error> {
+        Ok(Self {
+            scenario: serde_json::to_value(s)?,
+            toml: toml.to_string(),
+            seed,
+        })
+    }
 }
 
 /// The JSON Schema of the `/scenario` channel.
@@ -181,12 +192,7 @@ impl Recording {
             last_flush: Instant::now(),
             path: path.to_path_buf(),
         };
-        let scenario = ScenarioRecord {
-            scenario: serde_json::to_value(s)?,
-            toml: toml.to_string(),
-            seed,
-        };
-        rec.write(SCENARIO_TOPIC, &scenario)?;
+        rec.write(SCENARIO_TOPIC, &ScenarioRecord::new(s, toml, seed)?)?;
         rec.write(scene::TOPIC, &scene::world(s, now_ns(), 0, None))?;
         Ok(rec)
     }
@@ -279,59 +285,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     announce_within(&bus, Role::Recorder, args.barrier())?;
 
     let mut painter = scene::Painter::new(&s);
-    let (mut ended_estimates, mut ended_events) = (false, false);
-    let mut ended = "complete";
-    let mut last_check = Instant::now();
-    // One pass over what is queued: each message written, then the scene it completes.
-    // Returns whether both end markers have been seen.
-    let mut pass = || -> anyhow::Result<bool> {
-        observer.drain(|m| {
-            rec.write_bytes(m.topic().mcap, &m.json_bytes())?;
-            match &m {
-                Message::Estimate(m) if m.t == END => ended_estimates = true,
-                Message::Event(m) => {
-                    ended_events |= m.kind().is_none_or(EventKind::is_terminal);
-                }
-                _ => {}
+    // Each message written, then the scene it completes; the file flushed after each pass.
+    let ended = observer
+        .watch(&bus, |seen| match seen {
+            Seen::Message(m) => {
+                rec.write_bytes(m.topic().mcap, &m.json_bytes())?;
+                painter.feed(&m, now_ns(), true, |_, v| rec.write(scene::TOPIC, &v))
             }
-            painter.feed(&m, now_ns(), true, |_, v| rec.write(scene::TOPIC, &v))
-        })?;
-        rec.maybe_flush()?;
-        Ok(ended_estimates && ended_events)
-    };
-    let receivers = observer.receivers();
-    bus.wait_loop(
-        &receivers,
-        Duration::from_millis(100),
-        || -> anyhow::Result<bool> {
-            if pass()? {
-                return Ok(false);
-            }
-            match bus.beat() {
-                // A stop request finishes the file (below) rather than abandoning it.
-                Ok(()) | Err(BusError::Terminated { .. }) => {}
-                Err(e) => return Err(e.into()),
-            }
-            if bus.termination_requested() {
-                ended = "stopped";
-                return Ok(false);
-            }
-            if last_check.elapsed() >= Duration::from_millis(100) {
-                last_check = Instant::now();
-                if bus.missing(&Role::CORE)?.len() == Role::CORE.len() {
-                    // The last messages may have arrived between the pass above and this check:
-                    // the peers are gone, but what they sent is still in the queues.
-                    ended = if pass()? { "complete" } else { "peers_gone" };
-                    return Ok(false);
-                }
-            }
-            Ok(true)
-        },
-    )?;
-    if ended == "stopped" {
-        // What was queued when the stop came is kept.
-        pass()?;
-    }
+            Seen::Passed => rec.maybe_flush(),
+        })?
+        .name();
     let counts = rec.finish(ended)?;
     let total: u64 = counts.values().sum();
     crate::say!("recorder: {total} messages in {} ({ended})", path.display());

@@ -144,7 +144,8 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     job: &Job<NX, NZ>,
 ) -> Steered<NX, NZ> {
     let cutoff = || cutoff.map_or(f64::INFINITY, |c| f64::from_bits(c.load(Ordering::Acquire)));
-    if job.rank >= cutoff() {
+    // A job of rank −∞ ([`Job::full`]) is never skipped, whatever cutoff an earlier batch left.
+    if job.rank > f64::NEG_INFINITY && job.rank >= cutoff() {
         return Steered::Skipped;
     }
     let Some(mut edge) = steerer.solve(&job.start, &job.target) else {

@@ -8,10 +8,11 @@
 // --stall: subscribes to every channel, then stops reading its socket (a client that is
 //   connected but never reads), until killed.
 // --try-publish: asks to advertise a channel and to set a parameter; the server must refuse.
-// --seek-after K: after the K-th estimate, asks the server to seek back to the first message's
-//   log time (a playback control request, which this client library does not offer: sent by hand
-//   in the protocol's binary form) at speed S, and prints the playback states the server answers
-//   with.
+// --seek-after K: after the K-th estimate, asks the server to seek back to the start of its
+//   data (the server info's dataStartTime, as the Foxglove app's start of the timeline; the
+//   first message's log time where the server gives none) at speed S (a playback control
+//   request, which this client library does not offer: sent by hand in the protocol's binary
+//   form), and prints the playback states the server answers with.
 // --seek-at-end: the same seek, once the first end-of-run estimate has come.
 // --exit-after-ends K: exits once K end-of-run estimates (t = 2^64 - 1) have come.
 
@@ -53,6 +54,8 @@ const topicOf = new Map();
 const decoder = new TextDecoder();
 let estimates = 0;
 let firstLogTime = null;
+// The server's start of data (nanoseconds), from its server info.
+let dataStart = null;
 let sought = false;
 
 // Playback states (opcode 5) are not parsed by this client library: read here from the socket.
@@ -93,9 +96,13 @@ client.on("error", (e) => {
     out({ event: "error", message: String(e?.message ?? e) });
   }
 });
-client.on("serverInfo", (info) =>
-  out({ event: "serverInfo", name: info.name, capabilities: info.capabilities }),
-);
+client.on("serverInfo", (info) => {
+  const t = info.dataStartTime;
+  if (t && typeof t.sec === "number" && typeof t.nsec === "number") {
+    dataStart = BigInt(t.sec) * 1000000000n + BigInt(t.nsec);
+  }
+  out({ event: "serverInfo", name: info.name, capabilities: info.capabilities, dataStart });
+});
 client.on("status", (s) => out({ event: "status", level: s.level, message: s.message }));
 client.on("time", (t) => out({ event: "time", timestamp: t.timestamp }));
 client.on("advertise", (channels) => {
@@ -148,7 +155,7 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
       ends += 1;
       if (flag("--seek-at-end") && !sought) {
         sought = true;
-        seek(firstLogTime);
+        seek(dataStart ?? firstLogTime);
       }
       if (exitAfterEnds > 0 && ends >= exitAfterEnds) {
         client.close();
@@ -157,7 +164,7 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
     }
     if (seekAfter > 0 && estimates === seekAfter && !sought) {
       sought = true;
-      seek(firstLogTime);
+      seek(dataStart ?? firstLogTime);
     }
   }
 });

@@ -1,8 +1,8 @@
 //! `nrb-tests`: helpers for the end-to-end tests in `tests/tests/`, which drive the real `nrb`
 //! program (and, as they land, its processes and recordings) as a user would.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
@@ -27,6 +27,21 @@ pub fn nrb_binary() -> PathBuf {
         bin.display()
     );
     bin
+}
+
+/// `nrb run SCENARIO ARGS --out OUT` from the repository root, to be spawned: no input, its
+/// output thrown away, its standard error (the run's summary) piped to the test.
+pub fn nrb_run(scenario: &str, args: &[&str], out: &Path) -> Command {
+    let mut c = Command::new(nrb_binary());
+    c.args(["run", scenario])
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .current_dir(repo_root())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    c
 }
 
 /// Runs `nrb` with `args` from the repository root.
@@ -159,6 +174,29 @@ pub fn loop_streams(rec: &nrb_nodes::playback::Recorded) -> String {
         }
     }
     s
+}
+
+/// Where two streams of [`loop_streams`] first differ: line numbers and both lines (cut to 400
+/// characters), or `None` when they are equal. What a failed comparison prints, so that a
+/// difference names the message and field rather than only "they differ".
+pub fn first_difference(a: &str, b: &str) -> Option<String> {
+    if a == b {
+        return None;
+    }
+    let cut = |l: Option<&str>| -> String {
+        l.map(|l| l.chars().take(400).collect())
+            .unwrap_or_else(|| "(none)".into())
+    };
+    let (la, lb): (Vec<&str>, Vec<&str>) = (a.lines().collect(), b.lines().collect());
+    let i = la.iter().zip(&lb).take_while(|(x, y)| x == y).count();
+    Some(format!(
+        "{} against {} lines; first difference at line {}:\n  {}\n  {}",
+        la.len(),
+        lb.len(),
+        i + 1,
+        cut(la.get(i).copied()),
+        cut(lb.get(i).copied())
+    ))
 }
 
 /// A TCP port on loopback that was free a moment ago.

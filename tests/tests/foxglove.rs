@@ -14,7 +14,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback;
-use nrb_tests::{free_port, loop_streams, nrb_binary, repo_root};
+use nrb_tests::{first_difference, free_port, loop_streams, nrb_binary, nrb_run, repo_root};
 use serde_json::Value;
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
@@ -93,19 +93,13 @@ fn wait_for_line<T>(file: &Path, parse: impl Fn(&str) -> Option<T>, child: &mut 
 }
 
 fn start_run(dir: &Path, extra: &[&str]) -> Child {
-    Command::new(nrb_binary())
-        .args(["run", FIXTURE, "--foxglove", "127.0.0.1:0"])
-        // A plan of a few seconds: time for the client to connect before the loop.
-        .args(["--iterations", "1000"])
-        .args(extra)
-        .arg("--out")
-        .arg(dir)
-        .current_dir(repo_root())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+    // A plan of a few seconds: time for the client to connect before the loop.
+    let args = [
+        &["--foxglove", "127.0.0.1:0", "--iterations", "1000"],
+        extra,
+    ]
+    .concat();
+    nrb_run(FIXTURE, &args, dir).spawn().unwrap()
 }
 
 fn summary_value<'a>(stderr: &'a str, key: &str) -> Option<&'a str> {
@@ -341,10 +335,14 @@ fn a_live_run_is_served_to_the_protocol_client_and_a_stalled_client_costs_it_not
     let rec_stalled =
         playback::read(&std::fs::read(stalled_dir.join("run.mcap")).unwrap()).unwrap();
     assert!(rec_stalled.truncated.is_none());
-    assert!(
-        loop_streams(&rec) == loop_streams(&rec_stalled),
-        "the streams differ"
-    );
+    if let Some(d) = first_difference(&loop_streams(&rec), &loop_streams(&rec_stalled)) {
+        // Kept for a look: the two recordings whose loops differ.
+        panic!(
+            "the streams differ ({} and {} kept): {d}",
+            dir.display(),
+            stalled_dir.display()
+        );
+    }
     eprintln!(
         "loop with a reading client: {}; with a stalled one: {}; foxglove: {line}",
         summary_value(&stderr, "loop:").unwrap_or("?"),
@@ -379,29 +377,34 @@ fn play_started(child: &mut Child) -> String {
     line
 }
 
+/// What a client with `client_args` saw of `nrb play FILE PLAY_ARGS` (it gives up after two
+/// minutes).
+fn played(file: &Path, play_args: &[&str], client_args: &[&str]) -> Vec<Value> {
+    let port = free_port();
+    let mut play = start_play(file, port, play_args);
+    play_started(&mut play);
+    let args = [client_args, &["--duration-ms", "120000"]].concat();
+    let ev = events(client(&format!("ws://127.0.0.1:{port}"), &args));
+    let _ = play.kill();
+    let _ = play.wait();
+    ev
+}
+
 /// `nrb play` of a live run's recording: the same channels, time and playback control
 /// advertised, messages in log-time order, a seek back from the end that plays the run again
 /// (with the scenario sent again), and `--loop`.
 fn play_serves_the_recording(file: &Path) {
-    let port = free_port();
-    let mut play = start_play(file, port, &["--rate", "20"]);
-    play_started(&mut play);
-    let url = format!("ws://127.0.0.1:{port}");
-    let c = client(
-        &url,
+    let ev = played(
+        file,
+        &["--rate", "20"],
         &[
             "--seek-at-end",
             "--seek-speed",
             "20",
             "--exit-after-ends",
             "2",
-            "--duration-ms",
-            "120000",
         ],
     );
-    let ev = events(c);
-    let _ = play.kill();
-    let _ = play.wait();
 
     let info = of(&ev, "serverInfo").next().expect("serverInfo");
     let caps: Vec<&str> = info["capabilities"]
@@ -416,6 +419,11 @@ fn play_serves_the_recording(file: &Path) {
     );
     assert!(!caps.contains(&"clientPublish") && !caps.contains(&"parameters"));
     same_channels(&advertised(&ev), &recorded_channels(file));
+    // The timeline a Foxglove app shows starts at the recording's first message: the client
+    // seeks there (it may have connected after the first steps were played).
+    let rec = playback::read(&std::fs::read(file).unwrap()).unwrap();
+    let first = rec.messages.iter().map(|m| m.log_time).min().unwrap();
+    assert_eq!(info["dataStart"], first.to_string(), "{info}");
 
     // Before the seek, log times never go back (what is sent again to a late subscriber is
     // stamped with the playback time), and neither does the server's time. The seek's own
@@ -452,23 +460,16 @@ fn play_serves_the_recording(file: &Path) {
     assert_eq!(s.last(), Some(&u64::MAX));
 
     // --loop: the recording again from its start after its end, told to the client as a seek.
-    let port = free_port();
-    let mut play = start_play(file, port, &["--rate", "50", "--loop"]);
-    play_started(&mut play);
-    let c = client(
-        &format!("ws://127.0.0.1:{port}"),
+    let ev = played(
+        file,
+        &["--rate", "50", "--loop"],
         &[
             "--subscribe",
             "/perception/estimate",
             "--exit-after-ends",
             "2",
-            "--duration-ms",
-            "120000",
         ],
     );
-    let ev = events(c);
-    let _ = play.kill();
-    let _ = play.wait();
     let s = steps(&ev);
     assert_eq!(s.iter().filter(|&&t| t == u64::MAX).count(), 2, "{s:?}");
     assert!(of(&ev, "playbackState").any(|e| e["didSeek"] == true));

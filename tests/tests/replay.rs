@@ -92,8 +92,11 @@ fn a_replayed_run_is_identical_and_a_changed_number_is_found() {
     let (code, text) = replay(&cut, "perception,controller");
     assert!(matches!(code, Some(0 | 2)), "{text}");
     assert!(!text.contains("divergence"), "{text}");
+    // Where the flipped bit lands depends on the run (its log times and solve times are
+    // recorded): before the plan, before the first control input, or in the loop.
     assert!(
         text.contains("no /planner/trajectory")
+            || text.contains("nothing to replay (it is cut")
             || text.contains("it was cut")
             || text.contains("of the part the recording holds: it is cut"),
         "{text}"

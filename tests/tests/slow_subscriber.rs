@@ -7,13 +7,12 @@
 //! threshold.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback;
-use nrb_tests::{free_port, loop_streams, nrb_binary, repo_root};
+use nrb_tests::{first_difference, free_port, loop_streams, nrb_run};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -29,18 +28,16 @@ fn out_dir(tag: &str) -> PathBuf {
 }
 
 fn start(dir: &Path, endpoint: &str, queue: &str) -> std::process::Child {
-    Command::new(nrb_binary())
-        .args(["run", FIXTURE, "--zenoh", endpoint, "--zenoh-queue", queue])
-        // A plan of a second or two: time for the status to be asked while the bridge is up.
-        .args(["--iterations", "1000"])
-        .arg("--out")
-        .arg(dir)
-        .current_dir(repo_root())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+    // A plan of a second or two: time for the status to be asked while the bridge is up.
+    let args = [
+        "--zenoh",
+        endpoint,
+        "--zenoh-queue",
+        queue,
+        "--iterations",
+        "1000",
+    ];
+    nrb_run(FIXTURE, &args, dir).spawn().unwrap()
 }
 
 /// The estimate and input streams (without the wall-clock solve time) and the per-topic counts
@@ -162,7 +159,9 @@ fn a_slow_zenoh_subscriber_never_slows_the_loop_and_its_drops_are_counted() {
     let (fast_streams, fast_counts) = streams(&fast_dir);
     let (slow_streams, slow_counts) = streams(&slow_dir);
     assert_eq!(fast_counts, slow_counts);
-    assert!(fast_streams == slow_streams, "the streams differ");
+    if let Some(d) = first_difference(&fast_streams, &slow_streams) {
+        panic!("the streams differ: {d}");
+    }
     eprintln!(
         "loop without a subscriber: {}; with the slow one: {}; bridge: {line} (the status said \
          {status_drops} at its last answer); subscriber got {got}",

@@ -14,7 +14,9 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback;
-use nrb_tests::{child_pid, free_port, leftovers, loop_streams, nrb_binary, repo_root};
+use nrb_tests::{
+    child_pid, first_difference, free_port, leftovers, loop_streams, nrb_binary, nrb_run, repo_root,
+};
 
 const FIXTURE: &str = "tests/fixtures/plan_small.toml";
 const KEY: &str = "two-hosts-test-key-0123456789";
@@ -27,16 +29,9 @@ fn dir(tag: &str) -> PathBuf {
 
 /// `nrb run` on host A, listening for `remote`.
 fn host_a(out: &Path, endpoint: &str, remote: &str, extra: &[&str]) -> Child {
-    Command::new(nrb_binary())
-        .args(["run", FIXTURE, "--listen", endpoint, "--remote", remote])
-        .args(extra)
-        .arg("--out")
-        .arg(out)
+    let args = [&["--listen", endpoint, "--remote", remote], extra].concat();
+    nrb_run(FIXTURE, &args, out)
         .env("NRB_KEY", KEY)
-        .current_dir(repo_root())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
         .spawn()
         .unwrap()
 }
@@ -132,10 +127,9 @@ fn any_role_on_the_other_host_gives_the_same_streams() {
             "{remote} ran on this host: {a_err}"
         );
         let remote_streams = streams(&a_out);
-        assert!(
-            remote_streams == local,
-            "{remote} on the other host changed the streams"
-        );
+        if let Some(d) = first_difference(&local, &remote_streams) {
+            panic!("{remote} on the other host changed the streams: {d}");
+        }
         assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
         let gateway_log = std::fs::read_to_string(a_out.join("logs/gateway.log")).unwrap();
         assert!(
