@@ -8,6 +8,7 @@
 //! part of the scene) is sent again, so the scene is whole wherever playback stands.
 
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
@@ -213,6 +214,9 @@ pub fn serve(o: &PlayOptions, loaded: Loaded) -> anyhow::Result<()> {
         Condvar::new(),
     ));
     let subscribed = Arc::new(Subscribed::new(&raw.channels));
+    // A client that cannot keep up (a burst of a fast loop at a high speed, a stalled client)
+    // loses its oldest messages in the SDK: said on standard error, not silent.
+    nrb_nodes::foxglove::hear_sdk(Arc::new(AtomicBool::new(false)));
     let server = Server::start(
         &o.addr,
         &raw.channels,

@@ -276,9 +276,10 @@ impl Drop for Server {
 }
 
 /// The SDK reports a client that fell behind (and lost its oldest messages) and its other
-/// troubles only in its log: those lines go to the process's log, and the first of the former
-/// sets the flag the summary reads.
-fn hear_sdk(fell_behind: Arc<AtomicBool>) {
+/// troubles only in its log: those lines go to the process's standard error (the live server's
+/// log, `nrb play`'s terminal), and the first of the former sets the flag the summary reads.
+/// Once per process: it installs the process's log hook.
+pub fn hear_sdk(fell_behind: Arc<AtomicBool>) {
     let loud = |level: &str| matches!(level, "ERROR" | "WARN");
     zenoh_util::init_log_with_callback(
         move |m| {

@@ -3,12 +3,12 @@
 //! [`nrb_bus::topic::RECORDED`], drained in the loop's causal order, and the one loop those
 //! watchers run until the run ends ([`Observer::watch`]).
 
+use std::time::{Duration, Instant};
+
 use nrb_bus::msg::{
     ControlInput, Heartbeat, Measurement, PlanProgress, PlanRequest, SimEvent, StateEstimate,
     Trajectory, Tree, Truth,
 };
-use std::time::{Duration, Instant};
-
 use nrb_bus::{Bus, BusError, EventKind, Message, Receiver, Role, Wakeable, ZeroCopySend, topic};
 
 use crate::END;
@@ -182,9 +182,9 @@ impl Observer {
 
     /// The watchers' loop, until the run ends: every message to `seen` as [`Observer::drain`]
     /// hands it on, then [`Seen::Passed`] after each pass (the recorder flushes, the bridge
-    /// updates its status). It beats the heartbeat, ends on both end markers, on a stop request (a stop is
-    /// not an error: the file is finished, the last messages sent), and when every loop process
-    /// has left; in the last two cases one more pass hands on what was still queued.
+    /// updates its status). It beats the heartbeat, and ends on both end markers, on a stop
+    /// request (not an error: the file is finished, the last messages sent), and when every
+    /// loop process has left; in the last two cases one more pass hands on what was queued.
     pub fn watch(
         &self,
         bus: &Bus,

@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use nrb_nodes::playback;
@@ -354,8 +355,10 @@ fn a_live_run_is_served_to_the_protocol_client_and_a_stalled_client_costs_it_not
     let _ = std::fs::remove_dir_all(&stalled_dir);
 }
 
-fn start_play(file: &Path, port: u16, extra: &[&str]) -> Child {
-    Command::new(nrb_binary())
+/// `nrb play FILE --foxglove 127.0.0.1:PORT EXTRA`, once it has said that it serves: the process,
+/// and every later line of its standard error as it comes (ending when the process does).
+fn start_play(file: &Path, port: u16, extra: &[&str]) -> (Child, mpsc::Receiver<String>) {
+    let mut child = Command::new(nrb_binary())
         .arg("play")
         .arg(file)
         .args(["--foxglove", &format!("127.0.0.1:{port}")])
@@ -364,25 +367,26 @@ fn start_play(file: &Path, port: u16, extra: &[&str]) -> Child {
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap()
-}
-
-/// Waits for `nrb play`'s first line, and returns it.
-fn play_started(child: &mut Child) -> String {
-    let mut line = String::new();
-    BufReader::new(child.stderr.as_mut().unwrap())
-        .read_line(&mut line)
         .unwrap();
-    assert!(line.starts_with("nrb play: serving"), "{line}");
-    line
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let first = rx.recv().unwrap_or_default();
+    assert!(first.starts_with("nrb play: serving"), "{first}");
+    (child, rx)
 }
 
 /// What a client with `client_args` saw of `nrb play FILE PLAY_ARGS` (it gives up after two
 /// minutes).
 fn played(file: &Path, play_args: &[&str], client_args: &[&str]) -> Vec<Value> {
     let port = free_port();
-    let mut play = start_play(file, port, play_args);
-    play_started(&mut play);
+    let (mut play, _) = start_play(file, port, play_args);
     let args = [client_args, &["--duration-ms", "120000"]].concat();
     let ev = events(client(&format!("ws://127.0.0.1:{port}"), &args));
     let _ = play.kill();
@@ -397,7 +401,11 @@ fn play_serves_the_recording(file: &Path) {
     let ev = played(
         file,
         &["--rate", "20"],
+        // Not every channel: at 20× a fast loop's steps come in a burst, and a client that
+        // subscribes to all of them may be left behind (what the stalled client below shows).
         &[
+            "--subscribe",
+            "/perception/estimate,/scenario",
             "--seek-at-end",
             "--seek-speed",
             "20",
@@ -452,10 +460,13 @@ fn play_serves_the_recording(file: &Path) {
     let after = &ev[seek_at..];
     assert!(of(after, "message").any(|e| e["topic"] == "/scenario"));
     let s = steps(after);
-    let restart = s
-        .iter()
-        .position(|&t| t == 1)
-        .expect("the run again from step 1");
+    let restart = s.iter().position(|&t| t == 1).unwrap_or_else(|| {
+        let states: Vec<&Value> = of(&ev, "playbackState").collect();
+        panic!(
+            "the run again from step 1: the steps after the seek {:?}, playback states {states:?}",
+            &s[..s.len().min(40)]
+        )
+    });
     assert!(s[restart..].windows(2).all(|w| w[0] < w[1]), "{s:?}");
     assert_eq!(s.last(), Some(&u64::MAX));
 
@@ -473,6 +484,36 @@ fn play_serves_the_recording(file: &Path) {
     let s = steps(&ev);
     assert_eq!(s.iter().filter(|&&t| t == u64::MAX).count(), 2, "{s:?}");
     assert!(of(&ev, "playbackState").any(|e| e["didSeek"] == true));
+
+    // A client that never reads, on a recording played again and again: once the kernel's
+    // buffers and the client's backlog are full, the server drops its oldest messages, and
+    // `nrb play` says so.
+    let port = free_port();
+    let (mut play, said) = start_play(file, port, &["--rate", "50", "--loop"]);
+    let mut stalled = client(&format!("ws://127.0.0.1:{port}"), &["--stall"]);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let mut lines = Vec::new();
+    while Instant::now() < deadline {
+        match said.recv_timeout(Duration::from_millis(200)) {
+            Ok(line) => {
+                let behind = line.contains("a client fell behind");
+                lines.push(line);
+                if behind {
+                    break;
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    let _ = stalled.kill();
+    let _ = stalled.wait();
+    let _ = play.kill();
+    let _ = play.wait();
+    assert!(
+        lines.iter().any(|l| l.contains("a client fell behind")),
+        "nrb play said: {lines:?}"
+    );
 
     // Not a recording: refused, named.
     let bad = std::env::temp_dir().join(format!("nrb-foxglove-bad-{}.mcap", std::process::id()));
