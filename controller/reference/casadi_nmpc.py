@@ -8,7 +8,8 @@ compares objective, feasibility and KKT residual.
 
     pip install casadi numpy
     python3 controller/reference/casadi_nmpc.py            # regenerate the fixtures
-    python3 controller/reference/casadi_nmpc.py --timing   # IPOPT solve times only (BENCHMARKS.md)
+    python3 controller/reference/casadi_nmpc.py --holdout  # regenerate the held-out set only
+    python3 controller/reference/bench_ipopt.py             # IPOPT solve times only (BENCHMARKS.md)
 """
 import json
 import math
@@ -192,7 +193,26 @@ def write(case, model_name, role, problems):
     print(f"{case}: {ok}/{len(problems)} IPOPT converged, median {1e3 * t[len(t) // 2]:.2f} ms")
 
 
+def compact(problems):
+    """What the comparison reads of a problem (start, target, IPOPT's status and objective),
+    without the trajectories: the held-out set is large, and the script gives them again."""
+    keep = ("x0", "ipopt_status", "ipopt_converged", "objective", "iterations", "solve_seconds")
+    return [{"references": p["references"][:1], **{k: p[k] for k in keep}} for p in problems]
+
+
+def holdout():
+    """A second, larger draw of the planner's class of problems, held out: a change to the solver
+    is judged on it as well as on steer_random_*, so that a gain on one set that does not carry over
+    to the other shows. IPOPT's unconverged problems stay in it (the comparison skips them)."""
+    rng = np.random.default_rng(2027)
+    write("steer_holdout_unicycle", "unicycle", "steer", compact(user_problems("unicycle", rng, 100)))
+    write("steer_holdout_bicycle", "bicycle", "steer", compact(user_problems("bicycle", rng, 100)))
+
+
 def main():
+    if "--holdout" in sys.argv:
+        holdout()
+        return
     rng = np.random.default_rng(2024)
     write("steer_unicycle", "unicycle", "steer", steering_problems("unicycle", rng, 20))
     write("steer_bicycle", "bicycle", "steer", steering_problems("bicycle", rng, 20))
@@ -202,6 +222,7 @@ def main():
     rng = np.random.default_rng(2026)
     write("steer_random_unicycle", "unicycle", "steer", user_problems("unicycle", rng, 60))
     write("steer_random_bicycle", "bicycle", "steer", user_problems("bicycle", rng, 60))
+    holdout()
 
 
 if __name__ == "__main__":

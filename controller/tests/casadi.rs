@@ -1,7 +1,8 @@
 //! The NMPC against CasADi + IPOPT on the committed fixtures of
 //! `controller/reference/casadi_nmpc.py`: 20 seeded steering problems per model and 10 tracking
 //! problems per model, same formulation, bounds and initial guess, and 60 random steering
-//! problems per model of the class a planner poses (at the end of this file). Where both reach
+//! problems per model of the class a planner poses with 100 more held out (at the end of this
+//! file). Where both reach
 //! the same local optimum (state trajectories within 1e-2), the objectives agree to 1e-6
 //! relative; every solution of ours is feasible to 1e-8, and every converged one passes our KKT
 //! check (stationarity relative to the gradient ≤ 1e-6). Some bicycle problems are degenerate
@@ -261,8 +262,17 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
     assert_eq!(s.steering.horizon as u64, doc["horizon"].as_u64().unwrap());
     let mut nmpc = Nmpc::<NX, 2>::new(s.robot(), cfg, s.steering.horizon).unwrap();
     let mut out = Vec::new();
+    let mut skipped = 0;
     for (i, p) in doc["problems"].as_array().unwrap().iter().enumerate() {
-        assert!(p["ipopt_converged"].as_bool().unwrap(), "{case} #{i}");
+        // A problem IPOPT did not solve has no optimum to compare with.
+        if !p["ipopt_converged"].as_bool().unwrap() {
+            eprintln!(
+                "{case} #{i}: IPOPT did not converge ({}), skipped",
+                p["ipopt_status"]
+            );
+            skipped += 1;
+            continue;
+        }
         let target = SVector::<f64, NX>::from_column_slice(&floats(&p["references"][0]));
         nmpc.set_target(&target);
         let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
@@ -282,6 +292,10 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
         }
         out.push(o);
     }
+    assert!(
+        skipped <= 2,
+        "{case}: IPOPT did not converge on {skipped} problems"
+    );
     out
 }
 
@@ -325,4 +339,16 @@ fn random_unicycle_steering_against_ipopt() {
 #[test]
 fn random_bicycle_steering_against_ipopt() {
     random_steering::<4>("steer_random_bicycle", "bicycle.toml", 40);
+}
+
+/// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same
+/// class, another seed), where a change made for the problems above must hold too.
+#[test]
+fn held_out_unicycle_steering_against_ipopt() {
+    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94);
+}
+
+#[test]
+fn held_out_bicycle_steering_against_ipopt() {
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60);
 }
