@@ -264,20 +264,20 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
     let mut out = Vec::new();
     let mut skipped = 0;
     for (i, p) in doc["problems"].as_array().unwrap().iter().enumerate() {
-        // A problem IPOPT did not solve has no optimum to compare with.
-        if !p["ipopt_converged"].as_bool().unwrap() {
-            eprintln!(
-                "{case} #{i}: IPOPT did not converge ({}), skipped",
-                p["ipopt_status"]
-            );
-            skipped += 1;
-            continue;
-        }
         let target = SVector::<f64, NX>::from_column_slice(&floats(&p["references"][0]));
         nmpc.set_target(&target);
         let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
         nmpc.initialize_straight_line(&x0);
         let r = nmpc.solve(&x0, &mut || false);
+        // A problem IPOPT did not solve has no optimum to compare with.
+        if !p["ipopt_converged"].as_bool().unwrap() {
+            eprintln!(
+                "{case} #{i}: IPOPT did not converge ({}), skipped; ours {:?}, violation {:e}",
+                p["ipopt_status"], r.status, r.constraint_violation
+            );
+            skipped += 1;
+            continue;
+        }
         let theirs = p["objective"].as_f64().unwrap();
         let o = Outcome {
             status: r.status,
