@@ -201,6 +201,34 @@ impl<const D: usize> Side<D> {
         self.mask.iter().filter(|m| **m != 0.0).count()
     }
 
+    /// The smallest slack and multiplier (`+∞` without finite bounds).
+    pub fn smallest(&self) -> (f64, f64) {
+        let (mut s, mut l) = (f64::INFINITY, f64::INFINITY);
+        for i in 0..D {
+            if self.mask[i] != 0.0 {
+                s = s.min(self.slack[i]);
+                l = l.min(self.mult[i]);
+            }
+        }
+        (s, l)
+    }
+
+    /// Adds `ds` to every slack and `dl` to every multiplier of a finite bound; returns
+    /// `(Σ s λ, Σ s, Σ λ)` after.
+    pub fn shift(&mut self, ds: f64, dl: f64) -> (f64, f64, f64) {
+        let (mut sl, mut ss, mut ll) = (0.0, 0.0, 0.0);
+        for i in 0..D {
+            if self.mask[i] != 0.0 {
+                self.slack[i] += ds;
+                self.mult[i] += dl;
+                sl += self.slack[i] * self.mult[i];
+                ss += self.slack[i];
+                ll += self.mult[i];
+            }
+        }
+        (sl, ss, ll)
+    }
+
     /// `Σ s + Σ λ`: finite exactly when every slack and multiplier is.
     pub fn finite_sum(&self) -> f64 {
         self.slack.sum() + self.mult.sum()

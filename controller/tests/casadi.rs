@@ -232,6 +232,7 @@ struct Outcome {
     status: SolveStatus,
     relative: f64,
     violation: f64,
+    qp_iterations: usize,
 }
 
 /// The problems of `case` solved as `nrb steer` solves them: the steering configuration of the
@@ -283,6 +284,7 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
             status: r.status,
             relative: (r.cost - theirs) / theirs.abs().max(1e-12),
             violation: r.constraint_violation,
+            qp_iterations: r.qp_iterations,
         };
         if o.relative > 1e-4 || o.status != SolveStatus::Converged {
             eprintln!(
@@ -308,7 +310,15 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 /// direction of turn or of driving, as IPOPT's own are on the problems where ours is better). A
 /// few bicycle solves stop at the 100-iteration cap in the flat valleys at rest, where the
 /// steering angle has no effect.
-fn random_steering<const NX: usize>(case: &str, scenario: &str, at_least: usize) {
+///
+/// `qp_at_most` bounds the QP iterations (active-set rounds and interior-point iterations) summed
+/// over the set: a count, not a time, so that a change that makes the QPs slower to solve shows.
+fn random_steering<const NX: usize>(
+    case: &str,
+    scenario: &str,
+    at_least: usize,
+    qp_at_most: usize,
+) {
     let o = outcomes::<NX>(case, scenario);
     assert!(o.len() >= 50, "{case}: {} problems", o.len());
     for (i, o) in o.iter().enumerate() {
@@ -320,10 +330,12 @@ fn random_steering<const NX: usize>(case: &str, scenario: &str, at_least: usize)
         .iter()
         .filter(|o| o.status == SolveStatus::Converged)
         .count();
+    let qp: usize = o.iter().map(|o| o.qp_iterations).sum();
     eprintln!(
-        "{case}: {good}/{} within 1e-4 of IPOPT's objective or better ({better} better by more), {converged} converged",
+        "{case}: {good}/{} within 1e-4 of IPOPT's objective or better ({better} better by more), {converged} converged, {qp} QP iterations",
         o.len()
     );
+    assert!(qp <= qp_at_most, "{case}: {qp} QP iterations");
     assert!(
         good >= at_least,
         "{case}: {good} of {} at IPOPT's objective or better",
@@ -333,22 +345,22 @@ fn random_steering<const NX: usize>(case: &str, scenario: &str, at_least: usize)
 
 #[test]
 fn random_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57);
+    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57, 850);
 }
 
 #[test]
 fn random_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 40);
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 40, 16_000);
 }
 
 /// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same
 /// class, another seed), where a change made for the problems above must hold too.
 #[test]
 fn held_out_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94);
+    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94, 2_000);
 }
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60);
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 25_500);
 }

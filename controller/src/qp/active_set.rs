@@ -53,7 +53,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let mut outcome = ActiveSet::Undecided;
         // Stages at and above `top` are factorized already for the current working set.
         let mut top = n + 1;
+        let mut rounds = 0;
         for round in 0..ACTIVE_SET_ROUNDS {
+            rounds = round + 1;
             self.fixing = self.fixed.iter().any(has_fixed);
             let factorized = if top > n {
                 self.factorize()
@@ -131,6 +133,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if outcome != ActiveSet::Solved {
             // Not a guess worth keeping for the next solve.
             self.forget_active_set();
+            // The Riccati solves it spent (a solved QP counts the rounds after the first), not
+            // the count an earlier QP left: the statistics of a solve must not depend on which
+            // problems the solver saw before.
+            self.sol.iterations = rounds;
         }
         outcome
     }

@@ -17,9 +17,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let n = self.horizon;
         self.regularized = 0;
         // z = 0 is the SQP iterate, inside its bounds: slacks at the distance to each bound, kept
-        // off zero. Multipliers start at 1, or (warm start) at the previous QP's, so that bounds
-        // that were active start with a large barrier term and the first Newton systems already
-        // see the curvature the active set adds.
+        // off zero. A warm start takes the previous QP's multipliers, so that bounds that were
+        // active start with a large barrier term and the first Newton systems already see the
+        // curvature the active set adds; a cold one moves from multipliers of 1 to Mehrotra's
+        // starting point.
         let warm = self.warm_start && self.warm_valid && same_pattern;
         for k in 0..=n {
             if k > 0 {
@@ -30,6 +31,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 self.ul[k].start(warm, 1e-6);
                 self.uu[k].start(warm, 1e-6);
             }
+        }
+        if !warm && self.bound_count > 0 {
+            self.mehrotra_start();
         }
         let scale = self.scale();
         let tol = self.tolerance * scale;
@@ -301,6 +305,85 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 self.uu[k].step(alpha);
             }
         }
+    }
+
+    /// Mehrotra's starting point (in Gertz & Wright's form): the full affine-scaling step from the
+    /// plain start, then every slack and multiplier shifted to be positive and the two shifted
+    /// toward each other, so that the iterations start near the central path on the problem's
+    /// own scale. From slacks at the bound distances and multipliers of 1, a QP whose multipliers
+    /// are of order 1e4 (the bicycle's steering) spent most of its iterations on tiny steps.
+    /// Falls back to the plain start if the step cannot be computed.
+    fn mehrotra_start(&mut self) {
+        let n = self.horizon;
+        self.newton_system(0.0, false);
+        let computed = self.factorize() && self.terminal_sensitivity() && {
+            let nu = self.solve_newton();
+            self.newton_is_finite() && {
+                self.directions(0.0, false);
+                self.take_step(1.0, &nu);
+                true
+            }
+        };
+        let (mut s_min, mut l_min) = (f64::INFINITY, f64::INFINITY);
+        for k in 0..=n {
+            let mut sides = [(f64::INFINITY, f64::INFINITY); 4];
+            if k > 0 {
+                sides[0] = self.xl[k].smallest();
+                sides[1] = self.xu[k].smallest();
+            }
+            if k < n {
+                sides[2] = self.ul[k].smallest();
+                sides[3] = self.uu[k].smallest();
+            }
+            for (s, l) in sides {
+                s_min = s_min.min(s);
+                l_min = l_min.min(l);
+            }
+        }
+        let (sl, ss, ll) = if computed {
+            self.shift_sides((-1.5 * s_min).max(0.0), (-1.5 * l_min).max(0.0))
+        } else {
+            (f64::NAN, f64::NAN, f64::NAN)
+        };
+        if sl > 0.0 && ss > 0.0 && ll > 0.0 && (sl + ss + ll).is_finite() {
+            self.shift_sides(0.5 * sl / ll, 0.5 * sl / ss);
+            return;
+        }
+        for k in 0..=n {
+            self.sol.x[k] = SVector::zeros();
+            self.sol.pi[k] = SVector::zeros();
+            if k > 0 {
+                self.xl[k].start(false, 1e-6);
+                self.xu[k].start(false, 1e-6);
+            }
+            if k < n {
+                self.sol.u[k] = SVector::zeros();
+                self.ul[k].start(false, 1e-6);
+                self.uu[k].start(false, 1e-6);
+            }
+        }
+        self.sol.nu = SVector::zeros();
+    }
+
+    /// [`Side::shift`] on every side; the sums over all of them.
+    fn shift_sides(&mut self, ds: f64, dl: f64) -> (f64, f64, f64) {
+        let mut total = (0.0, 0.0, 0.0);
+        let mut add = |(a, b, c): (f64, f64, f64)| {
+            total.0 += a;
+            total.1 += b;
+            total.2 += c;
+        };
+        for k in 0..=self.horizon {
+            if k > 0 {
+                add(self.xl[k].shift(ds, dl));
+                add(self.xu[k].shift(ds, dl));
+            }
+            if k < self.horizon {
+                add(self.ul[k].shift(ds, dl));
+                add(self.uu[k].shift(ds, dl));
+            }
+        }
+        total
     }
 
     /// The Newton system broke down (barrier terms overflow when a slack reaches the underflow
