@@ -232,6 +232,9 @@ pub fn announce_while_within(
         if !go_on()? {
             return Ok(false);
         }
+        // A stop that came during the wait above is why the sim is gone: `nrb run` signals
+        // every process at once, and the sim may exit before this one looks again.
+        bus.check_termination()?;
         if seq > 20 && !bus.missing(&[Role::Sim])?.is_empty() {
             bail!("the sim is not running (run id {})", bus.run_id());
         }
