@@ -487,7 +487,18 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             if qp_status != QpStatus::Solved {
                 self.qp.method = QpMethod::ActiveSetThenInteriorPoint;
                 // The same linearization, its indefinite stage blocks convexified.
-                for st in &mut self.qp.stages[..self.horizon] {
+                // The first stage's state is x₀, fixed (its step is zero), so only its input block
+                // is a part of the QP's Hessian: convexified with the state's rows, a start at
+                // rest (the steering angle coupled to the speed through the dynamics' second
+                // derivatives) got a steering curvature of order the state weights, and the SQP
+                // crept along it by 5e-5 rad per iteration to the iteration cap.
+                let (first, rest) = self.qp.stages[..self.horizon].split_at_mut(1);
+                convexify::<0, NU>(
+                    &mut SMatrix::zeros(),
+                    &mut SMatrix::zeros(),
+                    &mut first[0].r,
+                );
+                for st in rest {
                     convexify(&mut st.q, &mut st.s, &mut st.r);
                 }
                 qp_status = self.qp.solve();

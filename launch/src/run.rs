@@ -211,6 +211,10 @@ struct Live {
     peak_rss: Vec<(&'static str, u64)>,
     /// How each process ended.
     exits: Vec<(&'static str, String)>,
+    /// The last log lines of each process that ended in failure after the run's end was
+    /// decided (stopped at the barrier or by a signal, but exiting non-zero): kept in memory,
+    /// since its log file may be on the disk that filled.
+    other_failures: Vec<(&'static str, String)>,
     /// Shared-memory files of killed processes removed after the run.
     swept: usize,
     /// The zenoh bridge's messages dropped for slow subscribers, and published.
@@ -562,6 +566,17 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             )
         })
         .collect();
+    let first = match &end {
+        Some(RunEnd::ProcessFailed { name, .. }) => Some(name.clone()),
+        _ => None,
+    };
+    live.other_failures = procs
+        .iter_mut()
+        .filter(|p| p.status.is_some_and(|s| !s.success()))
+        .filter(|p| first.as_deref() != Some(p.name.name()))
+        .map(|p| (p.name.name(), p.log.tail(5)))
+        .filter(|(_, tail)| !tail.is_empty())
+        .collect();
     drop((estimates, events, truth, progress));
     bus.cleanup_dead();
     drop(bus);
@@ -737,5 +752,8 @@ fn summary(s: &Scenario, o: &RunOptions, live: &Live, end: &RunEnd) {
     }
     if let RunEnd::ProcessFailed { log_tail, name, .. } = end {
         eprintln!("last lines of {name}'s log:\n{log_tail}");
+    }
+    for (name, tail) in &live.other_failures {
+        eprintln!("last lines of {name}'s log:\n{tail}");
     }
 }

@@ -63,7 +63,7 @@ fn others_exit_0(stderr: &str) {
     for role in ["sim", "perception", "controller", "planner"] {
         assert!(
             processes.contains(&format!("{role} exit code 0")),
-            "{role}: {processes}"
+            "{role}: {processes}\n(the summary names why a process failed)\n{stderr}"
         );
     }
 }
