@@ -154,10 +154,18 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     saved_solution: crate::qp::QpSolution<NX, NU>,
     saved_offsets: Vec<SVector<f64, NX>>,
     rho: f64,
+    /// The trust region on the input steps (∞: none), set after a cut-back step.
+    input_radius: f64,
 }
 
 /// Defects below which a stationary iterate is made feasible by a rollout ([`Nmpc::polish`]).
 const POLISH_DEFECT: f64 = 1e-6;
+
+/// A line search that cuts the step below this share sets the trust region on the input steps.
+const CUT_BACK: f64 = 0.25;
+
+/// The smallest trust region on the input steps.
+const MIN_INPUT_RADIUS: f64 = 1e-4;
 
 /// Defects below which a solve that stopped early (iteration or time cap) is still returned as
 /// the rollout of its inputs.
@@ -236,6 +244,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             saved_solution: RiccatiQp::<NX, NU>::new(horizon).sol,
             saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
+            input_radius: f64::INFINITY,
         })
     }
 
@@ -404,6 +413,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 st.rv = c.r * (u - self.input_reference[k]) * 2.0;
                 st.ul = c.u_min - u;
                 st.uu = c.u_max - u;
+                if self.input_radius.is_finite() {
+                    let r = SVector::<f64, NU>::repeat(self.input_radius);
+                    st.ul = st.ul.sup(&-r);
+                    st.uu = st.uu.inf(&r);
+                }
             } else {
                 st.q = c.q_terminal * 2.0;
                 st.qv = c.q_terminal * (x - self.reference[k]) * 2.0;
@@ -454,6 +468,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         self.x[0] = *x0;
         self.clamp_iterate();
         self.rho = 0.0;
+        self.input_radius = f64::INFINITY;
+        let input_range = (self.config.u_max - self.config.u_min).amax();
         // The first QP has no multipliers yet (Gauss–Newton) unless the warm start shifted the
         // last solve's; a cold interior point.
         if !std::mem::take(&mut self.warm_multipliers) {
@@ -536,7 +552,17 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let (defect_l1, defect_max) = self.defects(&self.x, &self.u);
             let kkt = self.kkt_residual(false);
             let gradient = self.gradient_scale();
-            let stationary = qp_status == QpStatus::Solved
+            // A step that the trust region holds is no sign of stationarity (its multipliers
+            // belong to the region, not to the problem).
+            let held = self.input_radius.is_finite()
+                && self
+                    .qp
+                    .sol
+                    .u
+                    .iter()
+                    .any(|v| v.amax() >= self.input_radius * (1.0 - 1e-9));
+            let stationary = !held
+                && qp_status == QpStatus::Solved
                 && (step <= tol * scale || kkt <= self.config.stationarity_tolerance * gradient);
             if stationary && defect_max <= tol && self.terminal_violation(&self.x) <= tol {
                 status = SolveStatus::Converged;
@@ -607,6 +633,20 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     SolveStatus::Stalled
                 };
                 break;
+            }
+            // A step cut back hard means the QP's model was poor over its length: typically a
+            // steering angle at a stage near rest, moved by a radian where `tan δ` is far from
+            // its linearization, which makes the line search shorten every other component of
+            // the step too. The next QPs keep the inputs within the step that was accepted (a
+            // trust region in the input boxes), widened again by full steps.
+            let input_step = self.qp.sol.u.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            if alpha < CUT_BACK {
+                self.input_radius = (alpha * input_step).max(MIN_INPUT_RADIUS);
+            } else if alpha == 1.0 && self.input_radius.is_finite() {
+                self.input_radius *= 2.0;
+                if self.input_radius > input_range {
+                    self.input_radius = f64::INFINITY;
+                }
             }
             std::mem::swap(&mut self.x, &mut self.trial_x);
             std::mem::swap(&mut self.u, &mut self.trial_u);

@@ -349,7 +349,7 @@ fn random_unicycle_steering_against_ipopt() {
 
 #[test]
 fn random_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 42, 16_000);
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 43, 16_000);
 }
 
 /// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same

@@ -49,9 +49,10 @@ fn bicycle_steer() {
 ///
 /// Where the solver stands, so that it cannot slip back unseen: 13 of these 100 stopped at the
 /// iteration cap while the first stage was convexified with its fixed state (the SQP crept along
-/// the start's steering angle); 3 still do, in the same valley at the other end, where the robot
-/// comes to rest before the horizon's end and the line search cuts the steering angle's steps
-/// (`tan δ` far from its linearization) to a few thousandths.
+/// the start's steering angle); 3 did after that, in the same valley at the other end, where the
+/// robot comes to rest before the horizon's end and the line search cut the steering angle's
+/// steps (`tan δ` far from its linearization) to a few thousandths; 1 does with the trust region
+/// on the input steps that such a cut sets.
 #[test]
 fn bicycle_steers_from_nearly_at_rest() {
     let s = scenario("bicycle");
@@ -100,5 +101,5 @@ fn bicycle_steers_from_nearly_at_rest() {
         "{} of {problems} unconverged: {unconverged:?}",
         unconverged.len()
     );
-    assert!(unconverged.len() <= 3, "{unconverged:?}");
+    assert!(unconverged.len() <= 1, "{unconverged:?}");
 }
