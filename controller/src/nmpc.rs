@@ -626,8 +626,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let _ = corrected;
             if !accepted {
                 // No decrease even for tiny steps: at a stationary point of the merit function
-                // that is not feasible, or the QP direction is not a descent direction.
-                status = if defect_max <= tol && step <= 1e-6 * scale {
+                // that is not feasible, or the QP direction is not a descent direction. A step
+                // the trust region holds is short because of the region, not the problem.
+                status = if !held && defect_max <= tol && step <= 1e-6 * scale {
                     SolveStatus::Converged
                 } else {
                     SolveStatus::Stalled
