@@ -27,10 +27,11 @@
 //! to the gradient, feasibility absolute). Bounds are linear, so every iterate satisfies them
 //! exactly; the dynamics defects are driven to zero through an ℓ1 merit function with Armijo
 //! backtracking. The line search is non-monotone over the last four merit values, a refused full
-//! step is retried once with a second-order correction, and a stationary iterate with tiny
-//! defects is made feasible by the rollout of its inputs, so that full steps are not refused near
-//! the solution for a transient increase of the defects (the Maratos effect). Exact derivatives
-//! come from the model; nothing is differentiated numerically.
+//! step is retried once with a second-order correction and, at a nearly feasible iterate, once as
+//! the rollout of its inputs; a stationary iterate with tiny defects is made feasible by the
+//! rollout of its inputs. Both keep full steps from being refused near the solution for a
+//! transient increase of the defects (the Maratos effect). Exact derivatives come from the model;
+//! nothing is differentiated numerically.
 //!
 //! The solver reads no clock: a time cap is a caller-supplied `deadline` closure, checked once per
 //! iteration, and running out of time is a status like any other.
@@ -561,9 +562,15 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     .u
                     .iter()
                     .any(|v| v.amax() >= self.input_radius * (1.0 - 1e-9));
-            let stationary = !held
-                && qp_status == QpStatus::Solved
-                && (step <= tol * scale || kkt <= self.config.stationarity_tolerance * gradient);
+            let stationary = qp_status == QpStatus::Solved
+                && if held {
+                    // Judged on the iterate alone, whose multipliers the adjoint gives.
+                    self.reduced_gradient().is_some_and(|(residual, scale)| {
+                        residual <= self.config.stationarity_tolerance * scale
+                    })
+                } else {
+                    step <= tol * scale || kkt <= self.config.stationarity_tolerance * gradient
+                };
             if stationary && defect_max <= tol && self.terminal_violation(&self.x) <= tol {
                 status = SolveStatus::Converged;
                 break;
@@ -619,6 +626,16 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 if alpha == 1.0 && self.second_order_correction(phi_ref, slope) {
                     accepted = true;
                     corrected = true;
+                    break;
+                }
+                // Near feasibility the merit's penalty (ρ of order the largest multiplier, 1e4
+                // with the bicycle's weights) refuses steps for the defects that the curvature of
+                // `tan δ` puts into a linearized step, even where the cost falls: a steering angle
+                // near its bound was moved by 3e-3 rad per iteration to the iteration cap. The
+                // rollout of the stepped inputs has no defects, so it is judged on the cost.
+                if alpha == 1.0 && defect_max <= POLISH_DEFECT && self.rollout_step(phi_ref, slope)
+                {
+                    accepted = true;
                     break;
                 }
                 alpha *= 0.5;
@@ -711,6 +728,79 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         }
         self.qp.sol.clone_from(&self.saved_solution);
         accepted
+    }
+
+    /// The QP's full step in the inputs with the states their rollout from `x_0` (zero defects),
+    /// into `trial_*`: accepted if the states keep their bounds and the merit test of the step
+    /// passes.
+    fn rollout_step(&mut self, phi_ref: f64, slope: f64) -> bool {
+        let n = self.horizon;
+        self.trial_x[0] = self.x[0];
+        for k in 0..n {
+            self.trial_u[k] = self.u[k] + self.qp.sol.u[k];
+            self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.trial_u[k]);
+        }
+        let c = &self.config;
+        let tol = c.tolerance;
+        let within = self
+            .trial_x
+            .iter()
+            .skip(1)
+            .all(|x| (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol));
+        if !within {
+            return false;
+        }
+        let (l1, _) = self.defects(&self.trial_x, &self.trial_u);
+        let phi = self.stage_cost(&self.trial_x, &self.trial_u) + self.rho * l1;
+        phi.is_finite() && phi <= phi_ref + 1e-4 * slope.min(0.0)
+    }
+
+    /// First-order stationarity of the current iterate without the QP's multipliers: the
+    /// dynamics multipliers from the adjoint recursion back from the free terminal state, then
+    /// the gradient in the inputs, projected onto their box. Returns that residual and its scale
+    /// `max(1, ‖∇J‖∞, ‖π‖∞)`. This is the test for a step that the trust region holds: the QP's
+    /// multipliers then include the region's, so its residual says nothing of the problem. `None`
+    /// where the adjoint is not the whole story: a terminal constraint (its multiplier is free)
+    /// or a state at its box (a multiplier of its own). It takes the QP's Jacobians, so the QP
+    /// must have been built at the current iterate.
+    fn reduced_gradient(&self) -> Option<(f64, f64)> {
+        let c = &self.config;
+        if c.terminal != Terminal::Free {
+            return None;
+        }
+        let n = self.horizon;
+        let at_box = self.x.iter().skip(1).any(|x| {
+            (0..NX).any(|i| x[i] <= c.x_min[i] + c.tolerance || x[i] >= c.x_max[i] - c.tolerance)
+        });
+        if at_box {
+            return None;
+        }
+        let mut pi = c.q_terminal * (self.x[n] - self.reference[n]) * 2.0;
+        let mut scale = pi.amax().max(1.0);
+        let mut worst = 0.0_f64;
+        for k in (0..n).rev() {
+            let st = &self.qp.stages[k];
+            let u = self.u[k];
+            let cost_u = c.r * (u - self.input_reference[k]) * 2.0;
+            let g = cost_u + st.b.transpose() * pi;
+            for i in 0..NU {
+                let r = if u[i] <= c.u_min[i] {
+                    (-g[i]).max(0.0)
+                } else if u[i] >= c.u_max[i] {
+                    g[i].max(0.0)
+                } else {
+                    g[i].abs()
+                };
+                worst = worst.max(r);
+            }
+            let cost_x = c.q * (self.x[k] - self.reference[k]) * 2.0;
+            scale = scale.max(cost_u.amax()).max(cost_x.amax());
+            if k > 0 {
+                pi = cost_x + st.a.transpose() * pi;
+                scale = scale.max(pi.amax());
+            }
+        }
+        Some((worst, scale))
     }
 
     /// Makes a stationary, nearly feasible iterate exactly feasible: the states become the

@@ -306,9 +306,9 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 /// target (95% within 1e-4 of IPOPT's objective or better, none unconverged) is not reached.
 /// Each converged solution of ours that is worse is a local minimum of its own: IPOPT started on
 /// it (bound push off) stays within 1e-7 of its objective. They are other manoeuvres (another
-/// direction of turn or of driving, as IPOPT's own are on the problems where ours is better). A
-/// few bicycle solves stop at the 100-iteration cap in the flat valleys at rest, where the
-/// steering angle has no effect.
+/// direction of turn or of driving, as IPOPT's own are on the problems where ours is better). Two
+/// held-out bicycle solves (#8 and #60) stop at the 100-iteration cap still descending, long
+/// manoeuvres on which IPOPT takes 94 and 121 iterations; `converged_at_least` keeps the others.
 ///
 /// `qp_at_most` bounds the QP iterations (active-set rounds and interior-point iterations) summed
 /// over the set: a count, not a time, so that a change that makes the QPs slower to solve shows.
@@ -316,6 +316,7 @@ fn random_steering<const NX: usize>(
     case: &str,
     scenario: &str,
     at_least: usize,
+    converged_at_least: usize,
     qp_at_most: usize,
 ) {
     let o = outcomes::<NX>(case, scenario);
@@ -336,6 +337,11 @@ fn random_steering<const NX: usize>(
     );
     assert!(qp <= qp_at_most, "{case}: {qp} QP iterations");
     assert!(
+        converged >= converged_at_least,
+        "{case}: {converged} of {} converged",
+        o.len()
+    );
+    assert!(
         good >= at_least,
         "{case}: {good} of {} at IPOPT's objective or better",
         o.len()
@@ -344,22 +350,22 @@ fn random_steering<const NX: usize>(
 
 #[test]
 fn random_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57, 850);
+    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57, 60, 850);
 }
 
 #[test]
 fn random_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 43, 16_000);
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 43, 60, 16_000);
 }
 
 /// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same
 /// class, another seed), where a change made for the problems above must hold too.
 #[test]
 fn held_out_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94, 2_000);
+    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94, 100, 2_000);
 }
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 25_500);
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 96, 25_500);
 }

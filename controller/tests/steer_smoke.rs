@@ -51,8 +51,9 @@ fn bicycle_steer() {
 /// iteration cap while the first stage was convexified with its fixed state (the SQP crept along
 /// the start's steering angle); 3 did after that, in the same valley at the other end, where the
 /// robot comes to rest before the horizon's end and the line search cut the steering angle's
-/// steps (`tan δ` far from its linearization) to a few thousandths; 1 does with the trust region
-/// on the input steps that such a cut sets.
+/// steps (`tan δ` far from its linearization) to a few thousandths; 1 did with the trust region
+/// on the input steps that such a cut sets; none does since a refused step near feasibility is
+/// retried as the rollout of its inputs and a held step is judged by the adjoint's gradient.
 #[test]
 fn bicycle_steers_from_nearly_at_rest() {
     let s = scenario("bicycle");
@@ -101,5 +102,5 @@ fn bicycle_steers_from_nearly_at_rest() {
         "{} of {problems} unconverged: {unconverged:?}",
         unconverged.len()
     );
-    assert!(unconverged.len() <= 1, "{unconverged:?}");
+    assert!(unconverged.is_empty(), "{unconverged:?}");
 }
