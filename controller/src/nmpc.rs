@@ -905,3 +905,94 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         worst.max(gn.amax())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const N: usize = 20;
+
+    fn bicycle() -> Nmpc<4, 2> {
+        let q = SMatrix::from_diagonal(&SVector::<f64, 4>::new(200.0, 200.0, 100.0, 500.0));
+        let config = NmpcConfig {
+            dt_s: 0.2,
+            q,
+            r: SMatrix::from_diagonal(&SVector::<f64, 2>::new(0.01, 0.01)),
+            q_terminal: q,
+            u_min: SVector::<f64, 2>::new(-3.0, -1.2),
+            u_max: SVector::<f64, 2>::new(3.0, 1.2),
+            x_min: SVector::repeat(f64::NEG_INFINITY),
+            x_max: SVector::repeat(f64::INFINITY),
+            terminal: Terminal::Free,
+            max_iterations: 100,
+            warm_start_qp: false,
+            tolerance: 1e-9,
+            stationarity_tolerance: 1e-6,
+        };
+        Nmpc::new(RobotModel::Bicycle { wheelbase_m: 2.9 }, config, N).unwrap()
+    }
+
+    /// The cost of the inputs' rollout from `x0` (single shooting).
+    fn rollout_cost(m: &Nmpc<4, 2>, x0: &SVector<f64, 4>, u: &[SVector<f64, 2>]) -> f64 {
+        let mut x = vec![*x0; N + 1];
+        for k in 0..N {
+            x[k + 1] = m.step_model(&x[k], &u[k]);
+        }
+        m.stage_cost(&x, u)
+    }
+
+    /// At a feasible iterate with the inputs inside their box, the adjoint's residual is the
+    /// largest component of the gradient of the rollout's cost: checked against central
+    /// differences at seeded random iterates. At a converged solve it is within the tolerance.
+    #[test]
+    fn the_reduced_gradient_is_the_gradient_of_the_rollout_cost() {
+        let mut m = bicycle();
+        let mut rng = nrb_core::Rng::seed_from_u64(3);
+        m.set_target(&SVector::<f64, 4>::new(4.0, 2.0, 0.5, 0.0));
+        for trial in 0..20 {
+            let x0 = SVector::<f64, 4>::new(
+                rng.uniform_in(-1.0, 1.0),
+                rng.uniform_in(-1.0, 1.0),
+                rng.uniform_in(-1.0, 1.0),
+                rng.uniform_in(0.0, 2.0),
+            );
+            m.x[0] = x0;
+            for k in 0..N {
+                m.u[k] =
+                    SVector::<f64, 2>::new(rng.uniform_in(-2.0, 2.0), rng.uniform_in(-1.0, 1.0));
+                m.x[k + 1] = m.step_model(&m.x[k], &m.u[k]);
+            }
+            m.build_qp();
+            let (residual, scale) = m.reduced_gradient().expect("free terminal, no state box");
+            let h = 1e-6;
+            let mut largest = 0.0_f64;
+            for k in 0..N {
+                for i in 0..2 {
+                    let (mut up, mut down) = (m.u.clone(), m.u.clone());
+                    up[k][i] += h;
+                    down[k][i] -= h;
+                    let g = (rollout_cost(&m, &x0, &up) - rollout_cost(&m, &x0, &down)) / (2.0 * h);
+                    largest = largest.max(g.abs());
+                }
+            }
+            assert!(
+                (residual - largest).abs() <= 1e-6 * scale,
+                "trial {trial}: {residual} against {largest} (scale {scale})"
+            );
+            assert!(
+                residual > 1e-3 * scale,
+                "trial {trial}: not a test away from a minimum"
+            );
+        }
+        let x0 = SVector::<f64, 4>::new(0.0, 0.0, 0.0, 0.0);
+        m.initialize_straight_line(&x0);
+        let r = m.solve(&x0, &mut || false);
+        assert_eq!(r.status, SolveStatus::Converged);
+        m.build_qp();
+        let (residual, scale) = m.reduced_gradient().expect("free terminal, no state box");
+        assert!(
+            residual <= 1e-5 * scale,
+            "{residual} at the solution (scale {scale})"
+        );
+    }
+}
