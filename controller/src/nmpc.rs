@@ -734,25 +734,29 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     /// into `trial_*`: accepted if the states keep their bounds and the merit test of the step
     /// passes.
     fn rollout_step(&mut self, phi_ref: f64, slope: f64) -> bool {
-        let n = self.horizon;
-        self.trial_x[0] = self.x[0];
-        for k in 0..n {
+        for k in 0..self.horizon {
             self.trial_u[k] = self.u[k] + self.qp.sol.u[k];
-            self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.trial_u[k]);
         }
-        let c = &self.config;
-        let tol = c.tolerance;
-        let within = self
-            .trial_x
-            .iter()
-            .skip(1)
-            .all(|x| (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol));
-        if !within {
+        if !self.roll_out_trial(self.config.tolerance) {
             return false;
         }
         let (l1, _) = self.defects(&self.trial_x, &self.trial_u);
         let phi = self.stage_cost(&self.trial_x, &self.trial_u) + self.rho * l1;
         phi.is_finite() && phi <= phi_ref + 1e-4 * slope.min(0.0)
+    }
+
+    /// `trial_x` becomes the rollout of `trial_u` from `x_0`; whether it keeps the state bounds
+    /// to `tol`.
+    fn roll_out_trial(&mut self, tol: f64) -> bool {
+        self.trial_x[0] = self.x[0];
+        for k in 0..self.horizon {
+            self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.trial_u[k]);
+        }
+        let c = &self.config;
+        self.trial_x
+            .iter()
+            .skip(1)
+            .all(|x| (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol))
     }
 
     /// First-order stationarity of the current iterate without the QP's multipliers: the
@@ -809,17 +813,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     /// transient increase of tiny defects (the Maratos effect); the rollout moves the states by
     /// no more than those defects.
     fn polish(&mut self, tol: f64) -> bool {
-        self.trial_x[0] = self.x[0];
-        for k in 0..self.horizon {
-            self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.u[k]);
-        }
-        let c = &self.config;
-        let within = self
-            .trial_x
-            .iter()
-            .skip(1)
-            .all(|x| (0..NX).all(|i| x[i] >= c.x_min[i] - tol && x[i] <= c.x_max[i] + tol));
-        if within && self.terminal_violation(&self.trial_x) <= tol {
+        self.trial_u.copy_from_slice(&self.u);
+        if self.roll_out_trial(tol) && self.terminal_violation(&self.trial_x) <= tol {
             std::mem::swap(&mut self.x, &mut self.trial_x);
             true
         } else {
