@@ -350,22 +350,22 @@ fn random_steering<const NX: usize>(
 
 #[test]
 fn random_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57, 60, 850);
+    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57, 60, 700);
 }
 
 #[test]
 fn random_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 43, 60, 16_000);
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 43, 60, 7_000);
 }
 
 /// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same
 /// class, another seed), where a change made for the problems above must hold too.
 #[test]
 fn held_out_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94, 100, 2_000);
+    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94, 100, 1_400);
 }
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 96, 25_500);
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 96, 13_000);
 }

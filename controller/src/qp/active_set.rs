@@ -46,6 +46,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if !warm {
             self.forget_active_set();
         }
+        self.fixed_start.copy_from_slice(&self.fixed);
         let strict = self.strict;
         self.strict = self.method != QpMethod::ShiftedActiveSet;
         let primal_tol = self.tolerance;
@@ -131,8 +132,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.fixing = false;
         self.strict = strict;
         if outcome != ActiveSet::Solved {
-            // Not a guess worth keeping for the next solve.
-            self.forget_active_set();
+            // What this phase ended with is no guess worth keeping, but what it started from
+            // (the working set of the last QP solved) is: the SQP's exact-Hessian QP fails in
+            // over half of the bicycle's iterations, and the convexified QP of the same
+            // linearization that follows it then found the saturated inputs again from an empty
+            // set (5 Riccati solves per QP on average, 2.9 from the restored set).
+            self.fixed.copy_from_slice(&self.fixed_start);
             // The Riccati solves it spent (a solved QP counts the rounds after the first), not
             // the count an earlier QP left: the statistics of a solve must not depend on which
             // problems the solver saw before.

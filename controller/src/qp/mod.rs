@@ -159,6 +159,8 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// Active-set phase: per stage and input, −1 fixed at its lower bound, +1 at its upper, 0
     /// free. Kept between solves as the next solve's first guess.
     fixed: Vec<SVector<f64, NU>>,
+    /// The working set an active-set phase started from, restored when it does not finish.
+    fixed_start: Vec<SVector<f64, NU>>,
     /// `Quu[:, F] u_F` of the fixed inputs, per stage (their coupling into the free ones).
     coupling: Vec<SVector<f64, NU>>,
     /// The active-set phase is running: `fixed` applies (the interior point ignores it).
@@ -204,6 +206,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             tu: vec![SVector::zeros(); horizon],
             tpi: vec![SVector::zeros(); n1],
             fixed: vec![SVector::zeros(); horizon],
+            fixed_start: vec![SVector::zeros(); horizon],
             coupling: vec![SVector::zeros(); horizon],
             fixing: false,
             active_set_solves: 0,
