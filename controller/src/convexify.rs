@@ -2,8 +2,8 @@
 //! shifted where they are not positive definite) cannot be solved by the active-set phase. Each
 //! stage Hessian `[[Q, Sᵀ], [S, R]]` that is not positive definite gets its negative eigenvalues
 //! mirrored at a share of their magnitude ([`MIRROR_SHARE`], a tenth) and its tiny ones lifted to
-//! a floor, one connected component of its nonzero pattern at a time (1 × 1 and 2 × 2 blocks in
-//! closed form, larger ones by a small symmetric eigendecomposition).
+//! a floor, one connected component of its nonzero pattern at a time (1 × 1, 2 × 2 and 3 × 3
+//! blocks in closed form, larger ones by a small symmetric eigendecomposition).
 
 use nalgebra::{SMatrix, SymmetricEigen};
 
@@ -126,7 +126,7 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
                 h[(i, j)] = off;
                 h[(j, i)] = off;
             }
-            3 => mirror_block_3(h, idx, floor),
+            3 => mirror_3(h, [idx[0], idx[1], idx[2]], floor),
             4 => mirror_block_4(h, idx, floor),
             _ => mirror_block_max(h, idx, floor),
         }
@@ -158,13 +158,178 @@ macro_rules! mirror_block {
         }
     };
 }
-mirror_block!(mirror_block_3, 3);
 mirror_block!(mirror_block_4, 4);
 mirror_block!(mirror_block_max, MAX_STAGE);
+
+type V3 = nalgebra::Vector3<f64>;
+type M3 = nalgebra::Matrix3<f64>;
+
+/// `mirror_by_components` for a 3 × 3 component (the bicycle's heading, speed and steering angle,
+/// the component of most stages), in closed form: nalgebra's iterative eigensolver (a Householder
+/// tridiagonalization, then QR sweeps) was a tenth of a bicycle plan's time. The eigenvalues are
+/// the roots of the characteristic cubic (trigonometric form); the eigenvector of the root
+/// farthest from the other two comes first, the second from the 2 × 2 problem on its orthogonal
+/// complement, the third is their cross product, so the three stay orthonormal when two
+/// eigenvalues (nearly) coincide (Eberly, "A Robust Eigensolver for 3 × 3 Symmetric Matrices").
+fn mirror_3(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, idx: [usize; 3], floor: f64) {
+    let a = M3::from_fn(|r, c| h[(idx[r], idx[c])]);
+    let (values, vectors) = symmetric_eigen_3(&a);
+    let mut out = M3::zeros();
+    for k in 0..3 {
+        let v = vectors[k];
+        out += v * v.transpose() * lift(values[k], floor);
+    }
+    for r in 0..3 {
+        for c in 0..3 {
+            h[(idx[r], idx[c])] = 0.5 * (out[(r, c)] + out[(c, r)]);
+        }
+    }
+}
+
+/// Eigenvalues and orthonormal eigenvectors of a symmetric 3 × 3 matrix (see [`mirror_3`]).
+fn symmetric_eigen_3(a: &M3) -> ([f64; 3], [V3; 3]) {
+    let scale = a.amax();
+    if scale == 0.0 || !scale.is_finite() {
+        return ([0.0; 3], [V3::x(), V3::y(), V3::z()]);
+    }
+    // Scaled to entries of at most 1, so that the cubic's terms neither overflow nor underflow.
+    let s = a / scale;
+    let q = s.trace() / 3.0;
+    let b = s - M3::identity() * q;
+    let p2 = b.norm_squared() / 6.0;
+    if p2 == 0.0 {
+        // A multiple of the identity.
+        return ([a[(0, 0)]; 3], [V3::x(), V3::y(), V3::z()]);
+    }
+    let p = p2.sqrt();
+    // The roots of det(βI − B/p) = 0 are 2 cos(φ + 2πk/3) with cos 3φ = det(B/p)/2. Only the
+    // one farthest from the other two is taken from this formula: near a double root (cos 3φ
+    // near ±1) the pair's roots are only good to √ε, while the separated one stays accurate.
+    let half_det = (b / p).determinant() * 0.5;
+    let phi = half_det.clamp(-1.0, 1.0).acos() / 3.0;
+    let beta = if half_det >= 0.0 {
+        2.0 * phi.cos()
+    } else {
+        2.0 * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos()
+    };
+    let v0 = eigenvector_alone(&s, q + p * beta);
+    let l0 = v0.dot(&(s * v0));
+    // The other two from the 2 × 2 problem on the plane orthogonal to v0, in closed form.
+    let u = if v0[0].abs() > v0[1].abs() {
+        V3::new(-v0[2], 0.0, v0[0]) / (v0[0] * v0[0] + v0[2] * v0[2]).sqrt()
+    } else {
+        V3::new(0.0, v0[2], -v0[1]) / (v0[1] * v0[1] + v0[2] * v0[2]).sqrt()
+    };
+    let w = v0.cross(&u);
+    let (su, sw) = (s * u, s * w);
+    let (m00, m01, m11) = (u.dot(&su), u.dot(&sw), w.dot(&sw));
+    let mean = 0.5 * (m00 + m11);
+    let radius = (0.25 * (m00 - m11) * (m00 - m11) + m01 * m01).sqrt();
+    let l1 = mean + radius;
+    // The eigenvector of l1 from whichever row of (M − l1 I) is better conditioned.
+    let (x, y) = if (l1 - m11).abs() >= (l1 - m00).abs() {
+        (l1 - m11, m01)
+    } else {
+        (m01, l1 - m00)
+    };
+    let norm = (x * x + y * y).sqrt();
+    let (c, sn) = if norm > 0.0 {
+        (x / norm, y / norm)
+    } else {
+        (1.0, 0.0)
+    };
+    let v1 = u * c + w * sn;
+    let v2 = w * c - u * sn;
+    (
+        [l0 * scale, l1 * scale, (mean - radius) * scale],
+        [v0, v1, v2],
+    )
+}
+
+/// The eigenvector of an eigenvalue `l` of multiplicity one: the largest cross product of two
+/// rows of `A − l I` (which span the plane orthogonal to it).
+fn eigenvector_alone(a: &M3, l: f64) -> V3 {
+    let m = a - M3::identity() * l;
+    let (r0, r1, r2) = (
+        m.row(0).transpose(),
+        m.row(1).transpose(),
+        m.row(2).transpose(),
+    );
+    let candidates = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let best = candidates
+        .iter()
+        .max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared()))
+        .copied()
+        .unwrap_or_else(V3::x);
+    let n = best.norm();
+    if n > 0.0 { best / n } else { V3::x() }
+}
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The closed-form 3 × 3 eigensolver gives orthonormal eigenvectors with residuals at
+    /// rounding level, on random symmetric matrices and on the cases that break naive formulas:
+    /// (nearly) double and triple eigenvalues, rank one, zero, and widely spread scales.
+    #[test]
+    fn the_closed_form_3_by_3_eigensolver_is_accurate() {
+        let mut rng = nrb_core::rng::Rng::seed_from_u64(11);
+        let mut cases: Vec<M3> = Vec::new();
+        for trial in 0..2000 {
+            // A random rotation, by the QR of a random matrix.
+            let g = M3::from_fn(|_, _| rng.standard_normal());
+            let q = g.qr().q();
+            let spread = 10f64.powf(rng.uniform() * 12.0 - 6.0);
+            let d = match trial % 5 {
+                0 => V3::new(
+                    rng.standard_normal(),
+                    rng.standard_normal(),
+                    rng.standard_normal(),
+                ),
+                1 => {
+                    let x = rng.standard_normal();
+                    V3::new(
+                        x,
+                        x * (1.0 + 1e-12 * rng.standard_normal()),
+                        rng.standard_normal(),
+                    )
+                }
+                2 => {
+                    let x = rng.standard_normal();
+                    V3::new(x, x, x * (1.0 + 1e-9 * rng.standard_normal()))
+                }
+                3 => V3::new(rng.standard_normal(), 0.0, 0.0),
+                _ => V3::new(1.0, 1e-8 * rng.standard_normal(), -1e-14),
+            } * spread;
+            let a = q * M3::from_diagonal(&d) * q.transpose();
+            cases.push((a + a.transpose()) * 0.5);
+        }
+        cases.push(M3::zeros());
+        cases.push(M3::identity() * 3.0);
+        cases.push(M3::from_diagonal(&V3::new(2.0, 2.0, 5.0)));
+        // The bicycle's pattern: heading–speed and speed–steering couplings, no heading–steering.
+        cases.push(M3::new(
+            200.0, 35.0, 0.0, 35.0, 1000.0, 700.0, 0.0, 700.0, 0.02,
+        ));
+        for (i, a) in cases.iter().enumerate() {
+            let (values, vectors) = symmetric_eigen_3(a);
+            let scale = a.amax().max(1e-300);
+            for k in 0..3 {
+                let v = vectors[k];
+                let residual = (a * v - v * values[k]).amax();
+                assert!(
+                    residual <= 1e-12 * scale,
+                    "case {i}: residual {residual:e}\n{a}"
+                );
+                for (j, other) in vectors.iter().enumerate() {
+                    let dot = v.dot(other);
+                    let want = if j == k { 1.0 } else { 0.0 };
+                    assert!((dot - want).abs() <= 1e-12, "case {i}: vᵀv {dot:e}\n{a}");
+                }
+            }
+        }
+    }
 
     /// Component-wise mirroring equals mirroring the whole matrix's eigenvalues (the matrix is
     /// block diagonal up to a permutation), on random sparse symmetric matrices.
