@@ -65,7 +65,10 @@ const MIRROR_SHARE: f64 = 0.1;
 /// The convexified eigenvalue: positive ones kept, negative ones mirrored at `MIRROR_SHARE` of
 /// their magnitude, none below `floor`.
 fn lift(l: f64, floor: f64) -> f64 {
-    if l >= 0.0 {
+    if l.is_nan() {
+        // `max` would turn it into the floor and hide it from the QP's non-finite check.
+        l
+    } else if l >= 0.0 {
         l.max(floor)
     } else {
         (MIRROR_SHARE * -l).max(floor)
@@ -173,6 +176,15 @@ type M3 = nalgebra::Matrix3<f64>;
 /// eigenvalues (nearly) coincide (Eberly, "A Robust Eigensolver for 3 × 3 Symmetric Matrices").
 fn mirror_3(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, idx: [usize; 3], floor: f64) {
     let a = M3::from_fn(|r, c| h[(idx[r], idx[c])]);
+    if !a.iter().all(|v| v.is_finite()) {
+        // Passed on, as an eigendecomposition would, for the QP to report as non-finite.
+        for &r in &idx {
+            for &c in &idx {
+                h[(r, c)] = f64::NAN;
+            }
+        }
+        return;
+    }
     let (values, vectors) = symmetric_eigen_3(&a);
     let mut out = M3::zeros();
     for k in 0..3 {
@@ -189,7 +201,7 @@ fn mirror_3(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, idx: [usize; 3], floor: 
 /// Eigenvalues and orthonormal eigenvectors of a symmetric 3 × 3 matrix (see [`mirror_3`]).
 fn symmetric_eigen_3(a: &M3) -> ([f64; 3], [V3; 3]) {
     let scale = a.amax();
-    if scale == 0.0 || !scale.is_finite() {
+    if scale == 0.0 {
         return ([0.0; 3], [V3::x(), V3::y(), V3::z()]);
     }
     // Scaled to entries of at most 1, so that the cubic's terms neither overflow nor underflow.
@@ -329,6 +341,27 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A non-finite entry (in a 3 × 3 component, or alone) reaches the QP as non-finite, not as
+    /// a floor.
+    #[test]
+    fn a_non_finite_component_stays_non_finite() {
+        for bad in [f64::NAN, f64::INFINITY] {
+            let mut h = SMatrix::<f64, MAX_STAGE, MAX_STAGE>::identity();
+            h[(1, 1)] = -2.0;
+            h[(1, 2)] = bad;
+            h[(2, 1)] = bad;
+            h[(2, 3)] = 0.5;
+            h[(3, 2)] = 0.5;
+            mirror_by_components(&mut h, 6, 1e-8);
+            assert!(h[(1, 1)].is_nan() && h[(3, 3)].is_nan(), "{h}");
+            assert_eq!(h[(0, 0)], 1.0);
+        }
+        let mut h = SMatrix::<f64, MAX_STAGE, MAX_STAGE>::identity();
+        h[(4, 4)] = f64::NAN;
+        mirror_by_components(&mut h, 6, 1e-8);
+        assert!(h[(4, 4)].is_nan(), "{h}");
     }
 
     /// Component-wise mirroring equals mirroring the whole matrix's eigenvalues (the matrix is
