@@ -24,7 +24,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// The active-set phase: a primal-dual active-set method (Hintermüller, Ito & Kunisch) on
     /// the input boxes, each round one Riccati solve with the inputs of the working set fixed at
     /// their bounds. The first round has an empty working set (or, when the bound pattern is
-    /// unchanged, the last solve's) and is the equality-constrained minimizer. A round whose free
+    /// unchanged, the one the last solved QP ended with: a phase that does not finish puts back
+    /// the set it started from) and is the equality-constrained minimizer. A round whose free
     /// inputs and states keep their boxes and whose fixed inputs have multipliers of the right
     /// sign is a KKT point of a problem that is strictly convex on the free inputs (every pivot
     /// positive definite), so it is the QP's solution and the interior point is not needed.
