@@ -63,7 +63,7 @@ pub(crate) fn convexify<const NX: usize, const NU: usize>(
 const MIRROR_SHARE: f64 = 0.1;
 
 /// The convexified eigenvalue: positive ones kept, negative ones mirrored at `MIRROR_SHARE` of
-/// their magnitude, none below `floor`.
+/// their magnitude, none below `floor`; a NaN passed on.
 fn lift(l: f64, floor: f64) -> f64 {
     if l.is_nan() {
         // `max` would turn it into the floor and hide it from the QP's non-finite check.
@@ -77,8 +77,9 @@ fn lift(l: f64, floor: f64) -> f64 {
 
 /// Replaces the leading `n × n` block of `h` by `V lift(Λ) Vᵀ` (see [`lift`]), one
 /// connected component of its nonzero pattern at a time: the curvature of the dynamics couples
-/// only a few variables (the unicycle's heading and speed), so the blocks are mostly 1 × 1 and
-/// 2 × 2, solved in closed form, instead of one eigendecomposition of the whole stage.
+/// only a few variables, so the blocks are mostly 1 × 1, 2 × 2 (the unicycle's heading and speed)
+/// and 3 × 3 (the bicycle's heading, speed and steering angle), solved in closed form, instead of
+/// one eigendecomposition of the whole stage.
 fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, floor: f64) {
     let mut component = [usize::MAX; MAX_STAGE];
     let mut members = [0usize; MAX_STAGE];
@@ -121,7 +122,12 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
                     (b, l1 - a)
                 };
                 let norm = (v0 * v0 + v1 * v1).sqrt();
-                let (c, sn) = (v0 / norm, v1 / norm);
+                // Zero only when b² underflows beside a = d: then any direction is one.
+                let (c, sn) = if norm > 0.0 {
+                    (v0 / norm, v1 / norm)
+                } else {
+                    (1.0, 0.0)
+                };
                 let (m1, m2) = (lift(l1, floor), lift(l2, floor));
                 h[(i, i)] = m1 * c * c + m2 * sn * sn;
                 h[(j, j)] = m1 * sn * sn + m2 * c * c;
@@ -169,11 +175,11 @@ type M3 = nalgebra::Matrix3<f64>;
 
 /// `mirror_by_components` for a 3 × 3 component (the bicycle's heading, speed and steering angle,
 /// the component of most stages), in closed form: nalgebra's iterative eigensolver (a Householder
-/// tridiagonalization, then QR sweeps) was a tenth of a bicycle plan's time. The eigenvalues are
-/// the roots of the characteristic cubic (trigonometric form); the eigenvector of the root
-/// farthest from the other two comes first, the second from the 2 × 2 problem on its orthogonal
-/// complement, the third is their cross product, so the three stay orthonormal when two
-/// eigenvalues (nearly) coincide (Eberly, "A Robust Eigensolver for 3 × 3 Symmetric Matrices").
+/// tridiagonalization, then QR sweeps) was a tenth of a bicycle plan's time. The root of the
+/// characteristic cubic (trigonometric form) farthest from the other two gives the first
+/// eigenvector; the 2 × 2 problem on its orthogonal complement gives the other two, as a rotation
+/// within that plane, so the three are orthonormal by construction even where two eigenvalues
+/// (nearly) coincide (after Eberly, "A Robust Eigensolver for 3 × 3 Symmetric Matrices").
 fn mirror_3(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, idx: [usize; 3], floor: f64) {
     let a = M3::from_fn(|r, c| h[(idx[r], idx[c])]);
     if !a.iter().all(|v| v.is_finite()) {

@@ -24,8 +24,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// The active-set phase: a primal-dual active-set method (Hintermüller, Ito & Kunisch) on
     /// the input boxes, each round one Riccati solve with the inputs of the working set fixed at
     /// their bounds. The first round has an empty working set (or, when the bound pattern is
-    /// unchanged, the one the last solved QP ended with: a phase that does not finish puts back
-    /// the set it started from) and is the equality-constrained minimizer. A round whose free
+    /// unchanged, the one the last solved QP ended with, or shifted from the last tracking step:
+    /// a phase that does not finish puts back the set it started from) and is the
+    /// equality-constrained minimizer. A round whose free
     /// inputs and states keep their boxes and whose fixed inputs have multipliers of the right
     /// sign is a KKT point of a problem that is strictly convex on the free inputs (every pivot
     /// positive definite), so it is the QP's solution and the interior point is not needed.
@@ -133,8 +134,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.fixing = false;
         self.strict = strict;
         if outcome != ActiveSet::Solved {
-            // What this phase ended with is no guess worth keeping, but what it started from
-            // (the working set of the last QP solved) is: the SQP's exact-Hessian QP fails in
+            // What this phase ended with is no guess worth keeping, but the set it started from
+            // (usually the one the last solved QP ended with) is: the SQP's exact-Hessian QP fails in
             // over half of the bicycle's iterations, and the convexified QP of the same
             // linearization that follows it then found the saturated inputs again from an empty
             // set (5 Riccati solves per QP on average, 2.9 from the restored set).
