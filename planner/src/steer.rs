@@ -54,6 +54,8 @@ pub struct Steerer<const NX: usize, const NZ: usize, const P: usize> {
     propagator: Propagator<NZ, P>,
     closed_loop: Option<ClosedLoopModel<NX, NZ, P>>,
     inputs: Vec<f64>,
+    /// Of the stage and terminal weights, for [`Steerer::cost_lower_bound`].
+    bound_weights: [BoundWeights; 2],
 }
 
 impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
@@ -63,6 +65,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             PropagationEstimator::Ukf => Ukf::from_scenario(s)?.into(),
             PropagationEstimator::Ekf => Ekf::from_scenario(s)?.into(),
         };
+        // Of the weights the solver minimizes with, not of the scenario's copy.
+        let dynamic = |m: &nalgebra::SMatrix<f64, NX, NX>| {
+            nalgebra::DMatrix::from_column_slice(NX, NX, m.as_slice())
+        };
+        let bound_weights = [
+            BoundWeights::of(&dynamic(&cfg.q)),
+            BoundWeights::of(&dynamic(&cfg.q_terminal)),
+        ];
         Ok(Self {
             nmpc: Nmpc::new(s.robot(), cfg, s.steering.horizon)?,
             propagator: Propagator::new(filter, &s.model, s.sensor),
@@ -71,23 +81,23 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                 CovarianceModel::ClosedLoop => Some(ClosedLoopModel::new(s)?),
             },
             inputs: Vec::with_capacity(2 * s.steering.horizon),
+            bound_weights,
         })
     }
 
     /// A lower bound of the cost of any edge from robot state `from` to `target`: the robot
     /// moves at most `dt |v|` per step (the unicycle's speed is an input, the bicycle's grows by
     /// at most `dt |a|` per step), so stage k is at least `d₀ − D_k` from the target position,
-    /// and the objective is at least the position weights' smallest eigenvalue times the sum of
-    /// those squares (plus, for the unicycle, the speed's input cost of covering the distance).
-    /// A candidate whose cost plus this bound cannot win needs no steering.
+    /// and the objective is at least the position weight ([`BoundWeights`]) times the sum of
+    /// those squares, plus the cost of the speed that covers the distance: the unicycle's as an
+    /// input, the bicycle's as a state, whose heading also turns by at most `κ` per metre
+    /// travelled (`κ = max |tan δ| / L`). A candidate whose cost plus this bound cannot win
+    /// needs no steering.
     pub fn cost_lower_bound(&self, from: &[f64], target: &SVector<f64, NX>) -> f64 {
         let c = &self.nmpc.config;
         let d0 = ((target[0] - from[0]).powi(2) + (target[1] - from[1]).powi(2)).sqrt();
-        let weight = |m: &nalgebra::SMatrix<f64, NX, NX>| {
-            let (a, b, d) = (m[(0, 0)], 0.5 * (m[(0, 1)] + m[(1, 0)]), m[(1, 1)]);
-            (0.5 * (a + d) - (0.25 * (a - d).powi(2) + b * b).sqrt()).max(0.0)
-        };
-        let (wq, wt) = (weight(&c.q), weight(&c.q_terminal));
+        let [stage, terminal] = self.bound_weights;
+        let (wq, wt) = (stage.position, terminal.position);
         let dt = c.dt_s;
         let input_max = |i: usize| c.u_min[i].abs().max(c.u_max[i].abs());
         let n = self.nmpc.horizon();
@@ -124,21 +134,26 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                 }
                 if best.is_finite() { best } else { 0.0 }
             }
-            nrb_core::RobotModel::Bicycle { .. } => {
-                // The speed is a state that grows by at most dt·|a| per step.
-                let (mut speed, accel) = (from[3].abs(), input_max(0));
-                let (mut reach, mut bound) = (0.0_f64, 0.0);
-                for _ in 0..n {
-                    let gap = (d0 - reach).max(0.0);
-                    if gap == 0.0 {
-                        break;
-                    }
-                    bound += wq * gap * gap;
-                    reach += dt * speed;
-                    speed += dt * accel;
-                }
-                let gap = (d0 - reach).max(0.0);
-                bound + wt * gap * gap
+            nrb_core::RobotModel::Bicycle { wheelbase_m } => {
+                let steer_max = input_max(1);
+                let kappa = if steer_max < std::f64::consts::FRAC_PI_2 {
+                    steer_max.tan() / wheelbase_m
+                } else {
+                    f64::INFINITY
+                };
+                let heading_gap = (nrb_core::linalg::wrap_angle(target[2] - from[2])).abs();
+                bicycle_bound(&BicycleBound {
+                    stage,
+                    terminal,
+                    horizon: n,
+                    dt,
+                    speed: from[3].abs(),
+                    accel: input_max(0),
+                    target_speed: target[3].abs(),
+                    kappa,
+                    d0,
+                    heading_gap,
+                })
             }
         };
         // Rounding of the solver's own sums must not make the bound exceed a true cost.
@@ -228,5 +243,226 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         }
         edge.distributions = distributions;
         true
+    }
+}
+
+/// What a state weight `Q` guarantees of `eᵀ Q e` for the bound's three parts of the robot
+/// state: `eᵀ Q e ≥ position ‖e_xy‖² (+ heading e_ψ² + speed e_v²)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct BoundWeights {
+    /// The smallest eigenvalue of the Schur complement of the other components in `Q`: the
+    /// least `eᵀ Q e` per squared metre whatever the other components are.
+    position: f64,
+    /// `Q_ψψ` and `Q_vv` (the bicycle's), where `Q` couples neither to the others (the scenario
+    /// files' diagonal weights); 0 otherwise, where the position term alone is a bound.
+    heading: f64,
+    speed: f64,
+}
+
+impl BoundWeights {
+    fn of(q: &nalgebra::DMatrix<f64>) -> Self {
+        let n = q.nrows();
+        let sym = (q + q.transpose()) * 0.5;
+        let mut schur = sym.view((0, 0), (2, 2)).into_owned();
+        if n > 2 {
+            let rest = sym.view((2, 2), (n - 2, n - 2)).into_owned();
+            let coupling = sym.view((0, 2), (2, n - 2)).into_owned();
+            // A PSD Q's coupling lies in the range of its other block, so the pseudo-inverse
+            // gives the exact minimum over the other components.
+            let scale = rest.amax().max(1.0);
+            match rest.pseudo_inverse(1e-12 * scale) {
+                Ok(inverse) => schur -= &coupling * inverse * coupling.transpose(),
+                Err(_) => schur.fill(0.0),
+            }
+        }
+        let (a, b, d) = (schur[(0, 0)], schur[(0, 1)], schur[(1, 1)]);
+        let position = (0.5 * (a + d) - (0.25 * (a - d).powi(2) + b * b).sqrt()).max(0.0);
+        let decoupled =
+            (0..n).all(|i| (0..n).all(|j| i == j || (i < 2 && j < 2) || sym[(i, j)] == 0.0));
+        let diagonal = |i: usize| {
+            if decoupled && i < n {
+                sym[(i, i)].max(0.0)
+            } else {
+                0.0
+            }
+        };
+        Self {
+            position: if position.is_finite() { position } else { 0.0 },
+            heading: diagonal(2),
+            speed: diagonal(3),
+        }
+    }
+}
+
+/// The bicycle's edge from speed `speed` (its magnitude) to a target `d0` metres and
+/// `heading_gap` radians away, with the target speed's magnitude `target_speed`.
+struct BicycleBound {
+    stage: BoundWeights,
+    terminal: BoundWeights,
+    horizon: usize,
+    dt: f64,
+    speed: f64,
+    accel: f64,
+    target_speed: f64,
+    kappa: f64,
+    d0: f64,
+    heading_gap: f64,
+}
+
+/// The least cost of the bicycle's edge over the distance `D` it travels: with `D_k ≤ min(m_k,
+/// D)` travelled before stage k (`m_k`: accelerating at the limit from the start speed), stage k
+/// is at least `d₀ − D_k` from the target and `|Δψ| − κ D_k` off its heading, and the speeds
+/// cost at least `Q_vv (|v₀| − |v_t|)²` at stage 0 and, as the magnitudes of the other N − 1 sum
+/// to `D/dt − |v₀|`, at least `Q_vv (D/dt − |v₀| − (N − 1) |v_t|)² / (N − 1)` there
+/// (Cauchy–Schwarz). That is a convex function of `D`, quadratic between the breakpoints (the
+/// `m_k`, `d₀`, `|Δψ| / κ`): its minimum is the least over those intervals of each quadratic's.
+fn bicycle_bound(b: &BicycleBound) -> f64 {
+    let n = b.horizon;
+    // Travelled before stage k at the fastest: dt Σ_{j<k} (|v₀| + j dt a).
+    let reach = |k: usize| {
+        let k = k as f64;
+        b.dt * (k * b.speed + b.dt * b.accel * k * (k - 1.0) * 0.5)
+    };
+    let heading_gap = |travelled: f64| {
+        if travelled <= 0.0 {
+            b.heading_gap
+        } else {
+            (b.heading_gap - b.kappa * travelled).max(0.0)
+        }
+    };
+    // Stage 0's speed is the start's; the other N − 1 stages' magnitudes sum to `d / dt − |v₀|`.
+    let later = n.saturating_sub(1) as f64;
+    let speed_cost = if later > 0.0 {
+        b.stage.speed / later
+    } else {
+        0.0
+    };
+    let speed_part = |d: f64| {
+        let first = b.speed - b.target_speed;
+        let excess = d / b.dt - b.speed - later * b.target_speed;
+        b.stage.speed * first * first + speed_cost * excess * excess
+    };
+    // The bound at travel `d`, summed term by term (no cancellation).
+    let value = |d: f64| {
+        let mut sum = 0.0;
+        for k in 0..=n {
+            let w = if k < n { &b.stage } else { &b.terminal };
+            let travelled = reach(k).min(d);
+            let gap = (b.d0 - travelled).max(0.0);
+            sum += w.position * gap * gap + w.heading * heading_gap(travelled).powi(2);
+        }
+        sum + speed_part(d)
+    };
+    let longest = reach(n);
+    let turned = if b.kappa.is_finite() {
+        b.heading_gap / b.kappa
+    } else {
+        0.0
+    };
+    let mut best = value(0.0);
+    // The intervals between consecutive `m_k`, each split at `d₀` and `|Δψ| / κ` if inside.
+    let mut lo = 0.0;
+    let splits = |lo: f64, hi: f64| {
+        let mut ends = [b.d0, turned, hi].map(|e| if e > lo && e < hi { e } else { hi });
+        ends.sort_by(f64::total_cmp);
+        ends
+    };
+    for j in 1..=n {
+        for hi in splits(reach(j - 1), reach(j).min(longest)) {
+            if hi <= lo {
+                continue;
+            }
+            // The quadratic a d² + b d + e of this interval: stages whose limit is above it move
+            // with `d`, the others are constant.
+            let mid = 0.5 * (lo + hi);
+            let (mut qa, mut qb) = (0.0, 0.0);
+            for k in 0..=n {
+                if reach(k) <= mid {
+                    continue;
+                }
+                let w = if k < n { &b.stage } else { &b.terminal };
+                if mid < b.d0 {
+                    qa += w.position;
+                    qb -= 2.0 * w.position * b.d0;
+                }
+                if b.kappa.is_finite() && b.kappa * mid < b.heading_gap {
+                    qa += w.heading * b.kappa * b.kappa;
+                    qb -= 2.0 * w.heading * b.kappa * b.heading_gap;
+                }
+            }
+            qa += speed_cost / (b.dt * b.dt);
+            qb -= 2.0 * speed_cost * (b.speed + later * b.target_speed) / b.dt;
+            let d = if qa > 0.0 {
+                (-qb / (2.0 * qa)).clamp(lo, hi)
+            } else {
+                hi
+            };
+            best = best.min(value(d)).min(value(hi));
+            lo = hi;
+        }
+    }
+    if best.is_finite() { best } else { 0.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+
+    /// `eᵀ Q e ≥ position ‖e_xy‖² + heading e_ψ² + speed e_v²` for random PSD weights, coupled
+    /// (the position's Schur complement alone) and diagonal (all three parts), at random `e`
+    /// and at the minimizing `e` of the other components, where the position part is exact.
+    #[test]
+    fn the_bound_weights_hold_for_any_psd_weight() {
+        let mut rng = nrb_core::Rng::seed_from_u64(5);
+        for case in 0..200 {
+            let n = 3 + case % 2;
+            let q = if case % 3 == 0 {
+                DMatrix::from_diagonal(&nalgebra::DVector::from_fn(n, |_, _| {
+                    rng.uniform_in(0.0, 10.0)
+                }))
+            } else {
+                let l = DMatrix::from_fn(n, n, |_, _| rng.uniform_in(-2.0, 2.0));
+                &l * l.transpose()
+            };
+            let w = BoundWeights::of(&q);
+            if case % 3 != 0 {
+                assert_eq!((w.heading, w.speed), (0.0, 0.0), "coupled: position alone");
+            }
+            for _ in 0..50 {
+                let e = nalgebra::DVector::from_fn(n, |_, _| rng.uniform_in(-3.0, 3.0));
+                let quadratic = (e.transpose() * &q * &e)[(0, 0)];
+                let mut bound = w.position * (e[0] * e[0] + e[1] * e[1]) + w.heading * e[2] * e[2];
+                if n > 3 {
+                    bound += w.speed * e[3] * e[3];
+                }
+                assert!(
+                    bound <= quadratic * (1.0 + 1e-12) + 1e-12,
+                    "{bound} > {quadratic}"
+                );
+            }
+            // The least eᵀQe over the other components for a unit e_xy along the Schur
+            // complement's weakest direction is the position weight itself.
+            let rest = q.view((2, 2), (n - 2, n - 2)).into_owned();
+            let coupling = q.view((2, 0), (n - 2, 2)).into_owned();
+            if let Some(inverse) = rest.clone().try_inverse() {
+                let schur = q.view((0, 0), (2, 2)).into_owned()
+                    - coupling.transpose() * &inverse * &coupling;
+                let eigen = schur.symmetric_eigen();
+                let k = eigen.eigenvalues.imin();
+                let exy = eigen.eigenvectors.column(k).into_owned();
+                let other = -(&inverse * &coupling * &exy);
+                let e = nalgebra::DVector::from_iterator(
+                    n,
+                    exy.iter().copied().chain(other.iter().copied()),
+                );
+                let quadratic = (e.transpose() * &q * &e)[(0, 0)];
+                assert!(
+                    (quadratic - w.position).abs() <= 1e-9 * quadratic.abs().max(1.0),
+                    "position weight {} against the least {quadratic}",
+                    w.position
+                );
+            }
+        }
     }
 }

@@ -210,14 +210,15 @@ fn scenario(name: &str) -> Scenario {
 }
 
 /// The cost lower bound that lets the planner skip candidates is a lower bound: never above the
-/// cost steering actually gives, on random edges of both paper scenarios, and not trivially 0.
+/// cost steering actually gives, on random edges of both paper scenarios (the bicycle's half from
+/// moving starts to moving targets), and not trivially 0.
 fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s: &Scenario) {
     let mut steerer = Steerer::<NX, NZ, NP>::new(s).unwrap();
     let mut rng = nrb_core::Rng::seed_from_u64(11);
     let start =
         nrb_perception::Gaussian::<NZ>::from_dynamic(&s.start.mean, &s.start.covariance).unwrap();
     let (mut tested, mut useful) = (0, 0);
-    for _ in 0..60 {
+    for moving in 0..80 {
         let mut from = start;
         let region = s.planner.sample.region;
         from.mean[0] = rng.uniform_in(region.x[0], region.x[1]);
@@ -227,6 +228,12 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
         target[0] += rng.uniform_in(-reach, reach);
         target[1] += rng.uniform_in(-reach, reach);
         target[2] = rng.uniform_in(-3.0, 3.0);
+        if NX > 3 && moving % 2 == 1 {
+            // The bicycle's speed is a state: a moving start and a moving target (a rewired
+            // node's terminal), forwards or backwards.
+            from.mean[3] = rng.uniform_in(-3.0, 3.0);
+            target[3] = rng.uniform_in(-3.0, 3.0);
+        }
         let bound = steerer.cost_lower_bound(from.mean.as_slice(), &target);
         let Some(edge) = steerer.steer(&from, None, &target) else {
             continue;
@@ -240,7 +247,7 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
             &from.mean.as_slice()[..NX]
         );
     }
-    assert!(tested >= 40, "only {tested} edges steered");
+    assert!(tested >= 50, "only {tested} edges steered");
     assert!(
         useful >= tested / 4,
         "the bound is rarely informative: {useful} of {tested}"
