@@ -342,56 +342,54 @@ fn bicycle_bound(b: &BicycleBound) -> f64 {
         let excess = d / b.dt - b.speed - later * b.target_speed;
         b.stage.speed * first * first + speed_cost * excess * excess
     };
-    // The bound at travel `d`, summed term by term (no cancellation).
-    let value = |d: f64| {
-        let mut sum = 0.0;
-        for k in 0..=n {
-            let w = if k < n { &b.stage } else { &b.terminal };
-            let travelled = reach(k).min(d);
-            let gap = (b.d0 - travelled).max(0.0);
-            sum += w.position * gap * gap + w.heading * heading_gap(travelled).powi(2);
-        }
-        sum + speed_part(d)
-    };
     let longest = reach(n);
     let turned = if b.kappa.is_finite() {
         b.heading_gap / b.kappa
     } else {
         0.0
     };
-    let mut best = value(0.0);
     // The intervals between consecutive `m_k`, each split at `d₀` and `|Δψ| / κ` if inside.
-    let mut lo = 0.0;
     let splits = |lo: f64, hi: f64| {
         let mut ends = [b.d0, turned, hi].map(|e| if e > lo && e < hi { e } else { hi });
         ends.sort_by(f64::total_cmp);
         ends
     };
+    // On `[m_{j−1}, m_j]` stages below j have travelled their most (`D_k = m_k`): their terms
+    // are constants, summed in `settled`; stages j … N travel `D` and share one weight.
+    let mut settled = 0.0;
+    let mut best = f64::INFINITY;
+    let mut lo = 0.0;
     for j in 1..=n {
-        for hi in splits(reach(j - 1), reach(j).min(longest)) {
+        let m = reach(j - 1);
+        let gap = (b.d0 - m).max(0.0);
+        settled += b.stage.position * gap * gap + b.stage.heading * heading_gap(m).powi(2);
+        let moving = (n - j) as f64;
+        let position = moving * b.stage.position + b.terminal.position;
+        let heading = moving * b.stage.heading + b.terminal.heading;
+        // The bound at travel `d` on this interval, a sum of squares (no cancellation).
+        let value = |d: f64| {
+            let gap = (b.d0 - d).max(0.0);
+            settled + position * gap * gap + heading * heading_gap(d).powi(2) + speed_part(d)
+        };
+        if j == 1 {
+            best = value(0.0);
+        }
+        for hi in splits(m, reach(j).min(longest)) {
             if hi <= lo {
                 continue;
             }
-            // The quadratic a d² + b d + e of this interval: stages whose limit is above it move
-            // with `d`, the others are constant.
+            // The quadratic a d² + b d + e of this piece (its constant is not needed).
             let mid = 0.5 * (lo + hi);
-            let (mut qa, mut qb) = (0.0, 0.0);
-            for k in 0..=n {
-                if reach(k) <= mid {
-                    continue;
-                }
-                let w = if k < n { &b.stage } else { &b.terminal };
-                if mid < b.d0 {
-                    qa += w.position;
-                    qb -= 2.0 * w.position * b.d0;
-                }
-                if b.kappa.is_finite() && b.kappa * mid < b.heading_gap {
-                    qa += w.heading * b.kappa * b.kappa;
-                    qb -= 2.0 * w.heading * b.kappa * b.heading_gap;
-                }
+            let mut qa = speed_cost / (b.dt * b.dt);
+            let mut qb = -2.0 * speed_cost * (b.speed + later * b.target_speed) / b.dt;
+            if mid < b.d0 {
+                qa += position;
+                qb -= 2.0 * position * b.d0;
             }
-            qa += speed_cost / (b.dt * b.dt);
-            qb -= 2.0 * speed_cost * (b.speed + later * b.target_speed) / b.dt;
+            if b.kappa.is_finite() && b.kappa * mid < b.heading_gap {
+                qa += heading * b.kappa * b.kappa;
+                qb -= 2.0 * heading * b.kappa * b.heading_gap;
+            }
             let d = if qa > 0.0 {
                 (-qb / (2.0 * qa)).clamp(lo, hi)
             } else {
