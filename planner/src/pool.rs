@@ -44,6 +44,9 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     /// The cutoff is a cost (and `rank` a lower bound of `base_cost + ΔJ`): an edge whose cost
     /// reaches it is not propagated either.
     pub cutoff_is_cost: bool,
+    /// With `cutoff_is_cost`: skipped too if [`Steerer::cannot_cost_less`] than the cutoff
+    /// allows (the planner's `prune_by_bound`).
+    pub prune_by_bound: bool,
     /// Set by [`Pool::speculate`]: the speculation's id (the job ignores the cutoff, and is
     /// skipped if a newer speculation replaced it).
     pub speculation: Option<u64>,
@@ -70,6 +73,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
             propagate_below: f64::INFINITY,
             rank: f64::NEG_INFINITY,
             cutoff_is_cost: false,
+            prune_by_bound: false,
             speculation: None,
         }
     }
@@ -147,6 +151,21 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     // A job of rank −∞ ([`Job::full`]) is never skipped, whatever cutoff an earlier batch left.
     if job.rank > f64::NEG_INFINITY && job.rank >= cutoff() {
         return Steered::Skipped;
+    }
+    // Once the cutoff is known, the dearer bound the caller asks of each candidate: the same
+    // question with the same numbers (`cutoff − base_cost`), so a job the caller needs is
+    // never skipped.
+    if job.cutoff_is_cost && job.prune_by_bound {
+        let limit = cutoff();
+        if limit.is_finite()
+            && steerer.cannot_cost_less(
+                job.start.mean.as_slice(),
+                &job.target,
+                limit - job.base_cost,
+            )
+        {
+            return Steered::Skipped;
+        }
     }
     let Some(mut edge) = steerer.solve(&job.start, &job.target) else {
         return Steered::Failed;

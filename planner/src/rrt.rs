@@ -449,6 +449,18 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.pool.own.cost_lower_bound(from.as_slice(), target)
     }
 
+    /// Whether the edge from node `from` to `target` cannot cost less than `room`, by the
+    /// steerer's dearer bound ([`Steerer::cannot_cost_less`]), asked once the cheap one has
+    /// not settled it; false with pruning off.
+    fn cannot_cost_less(&self, from: usize, target: &SVector<f64, NX>, room: f64) -> bool {
+        self.prune_by_bound
+            && self.pool.own.cannot_cost_less(
+                self.nodes[from].terminal.mean.as_slice(),
+                target,
+                room,
+            )
+    }
+
     /// NearestNode(sample): the live node nearest to `sample` in the planner's metric (`None`
     /// only for a tree without live nodes).
     fn nearest_node(&self, sample: &SVector<f64, NX>) -> Option<usize> {
@@ -529,6 +541,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 .map(|&k| Job {
                     rank: near[k].2,
                     cutoff_is_cost: true,
+                    prune_by_bound: self.prune_by_bound,
                     ..self.job(k, near[k].0, target, f64::INFINITY)
                 })
                 .collect();
@@ -578,7 +591,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 if cost >= c {
                     return false;
                 }
-                if lower >= c {
+                if lower >= c || self.cannot_cost_less(near[k].0, &target, c - cost) {
                     self.stats.pruned_by_bound += 1;
                     return false;
                 }
@@ -687,8 +700,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // re-steered); such a candidate is checked again at its turn and steered then if it
         // has become promising, so the tree is exactly the one steering every candidate gives.
         let bounds: Vec<f64> = targets.iter().map(|t| self.edge_bound(new, t)).collect();
+        // The room each candidate's dearer bound was found to exceed (−∞: not asked or not
+        // exceeded): a candidate whose cost has not risen above it needs no second asking.
+        let mut exceeded = vec![f64::NEG_INFINITY; candidates.len()];
         let promising: Vec<usize> = (0..candidates.len())
-            .filter(|&k| new_cost + bounds[k] < self.nodes[candidates[k]].cost)
+            .filter(|&k| {
+                let cost = self.nodes[candidates[k]].cost;
+                if new_cost + bounds[k] >= cost {
+                    return false;
+                }
+                let room = cost - new_cost;
+                if self.cannot_cost_less(new, &targets[k], room) {
+                    exceeded[k] = room;
+                    return false;
+                }
+                true
+            })
             .collect();
         // The workers propagate and check the edges that win at today's costs. `new` is not
         // re-steered in this loop (its ancestors are not candidates), so their results stay
@@ -707,7 +734,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             let target_node = candidates[k];
             let result = if promising.next_if_eq(&k).is_some() {
                 batch.next().expect("one result per job")
-            } else if new_cost + bounds[k] < self.nodes[target_node].cost {
+            } else if new_cost + bounds[k] < self.nodes[target_node].cost && {
+                let room = self.nodes[target_node].cost - new_cost;
+                room > exceeded[k] && !self.cannot_cost_less(new, &targets[k], room)
+            } {
                 self.stats.steer_calls += 1;
                 let cost = self.nodes[target_node].cost;
                 self.pool.run_here(&self.job(0, new, targets[k], cost))

@@ -134,30 +134,50 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                 }
                 if best.is_finite() { best } else { 0.0 }
             }
-            nrb_core::RobotModel::Bicycle { wheelbase_m } => {
-                let steer_max = input_max(1);
-                let kappa = if steer_max < std::f64::consts::FRAC_PI_2 {
-                    steer_max.tan() / wheelbase_m
-                } else {
-                    f64::INFINITY
-                };
-                let heading_gap = (nrb_core::linalg::wrap_angle(target[2] - from[2])).abs();
-                bicycle_bound(&BicycleBound {
-                    stage,
-                    terminal,
-                    horizon: n,
-                    dt,
-                    speed: from[3].abs(),
-                    accel: input_max(0),
-                    target_speed: target[3].abs(),
-                    kappa,
-                    d0,
-                    heading_gap,
-                })
-            }
+            nrb_core::RobotModel::Bicycle { .. } => match self.bicycle_edge(from, target) {
+                Some(edge) => bicycle_bound(&edge),
+                None => 0.0,
+            },
         };
         // Rounding of the solver's own sums must not make the bound exceed a true cost.
         (bound * (1.0 - 1e-9) - 1e-12).max(0.0)
+    }
+
+    /// Whether every edge from robot state `from` to `target` costs at least `room`, by a bound
+    /// tighter than [`Steerer::cost_lower_bound`] and dearer (the bicycle's over its whole speed
+    /// profile, [`profile_exceeds`]; the unicycle's has none): asked only of candidates that the
+    /// first bound leaves, with the cost they must beat.
+    pub fn cannot_cost_less(&self, from: &[f64], target: &SVector<f64, NX>, room: f64) -> bool {
+        self.bicycle_edge(from, target)
+            .is_some_and(|edge| profile_exceeds(&edge, room))
+    }
+
+    /// The bicycle's edge from `from` to `target` as its bounds see it (`None` for the unicycle).
+    fn bicycle_edge(&self, from: &[f64], target: &SVector<f64, NX>) -> Option<BicycleBound> {
+        let nrb_core::RobotModel::Bicycle { wheelbase_m } = self.nmpc.model() else {
+            return None;
+        };
+        let c = &self.nmpc.config;
+        let input_max = |i: usize| c.u_min[i].abs().max(c.u_max[i].abs());
+        let steer_max = input_max(1);
+        let kappa = if steer_max < std::f64::consts::FRAC_PI_2 {
+            steer_max.tan() / wheelbase_m
+        } else {
+            f64::INFINITY
+        };
+        let [stage, terminal] = self.bound_weights;
+        Some(BicycleBound {
+            stage,
+            terminal,
+            horizon: self.nmpc.horizon(),
+            dt: c.dt_s,
+            speed: from[3].abs(),
+            accel: input_max(0),
+            target_speed: target[3].abs(),
+            kappa,
+            d0: ((target[0] - from[0]).powi(2) + (target[1] - from[1]).powi(2)).sqrt(),
+            heading_gap: nrb_core::linalg::wrap_angle(target[2] - from[2]).abs(),
+        })
     }
 
     /// Steers from the distribution `from` (with its closed-loop covariance, in that mode) to
@@ -400,6 +420,132 @@ fn bicycle_bound(b: &BicycleBound) -> f64 {
         }
     }
     if best.is_finite() { best } else { 0.0 }
+}
+
+/// FISTA iterations [`profile_exceeds`] spends at most, checking its certificate every
+/// `PROFILE_CHECK`; it stops earlier once that decides, or is within `PROFILE_GAP` (relative) of
+/// the profile's cost.
+const PROFILE_ITERATIONS: usize = 200;
+const PROFILE_CHECK: usize = 5;
+const PROFILE_GAP: f64 = 1e-7;
+
+/// The bicycle's bound over the whole speed profile instead of the distance alone: with the
+/// speed magnitudes `s_k` (stage 0's the start's, then within `|v₀| ± k dt a`, and at least 0)
+/// and `D_k = dt Σ_{j<k} s_j` travelled before stage k, every edge costs at least
+/// `f(s) = Σ_k Q_xy (d₀ − D_k)₊² + Q_ψψ (|Δψ| − κ D_k)₊² + Σ_{k<N} Q_vv (s_k − |v_t|)²` for its
+/// own profile, so at least `min f` over the box. `f` is convex, and for any `s` in the box
+/// `f(s) + min_y ∇f(s)ᵀ (y − s)` (a linear minimum over the box: each component at the end its
+/// gradient prefers) is below `min f`; accelerated projected gradient (FISTA) drives `s` to the
+/// minimum and that certificate up to it, until it reaches `room` (true) or `f(s)` falls below
+/// it (false). Unlike [`bicycle_bound`], the car cannot be at full speed for the position terms
+/// and at the target's speed for the speed terms at once: on 400 choose-parent and 400 rewire
+/// candidates of a 300-iteration plan, solved to convergence offline, the candidates that lost
+/// had `min f` a median 0.95 and 0.5 of their edge's cost (0.57 and 0.29 for [`bicycle_bound`]).
+fn profile_exceeds(b: &BicycleBound, room: f64) -> bool {
+    let n = b.horizon;
+    if n == 0 || n > nrb_core::scenario::limits::HORIZON || !room.is_finite() {
+        return false;
+    }
+    let step = b.dt * b.accel;
+    let lo = |k: usize| (b.speed - k as f64 * step).max(0.0);
+    let hi = |k: usize| b.speed + k as f64 * step;
+    let weights = |k: usize| if k < n { &b.stage } else { &b.terminal };
+    // An unbounded curvature turns any heading in no distance: only stage 0's heading term stays.
+    let kappa = if b.kappa.is_finite() { b.kappa } else { 0.0 };
+    let heading_weight = |k: usize| {
+        if b.kappa.is_finite() {
+            weights(k).heading
+        } else {
+            0.0
+        }
+    };
+    let constant = if b.kappa.is_finite() {
+        0.0
+    } else {
+        b.stage.heading * b.heading_gap * b.heading_gap
+    };
+    let (wv, c, dt) = (b.stage.speed, b.target_speed, b.dt);
+    // ∇f's Lipschitz constant: the position and heading terms' Hessian is dt² Lᵀ W L (L the
+    // lower-triangular ones), whose largest row sum is its first row's, dt² Σ_k k w_k.
+    let curvature: f64 = (0..=n)
+        .map(|k| k as f64 * (weights(k).position + kappa * kappa * heading_weight(k)))
+        .sum();
+    let lipschitz = 2.0 * (wv + dt * dt * curvature);
+    if lipschitz <= 0.0 || !lipschitz.is_finite() {
+        return false;
+    }
+    let mut s = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut previous = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut y = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut gradient = [0.0; nrb_core::scenario::limits::HORIZON];
+    let (s, previous, y, gradient) = (
+        &mut s[..n],
+        &mut previous[..n],
+        &mut y[..n],
+        &mut gradient[..n],
+    );
+    // f and its gradient at `x`: D_k forwards, then the suffix sums of ∂f/∂D_k backwards.
+    let evaluate = |x: &[f64], gradient: &mut [f64]| {
+        let mut travelled = dt * x.iter().sum::<f64>();
+        let mut value = constant;
+        let mut suffix = 0.0;
+        for k in (0..=n).rev() {
+            if k < n {
+                travelled -= dt * x[k];
+                let excess = x[k] - c;
+                value += wv * excess * excess;
+                gradient[k] = dt * suffix + 2.0 * wv * excess;
+            }
+            // `travelled` is now D_k (before stage k's own speed moves the car).
+            let w = weights(k);
+            let gap = (b.d0 - travelled).max(0.0);
+            let turn = (b.heading_gap - kappa * travelled).max(0.0);
+            let hw = heading_weight(k);
+            value += w.position * gap * gap + hw * turn * turn;
+            suffix += -2.0 * w.position * gap - 2.0 * hw * kappa * turn;
+        }
+        value
+    };
+    for (k, v) in s.iter_mut().enumerate() {
+        *v = c.clamp(lo(k), hi(k));
+    }
+    previous.copy_from_slice(s);
+    let mut momentum = 1.0_f64;
+    for it in 0..=PROFILE_ITERATIONS {
+        if it % PROFILE_CHECK == 0 || it == PROFILE_ITERATIONS {
+            let value = evaluate(s, gradient);
+            let linear: f64 = (0..n)
+                .map(|k| (gradient[k] * (lo(k) - s[k])).min(gradient[k] * (hi(k) - s[k])))
+                .sum();
+            // The iterates are exact only to rounding, the solver's costs to its tolerances.
+            let certificate = (value + linear) * (1.0 - 1e-6);
+            if !certificate.is_finite() {
+                return false;
+            }
+            if certificate >= room {
+                return true;
+            }
+            // `min f ≤ f(s) < room`: no bound of this kind can reach it; nor can a converged one.
+            if value < room || value - certificate <= PROFILE_GAP * value.abs() {
+                return false;
+            }
+        }
+        if it == PROFILE_ITERATIONS {
+            return false;
+        }
+        let next = 0.5 * (1.0 + (1.0 + 4.0 * momentum * momentum).sqrt());
+        let beta = (momentum - 1.0) / next;
+        momentum = next;
+        for k in 0..n {
+            y[k] = s[k] + beta * (s[k] - previous[k]);
+        }
+        evaluate(y, gradient);
+        previous.copy_from_slice(s);
+        for k in 0..n {
+            s[k] = (y[k] - gradient[k] / lipschitz).clamp(lo(k), hi(k));
+        }
+    }
+    false
 }
 
 #[cfg(test)]

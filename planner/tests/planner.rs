@@ -183,6 +183,30 @@ fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
     assert!(with.steer_calls < without.steer_calls);
 }
 
+/// The same for the bicycle, whose dearer bound over the speed profile also prunes (in the
+/// calling thread and, once the cutoff is known, in the workers' queued jobs).
+#[test]
+fn the_bicycles_profile_bound_changes_nothing_but_the_work() {
+    let s = scenario("bicycle");
+    let run = |prune| {
+        let mut p = Planner::<4, 6, 4>::new(&s, CheckKind::Dr, 7, 2).unwrap();
+        p.prune_by_bound = prune;
+        p.run(80, None, &mut |_| false);
+        let tree: Vec<_> = p
+            .nodes
+            .iter()
+            .map(|n| (n.parent, n.cost.to_bits(), n.step))
+            .collect();
+        (tree, p.stats)
+    };
+    let (pruned, with) = run(true);
+    let (full, without) = run(false);
+    assert_eq!(pruned, full);
+    assert_eq!(with.rewires, without.rewires);
+    assert!(with.rewires > 0, "the run must exercise rewiring");
+    assert!(with.steer_calls < without.steer_calls);
+}
+
 #[test]
 fn best_cost_never_increases() {
     let s = fixture();
@@ -211,13 +235,14 @@ fn scenario(name: &str) -> Scenario {
 
 /// The cost lower bound that lets the planner skip candidates is a lower bound: never above the
 /// cost steering actually gives, on random edges of both paper scenarios (the bicycle's half from
-/// moving starts to moving targets), and not trivially 0.
+/// moving starts to moving targets), and not trivially 0; nor is the bicycle's dearer bound
+/// (`Steerer::cannot_cost_less`), often within half of it.
 fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s: &Scenario) {
     let mut steerer = Steerer::<NX, NZ, NP>::new(s).unwrap();
     let mut rng = nrb_core::Rng::seed_from_u64(11);
     let start =
         nrb_perception::Gaussian::<NZ>::from_dynamic(&s.start.mean, &s.start.covariance).unwrap();
-    let (mut tested, mut useful) = (0, 0);
+    let (mut tested, mut useful, mut tight) = (0, 0, 0);
     for moving in 0..80 {
         let mut from = start;
         let region = s.planner.sample.region;
@@ -246,12 +271,29 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
             edge.cost,
             &from.mean.as_slice()[..NX]
         );
+        // The dearer bound: never that an edge cannot cost what this one did; often that it
+        // cannot cost less than half of it (48, 37 and 22 of these 77 bicycle edges at 0.3, 0.5
+        // and 0.7 of their cost).
+        assert!(
+            !steerer.cannot_cost_less(from.mean.as_slice(), &target, edge.cost),
+            "the profile bound exceeds the steered cost {} ({:?} -> {target:?})",
+            edge.cost,
+            &from.mean.as_slice()[..NX]
+        );
+        tight +=
+            usize::from(steerer.cannot_cost_less(from.mean.as_slice(), &target, 0.5 * edge.cost));
     }
     assert!(tested >= 50, "only {tested} edges steered");
     assert!(
         useful >= tested / 4,
         "the bound is rarely informative: {useful} of {tested}"
     );
+    if NX > 3 {
+        assert!(
+            tight >= tested / 3,
+            "the profile bound is rarely within half the cost: {tight} of {tested}"
+        );
+    }
 }
 
 #[test]
