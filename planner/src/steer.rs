@@ -108,12 +108,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                 // with the turn rate free (a Schur complement). Stage k is at least
                 // d₀ − min(k·step, D) from the target; minimise the sum over D, one convex
                 // quadratic per interval between the breakpoints k·step.
-                let r = &c.r;
-                let rv = if r[(1, 1)] > 0.0 {
-                    (r[(0, 0)] - r[(0, 1)] * r[(1, 0)] / r[(1, 1)]).max(0.0)
-                } else {
-                    0.0
-                };
+                let rv = speed_effort(&c.r);
                 let effort = rv / (dt * dt * n as f64);
                 let step = dt * input_max(0);
                 let longest = d0.min(step * n as f64);
@@ -134,7 +129,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                 }
                 if best.is_finite() { best } else { 0.0 }
             }
-            nrb_core::RobotModel::Bicycle { .. } => match self.bicycle_edge(from, target) {
+            nrb_core::RobotModel::Bicycle { .. } => match self.edge_for_bounds(from, target) {
                 Some(edge) => bicycle_bound(&edge),
                 None => 0.0,
             },
@@ -144,40 +139,51 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     }
 
     /// Whether every edge from robot state `from` to `target` costs at least `room`, by a bound
-    /// tighter than [`Steerer::cost_lower_bound`] and dearer (the bicycle's over its whole speed
-    /// profile, [`profile_exceeds`]; the unicycle's has none): asked only of candidates that the
-    /// first bound leaves, with the cost they must beat.
+    /// tighter than [`Steerer::cost_lower_bound`] and dearer (over the whole speed profile,
+    /// [`profile_exceeds`]): asked only of candidates that the first bound leaves, with the cost
+    /// they must beat.
     pub fn cannot_cost_less(&self, from: &[f64], target: &SVector<f64, NX>, room: f64) -> bool {
-        self.bicycle_edge(from, target)
+        self.edge_for_bounds(from, target)
             .is_some_and(|edge| profile_exceeds(&edge, room))
     }
 
-    /// The bicycle's edge from `from` to `target` as its bounds see it (`None` for the unicycle).
-    fn bicycle_edge(&self, from: &[f64], target: &SVector<f64, NX>) -> Option<BicycleBound> {
-        let nrb_core::RobotModel::Bicycle { wheelbase_m } = self.nmpc.model() else {
-            return None;
-        };
+    /// The edge from `from` to `target` as the bounds see it: the bicycle's speed a state that
+    /// the acceleration moves, the unicycle's an input whose cost is the speed's share of R
+    /// (with the turn rate free, a Schur complement) and whose heading turns freely.
+    fn edge_for_bounds(&self, from: &[f64], target: &SVector<f64, NX>) -> Option<EdgeBound> {
         let c = &self.nmpc.config;
         let input_max = |i: usize| c.u_min[i].abs().max(c.u_max[i].abs());
-        let steer_max = input_max(1);
-        let kappa = if steer_max < std::f64::consts::FRAC_PI_2 {
-            steer_max.tan() / wheelbase_m
-        } else {
-            f64::INFINITY
-        };
         let [stage, terminal] = self.bound_weights;
-        Some(BicycleBound {
+        let mut edge = EdgeBound {
             stage,
             terminal,
             horizon: self.nmpc.horizon(),
             dt: c.dt_s,
-            speed: from[3].abs(),
-            accel: input_max(0),
-            target_speed: target[3].abs(),
-            kappa,
+            speed: 0.0,
+            accel: 0.0,
+            speed_input: None,
+            target_speed: 0.0,
+            kappa: f64::INFINITY,
             d0: ((target[0] - from[0]).powi(2) + (target[1] - from[1]).powi(2)).sqrt(),
             heading_gap: nrb_core::linalg::wrap_angle(target[2] - from[2]).abs(),
-        })
+        };
+        match self.nmpc.model() {
+            nrb_core::RobotModel::Unicycle => {
+                edge.speed_input = Some(input_max(0));
+                edge.stage.speed = speed_effort(&c.r);
+                edge.terminal.speed = 0.0;
+            }
+            nrb_core::RobotModel::Bicycle { wheelbase_m } => {
+                let steer_max = input_max(1);
+                if steer_max < std::f64::consts::FRAC_PI_2 {
+                    edge.kappa = steer_max.tan() / wheelbase_m;
+                }
+                edge.speed = from[3].abs();
+                edge.accel = input_max(0);
+                edge.target_speed = target[3].abs();
+            }
+        }
+        Some(edge)
     }
 
     /// Steers from the distribution `from` (with its closed-loop covariance, in that mode) to
@@ -266,6 +272,16 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     }
 }
 
+/// The least `uᵀ R u` per squared unit of the unicycle's speed, whatever the turn rate (the
+/// Schur complement of R's turn-rate entry; 0 when that entry is not positive).
+fn speed_effort(r: &nalgebra::SMatrix<f64, 2, 2>) -> f64 {
+    if r[(1, 1)] > 0.0 {
+        (r[(0, 0)] - r[(0, 1)] * r[(1, 0)] / r[(1, 1)]).max(0.0)
+    } else {
+        0.0
+    }
+}
+
 /// What a state weight `Q` guarantees of `eᵀ Q e` for the bound's three parts of the robot
 /// state: `eᵀ Q e ≥ position ‖e_xy‖² (+ heading e_ψ² + speed e_v²)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -314,15 +330,17 @@ impl BoundWeights {
     }
 }
 
-/// The bicycle's edge from speed `speed` (its magnitude) to a target `d0` metres and
-/// `heading_gap` radians away, with the target speed's magnitude `target_speed`.
-struct BicycleBound {
+/// An edge as the bounds see it: from speed `speed` (its magnitude) to a target `d0` metres
+/// and `heading_gap` radians away, with the target speed's magnitude `target_speed`.
+struct EdgeBound {
     stage: BoundWeights,
     terminal: BoundWeights,
     horizon: usize,
     dt: f64,
     speed: f64,
     accel: f64,
+    /// The unicycle's speed limit: its speed is an input, any magnitude up to it at any stage.
+    speed_input: Option<f64>,
     target_speed: f64,
     kappa: f64,
     d0: f64,
@@ -336,7 +354,7 @@ struct BicycleBound {
 /// to `D/dt − |v₀|`, at least `Q_vv (D/dt − |v₀| − (N − 1) |v_t|)² / (N − 1)` there
 /// (Cauchy–Schwarz). That is a convex function of `D`, quadratic between the breakpoints (the
 /// `m_k`, `d₀`, `|Δψ| / κ`): its minimum is the least over those intervals of each quadratic's.
-fn bicycle_bound(b: &BicycleBound) -> f64 {
+fn bicycle_bound(b: &EdgeBound) -> f64 {
     let n = b.horizon;
     // Travelled before stage k at the fastest: dt Σ_{j<k} (|v₀| + j dt a).
     let reach = |k: usize| {
@@ -429,11 +447,14 @@ const PROFILE_ITERATIONS: usize = 200;
 const PROFILE_CHECK: usize = 5;
 const PROFILE_GAP: f64 = 1e-7;
 
-/// The bicycle's bound over the whole speed profile instead of the distance alone: with the
-/// speed magnitudes `s_k` (stage 0's the start's, then within `|v₀| ± k dt a`, and at least 0)
-/// and `D_k = dt Σ_{j<k} s_j` travelled before stage k, every edge costs at least
-/// `f(s) = Σ_k Q_xy (d₀ − D_k)₊² + Q_ψψ (|Δψ| − κ D_k)₊² + Σ_{k<N} Q_vv (s_k − |v_t|)²` for its
-/// own profile, so at least `min f` over the box. `f` is convex, and for any `s` in the box
+/// The bound over the whole speed profile instead of the distance alone: with the speed
+/// magnitudes `s_k` (the bicycle's stage 0 the start's, then within `|v₀| ± k dt a`, and at
+/// least 0; the unicycle's input anywhere in `[0, v_max]`) and `D_k = dt Σ_{j<k} s_j` travelled
+/// before stage k, every edge costs at least
+/// `f(s) = Σ_k Q_xy (d₀ − D_k)₊² + Q_ψψ (|Δψ| − κ D_k)₊² + Σ_{k<N} w_v (s_k − |v_t|)²` for its
+/// own profile (`w_v`: the bicycle's `Q_vv`, the unicycle's speed share of R with `v_t = 0`;
+/// the unicycle's heading turns freely, `κ = ∞`, so only its stage 0 heading term stays), so at
+/// least `min f` over the box. `f` is convex, and for any `s` in the box
 /// `f(s) + min_y ∇f(s)ᵀ (y − s)` (a linear minimum over the box: each component at the end its
 /// gradient prefers) is below `min f`; accelerated projected gradient (FISTA) drives `s` to the
 /// minimum and that certificate up to it, until it reaches `room` (true) or `f(s)` falls below
@@ -441,14 +462,20 @@ const PROFILE_GAP: f64 = 1e-7;
 /// and at the target's speed for the speed terms at once: on 400 choose-parent and 400 rewire
 /// candidates of a 300-iteration plan, solved to convergence offline, the candidates that lost
 /// had `min f` a median 0.95 and 0.5 of their edge's cost (0.57 and 0.29 for [`bicycle_bound`]).
-fn profile_exceeds(b: &BicycleBound, room: f64) -> bool {
+fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
     let n = b.horizon;
     if n == 0 || n > nrb_core::scenario::limits::HORIZON || !room.is_finite() {
         return false;
     }
     let step = b.dt * b.accel;
-    let lo = |k: usize| (b.speed - k as f64 * step).max(0.0);
-    let hi = |k: usize| b.speed + k as f64 * step;
+    let lo = |k: usize| match b.speed_input {
+        Some(_) => 0.0,
+        None => (b.speed - k as f64 * step).max(0.0),
+    };
+    let hi = |k: usize| match b.speed_input {
+        Some(max) => max,
+        None => b.speed + k as f64 * step,
+    };
     let weights = |k: usize| if k < n { &b.stage } else { &b.terminal };
     // An unbounded curvature turns any heading in no distance: only stage 0's heading term stays.
     let kappa = if b.kappa.is_finite() { b.kappa } else { 0.0 };
