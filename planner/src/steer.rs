@@ -286,8 +286,8 @@ fn speed_effort(r: &nalgebra::SMatrix<f64, 2, 2>) -> f64 {
 /// state: `eᵀ Q e ≥ position ‖e_xy‖² (+ heading e_ψ² + speed e_v²)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct BoundWeights {
-    /// The smallest eigenvalue of the Schur complement of the other components in `Q`: the
-    /// least `eᵀ Q e` per squared metre whatever the other components are.
+    /// The least `eᵀ Q e` per squared metre whatever the other components are: the position
+    /// block's smallest eigenvalue where `Q` does not couple it to them, else `Q`'s own.
     position: f64,
     /// `Q_ψψ` and `Q_vv` (the bicycle's), where `Q` couples neither to the others (the scenario
     /// files' diagonal weights); 0 otherwise, where the position term alone is a bound.
@@ -299,22 +299,19 @@ impl BoundWeights {
     fn of(q: &nalgebra::DMatrix<f64>) -> Self {
         let n = q.nrows();
         let sym = (q + q.transpose()) * 0.5;
-        let mut schur = sym.view((0, 0), (2, 2)).into_owned();
-        if n > 2 {
-            let rest = sym.view((2, 2), (n - 2, n - 2)).into_owned();
-            let coupling = sym.view((0, 2), (2, n - 2)).into_owned();
-            // A PSD Q's coupling lies in the range of its other block, so the pseudo-inverse
-            // gives the exact minimum over the other components.
-            let scale = rest.amax().max(1.0);
-            match rest.pseudo_inverse(1e-12 * scale) {
-                Ok(inverse) => schur -= &coupling * inverse * coupling.transpose(),
-                Err(_) => schur.fill(0.0),
-            }
-        }
-        let (a, b, d) = (schur[(0, 0)], schur[(0, 1)], schur[(1, 1)]);
-        let position = (0.5 * (a + d) - (0.25 * (a - d).powi(2) + b * b).sqrt()).max(0.0);
         let decoupled =
             (0..n).all(|i| (0..n).all(|j| i == j || (i < 2 && j < 2) || sym[(i, j)] == 0.0));
+        // Decoupled, the position block's smallest eigenvalue is exact. Coupled, the smallest
+        // eigenvalue of the whole Q is a bound whatever the other components are; the Schur
+        // complement would be tighter, but a pseudo-inverse's cut-off can drop a tiny pivot
+        // whose coupling term is as large as the block itself, and overstate it.
+        let position = if decoupled {
+            let (a, b, d) = (sym[(0, 0)], sym[(0, 1)], sym[(1, 1)]);
+            0.5 * (a + d) - (0.25 * (a - d).powi(2) + b * b).sqrt()
+        } else {
+            sym.clone().symmetric_eigen().eigenvalues.min()
+        }
+        .max(0.0);
         let diagonal = |i: usize| {
             if decoupled && i < n {
                 sym[(i, i)].max(0.0)
@@ -347,14 +344,34 @@ struct EdgeBound {
     heading_gap: f64,
 }
 
+impl EdgeBound {
+    /// A non-finite state (a NaN from upstream) gives no bound, rather than a panic in a clamp.
+    fn finite(&self) -> bool {
+        [
+            self.dt,
+            self.speed,
+            self.accel,
+            self.target_speed,
+            self.d0,
+            self.heading_gap,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+            && self.speed_input.is_none_or(f64::is_finite)
+    }
+}
+
 /// The least cost of the bicycle's edge over the distance `D` it travels: with `D_k ≤ min(m_k,
 /// D)` travelled before stage k (`m_k`: accelerating at the limit from the start speed), stage k
 /// is at least `d₀ − D_k` from the target and `|Δψ| − κ D_k` off its heading, and the speeds
 /// cost at least `Q_vv (|v₀| − |v_t|)²` at stage 0 and, as the magnitudes of the other N − 1 sum
 /// to `D/dt − |v₀|`, at least `Q_vv (D/dt − |v₀| − (N − 1) |v_t|)² / (N − 1)` there
-/// (Cauchy–Schwarz). That is a convex function of `D`, quadratic between the breakpoints (the
+/// (Cauchy–Schwarz). With κ finite (validation keeps `|δ| < π/2`) that is a convex function of `D`, quadratic between the breakpoints (the
 /// `m_k`, `d₀`, `|Δψ| / κ`): its minimum is the least over those intervals of each quadratic's.
 fn bicycle_bound(b: &EdgeBound) -> f64 {
+    if !b.finite() {
+        return 0.0;
+    }
     let n = b.horizon;
     // Travelled before stage k at the fastest: dt Σ_{j<k} (|v₀| + j dt a).
     let reach = |k: usize| {
@@ -446,6 +463,7 @@ fn bicycle_bound(b: &EdgeBound) -> f64 {
 const PROFILE_ITERATIONS: usize = 200;
 const PROFILE_CHECK: usize = 5;
 const PROFILE_GAP: f64 = 1e-7;
+const PROFILE_SLACK: f64 = 1e-4;
 
 /// The bound over the whole speed profile instead of the distance alone: with the speed
 /// magnitudes `s_k` (the bicycle's stage 0 the start's, then within `|v₀| ± k dt a`, and at
@@ -457,14 +475,14 @@ const PROFILE_GAP: f64 = 1e-7;
 /// least `min f` over the box. `f` is convex, and for any `s` in the box
 /// `f(s) + min_y ∇f(s)ᵀ (y − s)` (a linear minimum over the box: each component at the end its
 /// gradient prefers) is below `min f`; accelerated projected gradient (FISTA) drives `s` to the
-/// minimum and that certificate up to it, until it reaches `room` (true) or `f(s)` falls below
-/// it (false). Unlike [`bicycle_bound`], the car cannot be at full speed for the position terms
+/// minimum and that certificate up to it, until it reaches `room` (true), or `f(s)` falls below
+/// it, the two meet, or the iterations run out (false). Stage N weighs with `Q_T`. Unlike [`bicycle_bound`], the car cannot be at full speed for the position terms
 /// and at the target's speed for the speed terms at once: on 400 choose-parent and 400 rewire
 /// candidates of a 300-iteration plan, solved to convergence offline, the candidates that lost
 /// had `min f` a median 0.95 and 0.5 of their edge's cost (0.57 and 0.29 for [`bicycle_bound`]).
 fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
     let n = b.horizon;
-    if n == 0 || n > nrb_core::scenario::limits::HORIZON || !room.is_finite() {
+    if n == 0 || n > nrb_core::scenario::limits::HORIZON || !room.is_finite() || !b.finite() {
         return false;
     }
     let step = b.dt * b.accel;
@@ -492,8 +510,9 @@ fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
         b.stage.heading * b.heading_gap * b.heading_gap
     };
     let (wv, c, dt) = (b.stage.speed, b.target_speed, b.dt);
-    // ∇f's Lipschitz constant: the position and heading terms' Hessian is dt² Lᵀ W L (L the
-    // lower-triangular ones), whose largest row sum is its first row's, dt² Σ_k k w_k.
+    // ∇f's Lipschitz constant: the position and heading terms' Hessian is at most 2 dt² Lᵀ W L
+    // (L the lower-triangular ones, W the weights with κ² in the heading's), whose largest row
+    // sum is its first row's, 2 dt² Σ_k k w_k.
     let curvature: f64 = (0..=n)
         .map(|k| k as f64 * (weights(k).position + kappa * kappa * heading_weight(k)))
         .sum();
@@ -544,8 +563,9 @@ fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
             let linear: f64 = (0..n)
                 .map(|k| (gradient[k] * (lo(k) - s[k])).min(gradient[k] * (hi(k) - s[k])))
                 .sum();
-            // The iterates are exact only to rounding, the solver's costs to its tolerances.
-            let certificate = (value + linear) * (1.0 - 1e-6);
+            // Less a slack of 1e-4 of the cost: the solver's edges keep the dynamics to 1e-6 per
+            // step, not exactly, and a straight edge's cost comes within 1.3e-5 of this bound.
+            let certificate = value + linear - PROFILE_SLACK * value.abs();
             if !certificate.is_finite() {
                 return false;
             }
@@ -581,8 +601,8 @@ mod tests {
     use nalgebra::DMatrix;
 
     /// `eᵀ Q e ≥ position ‖e_xy‖² + heading e_ψ² + speed e_v²` for random PSD weights, coupled
-    /// (the position's Schur complement alone) and diagonal (all three parts), at random `e`
-    /// and at the minimizing `e` of the other components, where the position part is exact.
+    /// (Q's smallest eigenvalue for the position alone) and diagonal (all three parts, exact),
+    /// at random `e`.
     #[test]
     fn the_bound_weights_hold_for_any_psd_weight() {
         let mut rng = nrb_core::Rng::seed_from_u64(5);
@@ -612,27 +632,16 @@ mod tests {
                     "{bound} > {quadratic}"
                 );
             }
-            // The least eᵀQe over the other components for a unit e_xy along the Schur
-            // complement's weakest direction is the position weight itself.
-            let rest = q.view((2, 2), (n - 2, n - 2)).into_owned();
-            let coupling = q.view((2, 0), (n - 2, 2)).into_owned();
-            if let Some(inverse) = rest.clone().try_inverse() {
-                let schur = q.view((0, 0), (2, 2)).into_owned()
-                    - coupling.transpose() * &inverse * &coupling;
-                let eigen = schur.symmetric_eigen();
-                let k = eigen.eigenvalues.imin();
-                let exy = eigen.eigenvectors.column(k).into_owned();
-                let other = -(&inverse * &coupling * &exy);
-                let e = nalgebra::DVector::from_iterator(
-                    n,
-                    exy.iter().copied().chain(other.iter().copied()),
-                );
-                let quadratic = (e.transpose() * &q * &e)[(0, 0)];
-                assert!(
-                    (quadratic - w.position).abs() <= 1e-9 * quadratic.abs().max(1.0),
-                    "position weight {} against the least {quadratic}",
-                    w.position
-                );
+            // Decoupled, the weight is exact along the position block's weakest direction;
+            // coupled, it is Q's smallest eigenvalue.
+            let eigen = q.clone().symmetric_eigen();
+            if case % 3 == 0 {
+                let block = q.view((0, 0), (2, 2)).into_owned().symmetric_eigen();
+                let least = block.eigenvalues.min();
+                assert!((least - w.position).abs() <= 1e-12 * least.abs().max(1.0));
+            } else {
+                let least = eigen.eigenvalues.min().max(0.0);
+                assert!((least - w.position).abs() <= 1e-12 * least.abs().max(1.0));
             }
         }
     }

@@ -296,6 +296,20 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
     }
 }
 
+/// A NaN in a node's state (from upstream) gives no bound and no pruning, not a panic.
+#[test]
+fn the_cost_bounds_of_a_non_finite_state_are_none() {
+    let s = scenario("bicycle");
+    let steerer = Steerer::<4, 6, 4>::new(&s).unwrap();
+    let target = nalgebra::SVector::<f64, 4>::new(-76.0, -60.0, 4.7, 0.0);
+    for bad in 0..4 {
+        let mut from = [-77.0, -64.0, 4.6, 1.0];
+        from[bad] = f64::NAN;
+        assert_eq!(steerer.cost_lower_bound(&from, &target), 0.0, "component {bad}");
+        assert!(!steerer.cannot_cost_less(&from, &target, 1.0), "component {bad}");
+    }
+}
+
 #[test]
 fn the_cost_lower_bound_never_exceeds_the_steered_cost() {
     bound_below_steered_cost::<3, 5, 5>(&scenario("unicycle"));
