@@ -305,8 +305,15 @@ fn the_cost_bounds_of_a_non_finite_state_are_none() {
     for bad in 0..4 {
         let mut from = [-77.0, -64.0, 4.6, 1.0];
         from[bad] = f64::NAN;
-        assert_eq!(steerer.cost_lower_bound(&from, &target), 0.0, "component {bad}");
-        assert!(!steerer.cannot_cost_less(&from, &target, 1.0), "component {bad}");
+        assert_eq!(
+            steerer.cost_lower_bound(&from, &target),
+            0.0,
+            "component {bad}"
+        );
+        assert!(
+            !steerer.cannot_cost_less(&from, &target, 1.0),
+            "component {bad}"
+        );
     }
 }
 
