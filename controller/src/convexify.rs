@@ -111,23 +111,7 @@ fn mirror_by_components(h: &mut SMatrix<f64, MAX_STAGE, MAX_STAGE>, n: usize, fl
             }
             2 => {
                 let (i, j) = (idx[0], idx[1]);
-                let (a, b, d) = (h[(i, i)], h[(i, j)], h[(j, j)]);
-                let mean = 0.5 * (a + d);
-                let radius = (0.25 * (a - d) * (a - d) + b * b).sqrt();
-                let (l1, l2) = (mean + radius, mean - radius);
-                // The eigenvector of l1 from whichever row of (H − l1 I) is better conditioned.
-                let (v0, v1) = if (l1 - d).abs() >= (l1 - a).abs() {
-                    (l1 - d, b)
-                } else {
-                    (b, l1 - a)
-                };
-                let norm = (v0 * v0 + v1 * v1).sqrt();
-                // Zero only when b² underflows beside a = d: then any direction is one.
-                let (c, sn) = if norm > 0.0 {
-                    (v0 / norm, v1 / norm)
-                } else {
-                    (1.0, 0.0)
-                };
+                let ([l1, l2], (c, sn)) = symmetric_eigen_2(h[(i, i)], h[(i, j)], h[(j, j)]);
                 let (m1, m2) = (lift(l1, floor), lift(l2, floor));
                 h[(i, i)] = m1 * c * c + m2 * sn * sn;
                 h[(j, j)] = m1 * sn * sn + m2 * c * c;
@@ -240,28 +224,32 @@ fn symmetric_eigen_3(a: &M3) -> ([f64; 3], [V3; 3]) {
     };
     let w = v0.cross(&u);
     let (su, sw) = (s * u, s * w);
-    let (m00, m01, m11) = (u.dot(&su), u.dot(&sw), w.dot(&sw));
-    let mean = 0.5 * (m00 + m11);
-    let radius = (0.25 * (m00 - m11) * (m00 - m11) + m01 * m01).sqrt();
+    let ([l1, l2], (c, sn)) = symmetric_eigen_2(u.dot(&su), u.dot(&sw), w.dot(&sw));
+    let v1 = u * c + w * sn;
+    let v2 = w * c - u * sn;
+    ([l0 * scale, l1 * scale, l2 * scale], [v0, v1, v2])
+}
+
+/// The eigenvalues `[l1 ≥ l2]` of the symmetric `[[a, b], [b, d]]` and the unit eigenvector
+/// `(c, s)` of `l1` (that of `l2` is `(−s, c)`).
+fn symmetric_eigen_2(a: f64, b: f64, d: f64) -> ([f64; 2], (f64, f64)) {
+    let mean = 0.5 * (a + d);
+    let radius = (0.25 * (a - d) * (a - d) + b * b).sqrt();
     let l1 = mean + radius;
     // The eigenvector of l1 from whichever row of (M − l1 I) is better conditioned.
-    let (x, y) = if (l1 - m11).abs() >= (l1 - m00).abs() {
-        (l1 - m11, m01)
+    let (x, y) = if (l1 - d).abs() >= (l1 - a).abs() {
+        (l1 - d, b)
     } else {
-        (m01, l1 - m00)
+        (b, l1 - a)
     };
     let norm = (x * x + y * y).sqrt();
-    let (c, sn) = if norm > 0.0 {
+    // Zero only when b² underflows beside a = d: then any direction is one.
+    let rotation = if norm > 0.0 {
         (x / norm, y / norm)
     } else {
         (1.0, 0.0)
     };
-    let v1 = u * c + w * sn;
-    let v2 = w * c - u * sn;
-    (
-        [l0 * scale, l1 * scale, (mean - radius) * scale],
-        [v0, v1, v2],
-    )
+    ([l1, mean - radius], rotation)
 }
 
 /// The eigenvector of an eigenvalue `l` of multiplicity one: the largest cross product of two

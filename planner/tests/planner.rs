@@ -158,15 +158,18 @@ fn same_tree_for_any_thread_count(s: &Scenario) {
     }
 }
 
-/// Skipping candidates by the edge cost's lower bound leaves the tree exactly as steering every
-/// candidate does, and does skip some.
-#[test]
-fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
-    let s = fixture();
+/// Skipping candidates by the edge cost's lower bounds leaves the tree exactly as steering every
+/// candidate does (in the calling thread and, once the cutoff is known, in the workers' queued
+/// jobs), and does skip some: `iterations` of a planner on `s` with `seed`.
+fn pruning_changes_nothing_but_the_work<const NX: usize, const NZ: usize, const NP: usize>(
+    s: &Scenario,
+    seed: u64,
+    iterations: usize,
+) {
     let run = |prune| {
-        let mut p = P::new(&s, CheckKind::Dr, 5, 2).unwrap();
+        let mut p = Planner::<NX, NZ, NP>::new(s, CheckKind::Dr, seed, 2).unwrap();
         p.prune_by_bound = prune;
-        p.run(150, None, &mut |_| false);
+        p.run(iterations, None, &mut |_| false);
         let tree: Vec<_> = p
             .nodes
             .iter()
@@ -183,28 +186,15 @@ fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
     assert!(with.steer_calls < without.steer_calls);
 }
 
-/// The same for the bicycle, whose dearer bound over the speed profile also prunes (in the
-/// calling thread and, once the cutoff is known, in the workers' queued jobs).
+#[test]
+fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
+    pruning_changes_nothing_but_the_work::<3, 5, 5>(&fixture(), 5, 150);
+}
+
+/// The bicycle's bound over the speed profile prunes the most.
 #[test]
 fn the_bicycles_profile_bound_changes_nothing_but_the_work() {
-    let s = scenario("bicycle");
-    let run = |prune| {
-        let mut p = Planner::<4, 6, 4>::new(&s, CheckKind::Dr, 7, 2).unwrap();
-        p.prune_by_bound = prune;
-        p.run(80, None, &mut |_| false);
-        let tree: Vec<_> = p
-            .nodes
-            .iter()
-            .map(|n| (n.parent, n.cost.to_bits(), n.step))
-            .collect();
-        (tree, p.stats)
-    };
-    let (pruned, with) = run(true);
-    let (full, without) = run(false);
-    assert_eq!(pruned, full);
-    assert_eq!(with.rewires, without.rewires);
-    assert!(with.rewires > 0, "the run must exercise rewiring");
-    assert!(with.steer_calls < without.steer_calls);
+    pruning_changes_nothing_but_the_work::<4, 6, 4>(&scenario("bicycle"), 7, 80);
 }
 
 #[test]
@@ -272,8 +262,7 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
             &from.mean.as_slice()[..NX]
         );
         // The dearer bound: never that an edge cannot cost what this one did; often that it
-        // cannot cost less than half of it (48, 37 and 22 of these 77 bicycle edges at 0.3, 0.5
-        // and 0.7 of their cost).
+        // cannot cost less than half of it.
         assert!(
             !steerer.cannot_cost_less(from.mean.as_slice(), &target, edge.cost),
             "the profile bound exceeds the steered cost {} ({:?} -> {target:?})",
