@@ -43,6 +43,9 @@ pub struct Node<const NX: usize, const NZ: usize> {
     pub risk: PathRisk,
     /// The closed-loop covariance at the terminal step (`planner.covariance = "closed_loop"`).
     pub closed_loop: Option<ClosedLoop<NZ>>,
+    /// The iteration in which its re-steering after a rewire of an ancestor last failed
+    /// (infeasible from the new start), if it has: the next rewire above it re-steers it first.
+    pub resteer_failed: Option<usize>,
 }
 
 /// How planning stopped.
@@ -153,6 +156,9 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
     /// either way, which a test checks with it off).
     pub prune_by_bound: bool,
+    /// After a rewire, re-steer the descendants that failed before first (on by default; the
+    /// tree is the same either way, which a test checks with it off).
+    pub failed_first: bool,
     pub stats: PlanStats,
     /// Per obstacle, then the world, then the uniform allocation's horizon: the edges each
     /// rejected (counted with `stats.infeasible_edges`).
@@ -212,6 +218,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             risk: PathRisk::default(),
             closed_loop: (s.planner.covariance == nrb_core::scenario::CovarianceModel::ClosedLoop)
                 .then(|| ClosedLoop::start(&start.covariance)),
+            resteer_failed: None,
         };
         let rejections = (0..s.obstacles.len())
             .map(Constraint::Obstacle)
@@ -234,6 +241,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             mu_max: p.mu_max,
             neighbors: p.neighbors,
             prune_by_bound: true,
+            failed_first: true,
             stats: PlanStats::default(),
             rejections,
         })
@@ -662,6 +670,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             in_goal,
             risk,
             closed_loop,
+            resteer_failed: None,
         });
         self.nodes[parent].children.push(id);
         self.grid.insert(id, [terminal.mean[0], terminal.mean[1]]);
@@ -774,21 +783,46 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     ) {
         let best_before = self.best_goal().map(|g| self.nodes[g].cost);
         // Snapshot of the subtree (node and descendants, breadth first, with their depths below
-        // `node`), to restore on failure.
+        // `node` and their parents' places in it), to restore on failure.
         let mut subtree = vec![node];
         let mut depths = vec![0];
+        let mut up = vec![0];
         let mut i = 0;
         while i < subtree.len() {
             let children = &self.nodes[subtree[i]].children;
             subtree.extend(children.iter().copied());
             depths.extend(std::iter::repeat_n(depths[i] + 1, children.len()));
+            up.extend(std::iter::repeat_n(i, children.len()));
             i += 1;
         }
-        let depth_of: std::collections::HashMap<usize, usize> = subtree
-            .iter()
-            .copied()
-            .zip(depths.iter().copied())
-            .collect();
+        let place: std::collections::HashMap<usize, usize> =
+            subtree.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+        // Which descendant fails is much the same from one rewire to the next: in 3000
+        // unicycle iterations (k-nearest) a node that had failed before failed again in 1,675
+        // of the 1,922 rewires undone for an infeasible descendant, and re-steering the paths
+        // to those nodes alone would have taken 9.7k of their 52k re-steers. So each node has
+        // a phase: 0 on the path to the one that failed last (the shallowest of those), 1 on
+        // the paths to the others that have failed, 2 the rest.
+        let mut phase = vec![2u8; subtree.len()];
+        let mut last: Option<(usize, usize)> = None;
+        for k in (1..subtree.len()).filter(|_| self.failed_first) {
+            if let Some(at) = self.nodes[subtree[k]].resteer_failed {
+                if last.is_none_or(|(a, _)| at > a) {
+                    last = Some((at, k));
+                }
+                let mut a = k;
+                while a != 0 && phase[a] == 2 {
+                    phase[a] = 1;
+                    a = up[a];
+                }
+            }
+        }
+        if let Some((_, mut a)) = last {
+            while a != 0 {
+                phase[a] = 0;
+                a = up[a];
+            }
+        }
         let saved: Vec<Node<NX, NZ>> = subtree.iter().map(|&id| self.nodes[id].clone()).collect();
         let old_parent = self.nodes[node].parent.expect("never rewire the root");
         let positions: Vec<[f64; 2]> = subtree.iter().map(|&id| self.position(id)).collect();
@@ -797,37 +831,74 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.nodes[parent].children.push(node);
         self.set_edge(node, parent, edge, cost, risk);
         // Each descendant is re-steered from its parent's new terminal to its target as soon
-        // as that parent is done, so branches of the subtree run in parallel. A node that fails
-        // ends the rewire; nodes deeper than the shallowest failure are then not needed (those
-        // queued are skipped), but every node up to that depth still is. The counters are those
-        // nodes, all of which run whatever the timing: the work of steering level by level.
-        let mut shallowest_failure = usize::MAX;
-        self.submit_children(node, 1);
-        while let Some((id, result)) = self.pool.next() {
-            let depth = depth_of[&id];
-            match result {
-                Steered::Checked(e, Ok(risk)) => {
-                    let p = self.nodes[id].parent.expect("descendants have parents");
-                    let c = self.nodes[p].cost + e.cost;
-                    self.set_edge(id, p, e, c, risk);
-                    if depth < shallowest_failure {
-                        self.submit_children(id, depth + 1);
+        // as that parent is done, so branches run in parallel: first the paths to the nodes
+        // that failed before, then the others. A node that fails ends the rewire; in its phase,
+        // nodes deeper than the shallowest failure are then not needed (those queued are
+        // skipped), but every node of the phase up to that depth still is. The counters are
+        // those nodes, all of which run whatever the timing: the work of steering each phase
+        // level by level. Every phase's edges start where they would without phases, so the
+        // tree is the one steering level by level gives.
+        let mut done = vec![false; subtree.len()];
+        done[0] = true;
+        let mut failed = Vec::new();
+        let mut resteered = 0;
+        for p in 0..3 {
+            let pending: Vec<bool> = (0..subtree.len())
+                .map(|k| !done[k] && phase[k] <= p)
+                .collect();
+            let ready: Vec<usize> = (1..subtree.len())
+                .filter(|&k| pending[k] && done[up[k]])
+                .collect();
+            if ready.is_empty() {
+                continue;
+            }
+            let mut shallowest_failure = usize::MAX;
+            let mut failures = Vec::new();
+            self.submit_resteers(ready.iter().map(|&k| (subtree[k], depths[k])));
+            while let Some((id, result)) = self.pool.next() {
+                let k = place[&id];
+                match result {
+                    Steered::Checked(e, Ok(risk)) => {
+                        let p = self.nodes[id].parent.expect("descendants have parents");
+                        let c = self.nodes[p].cost + e.cost;
+                        self.set_edge(id, p, e, c, risk);
+                        done[k] = true;
+                        if depths[k] < shallowest_failure {
+                            let next: Vec<(usize, usize)> = self.nodes[id]
+                                .children
+                                .iter()
+                                .filter(|c| pending[place[c]])
+                                .map(|&c| (c, depths[k] + 1))
+                                .collect();
+                            self.submit_resteers(next);
+                        }
                     }
-                }
-                Steered::Skipped => {}
-                _ => {
-                    if depth < shallowest_failure {
-                        shallowest_failure = depth;
-                        self.pool.set_cutoff(depth as f64 + 0.5);
+                    Steered::Skipped => {}
+                    _ => {
+                        failures.push(k);
+                        if depths[k] < shallowest_failure {
+                            shallowest_failure = depths[k];
+                            self.pool.set_cutoff(depths[k] as f64 + 0.5);
+                        }
                     }
                 }
             }
+            resteered += (1..subtree.len())
+                .filter(|&k| pending[k] && depths[k] <= shallowest_failure)
+                .count();
+            // Only the failures at the shallowest depth are remembered: a deeper node may or may
+            // not have started before the cutoff fell, by the timing of the threads.
+            failed.extend(
+                failures
+                    .into_iter()
+                    .filter(|&k| depths[k] == shallowest_failure)
+                    .map(|k| subtree[k]),
+            );
+            if shallowest_failure != usize::MAX {
+                break;
+            }
         }
-        let ok = shallowest_failure == usize::MAX;
-        let resteered = depths
-            .iter()
-            .filter(|&&d| d >= 1 && d <= shallowest_failure)
-            .count();
+        let ok = failed.is_empty();
         self.stats.steer_calls += resteered;
         self.stats.resteer_calls += resteered;
         let best_after = self.best_goal().map(|g| self.nodes[g].cost);
@@ -845,20 +916,24 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         for (k, &id) in subtree.iter().enumerate() {
             self.nodes[id] = saved[k].clone();
         }
+        for id in failed {
+            self.nodes[id].resteer_failed = Some(self.stats.iterations);
+        }
         self.nodes[old_parent].children.push(node);
         self.nodes[old_parent].children.sort_unstable();
         self.stats.rejected_rewires += 1;
     }
 
-    /// Queues the re-steering of `parent`'s children (at `depth` below the rewired node) from
-    /// its terminal, each job under the child's id and skipped once the cutoff falls below its
-    /// depth.
-    fn submit_children(&mut self, parent: usize, depth: usize) {
-        let jobs: Vec<Job<NX, NZ>> = self.nodes[parent]
-            .children
-            .iter()
-            .map(|&id| {
-                let target = self.nodes[id].edge.as_ref().expect("non-root").target;
+    /// Queues the re-steering of each `(node, depth)` (at `depth` below the rewired node) from
+    /// its parent's terminal, each job under the node's id and skipped once the cutoff falls
+    /// below its depth.
+    fn submit_resteers(&mut self, nodes: impl IntoIterator<Item = (usize, usize)>) {
+        let jobs: Vec<Job<NX, NZ>> = nodes
+            .into_iter()
+            .map(|(id, depth)| {
+                let n = &self.nodes[id];
+                let target = n.edge.as_ref().expect("non-root").target;
+                let parent = n.parent.expect("non-root");
                 Job {
                     rank: depth as f64,
                     ..self.job(id, parent, target, f64::INFINITY)

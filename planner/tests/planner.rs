@@ -197,6 +197,48 @@ fn the_bicycles_profile_bound_changes_nothing_but_the_work() {
     pruning_changes_nothing_but_the_work::<4, 6, 4>(&scenario("bicycle"), 7, 80);
 }
 
+/// Re-steering first the descendants whose re-steering failed before (and their paths) leaves
+/// the tree exactly as steering each subtree level by level does, and re-steers fewer: a run of
+/// `iterations` with `seed` on `s`, which must undo rewires for an infeasible descendant.
+fn failed_first_changes_nothing_but_the_work(s: &Scenario, seed: u64, iterations: usize) {
+    let run = |first| {
+        let mut p = P::new(s, CheckKind::Dr, seed, 2).unwrap();
+        p.failed_first = first;
+        p.run(iterations, None, &mut |_| false);
+        let tree: Vec<_> = p
+            .nodes
+            .iter()
+            .map(|n| {
+                let m: Vec<u64> = n.terminal.mean.iter().map(|v| v.to_bits()).collect();
+                (n.parent, n.cost.to_bits(), n.step, m, n.risk.bits())
+            })
+            .collect();
+        (tree, p.stats, p.rejections.clone())
+    };
+    let (first, with, rejections) = run(true);
+    let (level, without, rejections_level) = run(false);
+    assert_eq!(first, level);
+    assert_eq!(rejections, rejections_level);
+    assert_eq!(
+        (with.rewires, with.rejected_rewires),
+        (without.rewires, without.rejected_rewires)
+    );
+    assert!(with.rejected_rewires > 0, "the run must undo rewires");
+    assert!(
+        with.resteer_calls < without.resteer_calls,
+        "{} re-steers against {}",
+        with.resteer_calls,
+        without.resteer_calls
+    );
+}
+
+#[test]
+fn failed_descendants_first_change_nothing_but_the_work() {
+    let mut s = scenario("unicycle");
+    s.planner.neighbors = nrb_core::scenario::Neighbors::KNearest;
+    failed_first_changes_nothing_but_the_work(&s, 1, 500);
+}
+
 #[test]
 fn best_cost_never_increases() {
     let s = fixture();
