@@ -156,9 +156,10 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
     /// either way, which a test checks with it off).
     pub prune_by_bound: bool,
-    /// After a rewire, re-steer the descendants that failed before first (on by default; the
-    /// tree is the same either way, which a test checks with it off).
-    pub failed_first: bool,
+    /// After a rewire, re-steer the subtree in phases: the descendants that failed before
+    /// first, and those that can keep the best goal cost from rising before the others (on by
+    /// default; the tree is the same either way, which a test checks with it off).
+    pub resteer_in_phases: bool,
     pub stats: PlanStats,
     /// Per obstacle, then the world, then the uniform allocation's horizon: the edges each
     /// rejected (counted with `stats.infeasible_edges`).
@@ -241,7 +242,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             mu_max: p.mu_max,
             neighbors: p.neighbors,
             prune_by_bound: true,
-            failed_first: true,
+            resteer_in_phases: true,
             stats: PlanStats::default(),
             rejections,
         })
@@ -781,7 +782,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         parent: usize,
         (edge, cost, risk): (Edge<NX, NZ>, f64, PathRisk),
     ) {
-        let best_before = self.best_goal().map(|g| self.nodes[g].cost);
+        let best_node = self.best_goal();
+        let best_before = best_node.map(|g| self.nodes[g].cost);
         // Snapshot of the subtree (node and descendants, breadth first, with their depths below
         // `node` and their parents' places in it), to restore on failure.
         let mut subtree = vec![node];
@@ -805,7 +807,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // the paths to the others that have failed, 2 the rest.
         let mut phase = vec![2u8; subtree.len()];
         let mut last: Option<(usize, usize)> = None;
-        for k in (1..subtree.len()).filter(|_| self.failed_first) {
+        for k in (1..subtree.len()).filter(|_| self.resteer_in_phases) {
             if let Some(at) = self.nodes[subtree[k]].resteer_failed {
                 if last.is_none_or(|(a, _)| at > a) {
                     last = Some((at, k));
@@ -838,19 +840,37 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // those nodes, all of which run whatever the timing: the work of steering each phase
         // level by level. Every phase's edges start where they would without phases, so the
         // tree is the one steering level by level gives.
+        //
+        // When the best goal node is in the subtree the rewire is undone if the best goal cost
+        // rises, which only the nodes whose parents' new costs are within the best goal cost can
+        // prevent (edge costs are sums of squares, so no descendant of the others costs less):
+        // the rest (phase 2) goes in two, those nodes first, and the others only if one of them
+        // keeps the best goal cost from rising.
+        let best_cost = best_before.unwrap_or(f64::INFINITY);
+        let goal_gate = self.resteer_in_phases && best_node.is_some_and(|g| place.contains_key(&g));
         let mut done = vec![false; subtree.len()];
         done[0] = true;
         let mut failed = Vec::new();
+        let mut goal_rose = false;
         let mut resteered = 0;
-        for p in 0..3 {
+        for p in 0..4 {
             let pending: Vec<bool> = (0..subtree.len())
-                .map(|k| !done[k] && phase[k] <= p)
+                .map(|k| !done[k] && phase[k] <= p.min(2))
                 .collect();
+            let gated = goal_gate && p == 2;
             let ready: Vec<usize> = (1..subtree.len())
-                .filter(|&k| pending[k] && done[up[k]])
+                .filter(|&k| {
+                    pending[k]
+                        && done[up[k]]
+                        && (!gated || self.nodes[subtree[up[k]]].cost <= best_cost)
+                })
                 .collect();
             if ready.is_empty() {
                 continue;
+            }
+            let mut submitted = vec![false; subtree.len()];
+            for &k in &ready {
+                submitted[k] = true;
             }
             let mut shallowest_failure = usize::MAX;
             let mut failures = Vec::new();
@@ -863,13 +883,16 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                         let c = self.nodes[p].cost + e.cost;
                         self.set_edge(id, p, e, c, risk);
                         done[k] = true;
-                        if depths[k] < shallowest_failure {
+                        if depths[k] < shallowest_failure && (!gated || c <= best_cost) {
                             let next: Vec<(usize, usize)> = self.nodes[id]
                                 .children
                                 .iter()
                                 .filter(|c| pending[place[c]])
                                 .map(|&c| (c, depths[k] + 1))
                                 .collect();
+                            for (c, _) in &next {
+                                submitted[place[c]] = true;
+                            }
                             self.submit_resteers(next);
                         }
                     }
@@ -883,8 +906,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                     }
                 }
             }
+            // Every node of the phase up to the shallowest failure was submitted: its parent
+            // succeeded.
             resteered += (1..subtree.len())
-                .filter(|&k| pending[k] && depths[k] <= shallowest_failure)
+                .filter(|&k| submitted[k] && depths[k] <= shallowest_failure)
                 .count();
             // Only the failures at the shallowest depth are remembered: a deeper node may or may
             // not have started before the cutoff fell, by the timing of the threads.
@@ -897,8 +922,22 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             if shallowest_failure != usize::MAX {
                 break;
             }
+            if gated {
+                // The nodes not re-steered yet cost more than the best goal cost whatever their
+                // new edges; the others hold their new costs.
+                let best = self
+                    .goal_nodes()
+                    .into_iter()
+                    .filter(|g| place.get(g).is_none_or(|&k| done[k]))
+                    .map(|g| self.nodes[g].cost)
+                    .fold(f64::INFINITY, f64::min);
+                if best > best_cost {
+                    goal_rose = true;
+                    break;
+                }
+            }
         }
-        let ok = failed.is_empty();
+        let ok = failed.is_empty() && !goal_rose;
         self.stats.steer_calls += resteered;
         self.stats.resteer_calls += resteered;
         let best_after = self.best_goal().map(|g| self.nodes[g].cost);

@@ -197,13 +197,15 @@ fn the_bicycles_profile_bound_changes_nothing_but_the_work() {
     pruning_changes_nothing_but_the_work::<4, 6, 4>(&scenario("bicycle"), 7, 80);
 }
 
-/// Re-steering first the descendants whose re-steering failed before (and their paths) leaves
-/// the tree exactly as steering each subtree level by level does, and re-steers fewer: a run of
-/// `iterations` with `seed` on `s`, which must undo rewires for an infeasible descendant.
-fn failed_first_changes_nothing_but_the_work(s: &Scenario, seed: u64, iterations: usize) {
+/// Re-steering a rewired subtree in phases (first the paths to the descendants whose
+/// re-steering failed before, then, when the best goal node is in the subtree, the nodes that can
+/// keep the best goal cost from rising, then the rest) leaves the tree exactly as steering it
+/// level by level does, and re-steers fewer: a run of `iterations` with `seed` on `s`, which must
+/// undo rewires.
+fn phases_change_nothing_but_the_work(s: &Scenario, seed: u64, iterations: usize) {
     let run = |first| {
         let mut p = P::new(s, CheckKind::Dr, seed, 2).unwrap();
-        p.failed_first = first;
+        p.resteer_in_phases = first;
         p.run(iterations, None, &mut |_| false);
         let tree: Vec<_> = p
             .nodes
@@ -232,11 +234,14 @@ fn failed_first_changes_nothing_but_the_work(s: &Scenario, seed: u64, iterations
     );
 }
 
+/// Both forms of near nodes; the radius form's run is one where a goal-cost phase that stops
+/// too early (at half the best goal cost) changes the tree.
 #[test]
-fn failed_descendants_first_change_nothing_but_the_work() {
+fn a_subtree_resteered_in_phases_changes_nothing_but_the_work() {
     let mut s = scenario("unicycle");
+    phases_change_nothing_but_the_work(&s, 1, 500);
     s.planner.neighbors = nrb_core::scenario::Neighbors::KNearest;
-    failed_first_changes_nothing_but_the_work(&s, 1, 500);
+    phases_change_nothing_but_the_work(&s, 1, 500);
 }
 
 #[test]
