@@ -138,13 +138,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         (bound * (1.0 - 1e-9) - 1e-12).max(0.0)
     }
 
-    /// Whether every edge from robot state `from` to `target` costs at least `room`, by a bound
+    /// Whether every edge from robot state `from` to `target` costs at least `room`, by bounds
     /// tighter than [`Steerer::cost_lower_bound`] and dearer (over the whole speed profile,
-    /// [`profile_exceeds`]): asked only of candidates that the first bound leaves, with the cost
+    /// [`profile_exceeds`], and the unicycle's over the turns its sideways reach needs,
+    /// [`turn_exceeds`]): asked only of candidates that the first bound leaves, with the cost
     /// they must beat.
     pub fn cannot_cost_less(&self, from: &[f64], target: &SVector<f64, NX>, room: f64) -> bool {
         self.edge_for_bounds(from, target)
-            .is_some_and(|edge| profile_exceeds(&edge, room))
+            .is_some_and(|edge| profile_exceeds(&edge, room) || turn_exceeds(&edge, room))
     }
 
     /// The edge from `from` to `target` as the bounds see it: the bicycle's speed a state that
@@ -166,12 +167,26 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             kappa: f64::INFINITY,
             d0: ((target[0] - from[0]).powi(2) + (target[1] - from[1]).powi(2)).sqrt(),
             heading_gap: nrb_core::linalg::wrap_angle(target[2] - from[2]).abs(),
+            turn: None,
         };
         match self.nmpc.model() {
             nrb_core::RobotModel::Unicycle => {
                 edge.speed_input = Some(input_max(0));
                 edge.stage.speed = speed_effort(&c.r);
                 edge.terminal.speed = 0.0;
+                let (dx, dy) = (target[0] - from[0], target[1] - from[1]);
+                let swapped = nalgebra::SMatrix::<f64, 2, 2>::new(
+                    c.r[(1, 1)],
+                    c.r[(1, 0)],
+                    c.r[(0, 1)],
+                    c.r[(0, 0)],
+                );
+                edge.turn = Some(TurnBound {
+                    lateral: (dx * from[2].sin() - dy * from[2].cos()).abs(),
+                    along: (dx * from[2].cos() + dy * from[2].sin()).abs(),
+                    rate_max: input_max(1),
+                    effort: speed_effort(&swapped),
+                });
             }
             nrb_core::RobotModel::Bicycle { wheelbase_m } => {
                 let steer_max = input_max(1);
@@ -342,6 +357,18 @@ struct EdgeBound {
     kappa: f64,
     d0: f64,
     heading_gap: f64,
+    /// The unicycle's: what its sideways reach takes ([`turn_exceeds`]).
+    turn: Option<TurnBound>,
+}
+
+/// The unicycle's edge across its heading: the target's distance from the start's line of
+/// motion, the turn rate's limit and its cost per (rad/s)² (its share of R, the speed free).
+#[derive(Debug, Clone, Copy)]
+struct TurnBound {
+    lateral: f64,
+    along: f64,
+    rate_max: f64,
+    effort: f64,
 }
 
 impl EdgeBound {
@@ -358,6 +385,11 @@ impl EdgeBound {
         .iter()
         .all(|v| v.is_finite())
             && self.speed_input.is_none_or(f64::is_finite)
+            && self.turn.is_none_or(|t| {
+                [t.lateral, t.along, t.rate_max, t.effort]
+                    .iter()
+                    .all(|v| v.is_finite())
+            })
     }
 }
 
@@ -590,6 +622,133 @@ fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
         previous.copy_from_slice(s);
         for k in 0..n {
             s[k] = (y[k] - gradient[k] / lipschitz).clamp(lo(k), hi(k));
+        }
+    }
+    false
+}
+
+/// The unicycle's bound across its heading. It moves sideways to its start's line of motion only
+/// as far as its heading has turned: stage k is at least `(ℓ − L_k)₊` from the target, with `ℓ`
+/// the target's distance from that line and `L_k = dt v_max Σ_{j<k} min(1, ψ_j)` (`|sin φ| ≤
+/// min(1, |φ|)`, either direction of driving), `ψ_j = dt Σ_{i<j} u_i` the most it has turned
+/// before stage j with turn rates of magnitudes `u_i ≤ ω_max`, each costing at least `r_ω u_i²`.
+/// So every edge costs at least `min g` over that box of
+/// `g(u) = Σ_k Q_xy (ℓ − L_k)₊² + r_ω Σ_i u_i²` (the speed's cost left out): convex, as `L_k` is
+/// concave in `u`. Decided as [`profile_exceeds`] is, by FISTA and the certificate
+/// `g(u) + min_y ∇g(u)ᵀ (y − u)`, which a subgradient at the kinks of `min(1, ψ)` keeps below
+/// `min g`. On a 1000-iteration unicycle plan the candidates that lost in choose-parent lay a
+/// median 0.89 of their distance across the start's heading, where the distance bound was a
+/// median quarter of their cost.
+fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
+    let n = b.horizon;
+    let (Some(t), Some(v_max)) = (b.turn, b.speed_input) else {
+        return false;
+    };
+    if n == 0 || n > nrb_core::scenario::limits::HORIZON || !room.is_finite() || !b.finite() {
+        return false;
+    }
+    let weights = |k: usize| {
+        if k < n {
+            b.stage.position
+        } else {
+            b.terminal.position
+        }
+    };
+    let reach = b.dt * v_max;
+    let turn_step = b.dt;
+    // The smooth part's curvature is at most 2 r_ω + 2 (dt · reach)² tr(Mᵀ W M), M_ki the
+    // count of stages j with i < j < k: tr = Σ_k w_k Σ_{m<k−1} (m + 1)².
+    let trace: f64 = (2..=n)
+        .map(|k| {
+            let m = (k - 1) as f64;
+            weights(k) * m * (m + 1.0) * (2.0 * m + 1.0) / 6.0
+        })
+        .sum();
+    let lipschitz = 2.0 * t.effort + 2.0 * (turn_step * reach).powi(2) * trace;
+    if lipschitz <= 0.0 || !lipschitz.is_finite() || t.lateral <= 0.0 {
+        return false;
+    }
+    let mut u = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut previous = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut y = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut gradient = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut turned = [0.0; nrb_core::scenario::limits::HORIZON];
+    let (u, previous, y, gradient) = (
+        &mut u[..n],
+        &mut previous[..n],
+        &mut y[..n],
+        &mut gradient[..n],
+    );
+    let turned = &mut turned[..n];
+    // Along the line the error is at least (a − k dt v_max)₊ whatever the turns: a constant.
+    let along: f64 = (0..=n)
+        .map(|k| weights(k) * (t.along - k as f64 * reach).max(0.0).powi(2))
+        .sum();
+    // g and a subgradient at `x`: ψ_j and L_k forwards, then the suffix sums backwards
+    // (∂g/∂u_i = 2 r_ω u_i − 2 dt · reach Σ_{j>i, ψ_j<1} Σ_{k>j} w_k (ℓ − L_k)₊).
+    let evaluate = |x: &[f64], gradient: &mut [f64], turned: &mut [f64]| {
+        let mut psi = 0.0;
+        for j in 0..n {
+            turned[j] = psi;
+            psi += turn_step * x[j];
+        }
+        let mut value = along;
+        let mut lateral = 0.0;
+        let mut gaps = [0.0; nrb_core::scenario::limits::HORIZON + 1];
+        for k in 0..=n {
+            let gap = (t.lateral - lateral).max(0.0);
+            gaps[k] = gap;
+            value += weights(k) * gap * gap;
+            if k < n {
+                lateral += reach * turned[k].min(1.0);
+            }
+        }
+        // after_j = Σ_{k>j} w_k gap_k; pull_i = Σ_{j>i, ψ_j<1} after_j.
+        let mut after = 0.0;
+        let mut pull = 0.0;
+        for i in (0..n).rev() {
+            after += weights(i + 1) * gaps[i + 1];
+            // `after` is now Σ_{k>i} w_k gap_k, the weight of stage i's turn on later stages.
+            gradient[i] = 2.0 * t.effort * x[i] - 2.0 * turn_step * reach * pull;
+            if turned[i] < 1.0 {
+                pull += after;
+            }
+            value += t.effort * x[i] * x[i];
+        }
+        value
+    };
+    previous.copy_from_slice(u);
+    let mut momentum = 1.0_f64;
+    for it in 0..=PROFILE_ITERATIONS {
+        if it % PROFILE_CHECK == 0 || it == PROFILE_ITERATIONS {
+            let value = evaluate(u, gradient, turned);
+            let linear: f64 = (0..n)
+                .map(|i| (-gradient[i] * u[i]).min(gradient[i] * (t.rate_max - u[i])))
+                .sum();
+            let certificate = value + linear - PROFILE_SLACK * value.abs();
+            if !certificate.is_finite() {
+                return false;
+            }
+            if certificate >= room {
+                return true;
+            }
+            if value < room || value - certificate <= PROFILE_GAP * value.abs() {
+                return false;
+            }
+        }
+        if it == PROFILE_ITERATIONS {
+            return false;
+        }
+        let next = 0.5 * (1.0 + (1.0 + 4.0 * momentum * momentum).sqrt());
+        let beta = (momentum - 1.0) / next;
+        momentum = next;
+        for i in 0..n {
+            y[i] = u[i] + beta * (u[i] - previous[i]);
+        }
+        evaluate(y, gradient, turned);
+        previous.copy_from_slice(u);
+        for i in 0..n {
+            u[i] = (y[i] - gradient[i] / lipschitz).clamp(0.0, t.rate_max);
         }
     }
     false

@@ -272,8 +272,9 @@ fn scenario(name: &str) -> Scenario {
 
 /// The cost lower bound that lets the planner skip candidates is a lower bound: never above the
 /// cost steering actually gives, on random edges of both paper scenarios (the bicycle's half from
-/// moving starts to moving targets), and not trivially 0; nor is the bicycle's dearer bound
-/// (`Steerer::cannot_cost_less`), often within half of it.
+/// moving starts to moving targets), and not trivially 0; nor are the dearer bounds
+/// (`Steerer::cannot_cost_less`: over the speed profile, and the unicycle's across its heading),
+/// often within half of it.
 fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s: &Scenario) {
     let mut steerer = Steerer::<NX, NZ, NP>::new(s).unwrap();
     let mut rng = nrb_core::Rng::seed_from_u64(11);
@@ -328,6 +329,12 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
         assert!(
             tight >= tested / 3,
             "the profile bound is rarely within half the cost: {tight} of {tested}"
+        );
+    } else {
+        // The turn bound's share: 38 of 76 with the profile bound alone, 53 with it.
+        assert!(
+            tight >= 3 * tested / 5,
+            "the turn bound is rarely within half the cost: {tight} of {tested}"
         );
     }
 }
