@@ -489,9 +489,9 @@ fn bicycle_bound(b: &EdgeBound) -> f64 {
     if best.is_finite() { best } else { 0.0 }
 }
 
-/// FISTA iterations [`profile_exceeds`] spends at most, checking its certificate every
+/// FISTA iterations [`box_minimum_reaches`] spends at most, checking its certificate every
 /// `PROFILE_CHECK`; it stops earlier once that decides, or is within `PROFILE_GAP` (relative) of
-/// the profile's cost.
+/// the cost; `PROFILE_SLACK` is taken off the certificate, relative to the cost.
 const PROFILE_ITERATIONS: usize = 200;
 const PROFILE_CHECK: usize = 5;
 const PROFILE_GAP: f64 = 1e-7;
@@ -504,11 +504,8 @@ const PROFILE_SLACK: f64 = 1e-4;
 /// `f(s) = Σ_k Q_xy (d₀ − D_k)₊² + Q_ψψ (|Δψ| − κ D_k)₊² + Σ_{k<N} w_v (s_k − |v_t|)²` for its
 /// own profile (`w_v`: the bicycle's `Q_vv`, the unicycle's speed share of R with `v_t = 0`;
 /// the unicycle's heading turns freely, `κ = ∞`, so only its stage 0 heading term stays), so at
-/// least `min f` over the box. `f` is convex, and for any `s` in the box
-/// `f(s) + min_y ∇f(s)ᵀ (y − s)` (a linear minimum over the box: each component at the end its
-/// gradient prefers) is below `min f`; accelerated projected gradient (FISTA) drives `s` to the
-/// minimum and that certificate up to it, until it reaches `room` (true), or `f(s)` falls below
-/// it, the two meet, or the iterations run out (false). Stage N weighs with `Q_T`. Unlike [`bicycle_bound`], the car cannot be at full speed for the position terms
+/// least `min f` over the box; `f` is convex, decided by [`box_minimum_reaches`]. Stage N weighs
+/// with `Q_T`. Unlike [`bicycle_bound`], the car cannot be at full speed for the position terms
 /// and at the target's speed for the speed terms at once: on 400 choose-parent and 400 rewire
 /// candidates of a 300-iteration plan, solved to convergence offline, the candidates that lost
 /// had `min f` a median 0.95 and 0.5 of their edge's cost (0.57 and 0.29 for [`bicycle_bound`]).
@@ -552,16 +549,6 @@ fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
     if lipschitz <= 0.0 || !lipschitz.is_finite() {
         return false;
     }
-    let mut s = [0.0; nrb_core::scenario::limits::HORIZON];
-    let mut previous = [0.0; nrb_core::scenario::limits::HORIZON];
-    let mut y = [0.0; nrb_core::scenario::limits::HORIZON];
-    let mut gradient = [0.0; nrb_core::scenario::limits::HORIZON];
-    let (s, previous, y, gradient) = (
-        &mut s[..n],
-        &mut previous[..n],
-        &mut y[..n],
-        &mut gradient[..n],
-    );
     // f and its gradient at `x`: D_k forwards, then the suffix sums of ∂f/∂D_k backwards.
     let evaluate = |x: &[f64], gradient: &mut [f64]| {
         let mut travelled = dt * x.iter().sum::<f64>();
@@ -584,47 +571,12 @@ fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
         }
         value
     };
+    let mut s = [0.0; nrb_core::scenario::limits::HORIZON];
+    let s = &mut s[..n];
     for (k, v) in s.iter_mut().enumerate() {
         *v = c.clamp(lo(k), hi(k));
     }
-    previous.copy_from_slice(s);
-    let mut momentum = 1.0_f64;
-    for it in 0..=PROFILE_ITERATIONS {
-        if it % PROFILE_CHECK == 0 || it == PROFILE_ITERATIONS {
-            let value = evaluate(s, gradient);
-            let linear: f64 = (0..n)
-                .map(|k| (gradient[k] * (lo(k) - s[k])).min(gradient[k] * (hi(k) - s[k])))
-                .sum();
-            // Less a slack of 1e-4 of the cost: the solver's edges keep the dynamics to 1e-6 per
-            // step, not exactly, and a straight edge's cost comes within 1.3e-5 of this bound.
-            let certificate = value + linear - PROFILE_SLACK * value.abs();
-            if !certificate.is_finite() {
-                return false;
-            }
-            if certificate >= room {
-                return true;
-            }
-            // `min f ≤ f(s) < room`: no bound of this kind can reach it; nor can a converged one.
-            if value < room || value - certificate <= PROFILE_GAP * value.abs() {
-                return false;
-            }
-        }
-        if it == PROFILE_ITERATIONS {
-            return false;
-        }
-        let next = 0.5 * (1.0 + (1.0 + 4.0 * momentum * momentum).sqrt());
-        let beta = (momentum - 1.0) / next;
-        momentum = next;
-        for k in 0..n {
-            y[k] = s[k] + beta * (s[k] - previous[k]);
-        }
-        evaluate(y, gradient);
-        previous.copy_from_slice(s);
-        for k in 0..n {
-            s[k] = (y[k] - gradient[k] / lipschitz).clamp(lo(k), hi(k));
-        }
-    }
-    false
+    box_minimum_reaches(s, lo, hi, lipschitz, room, evaluate)
 }
 
 /// The unicycle's bound across its heading. It moves sideways to its start's line of motion only
@@ -634,9 +586,8 @@ fn profile_exceeds(b: &EdgeBound, room: f64) -> bool {
 /// before stage j with turn rates of magnitudes `u_i ≤ ω_max`, each costing at least `r_ω u_i²`.
 /// So every edge costs at least `min g` over that box of
 /// `g(u) = Σ_k Q_xy (ℓ − L_k)₊² + r_ω Σ_i u_i²` (the speed's cost left out): convex, as `L_k` is
-/// concave in `u`. Decided as [`profile_exceeds`] is, by FISTA and the certificate
-/// `g(u) + min_y ∇g(u)ᵀ (y − u)`, which a subgradient at the kinks of `min(1, ψ)` keeps below
-/// `min g`. On a 1000-iteration unicycle plan the candidates that lost in choose-parent lay a
+/// concave in `u`. Decided by [`box_minimum_reaches`], whose certificate a subgradient at the
+/// kinks of `min(1, ψ)` keeps below `min g`. On a 1000-iteration unicycle plan the candidates that lost in choose-parent lay a
 /// median 0.89 of their distance across the start's heading, where the distance bound was a
 /// median quarter of their cost.
 fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
@@ -668,25 +619,15 @@ fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
     if lipschitz <= 0.0 || !lipschitz.is_finite() || t.lateral <= 0.0 {
         return false;
     }
-    let mut u = [0.0; nrb_core::scenario::limits::HORIZON];
-    let mut previous = [0.0; nrb_core::scenario::limits::HORIZON];
-    let mut y = [0.0; nrb_core::scenario::limits::HORIZON];
-    let mut gradient = [0.0; nrb_core::scenario::limits::HORIZON];
     let mut turned = [0.0; nrb_core::scenario::limits::HORIZON];
-    let (u, previous, y, gradient) = (
-        &mut u[..n],
-        &mut previous[..n],
-        &mut y[..n],
-        &mut gradient[..n],
-    );
-    let turned = &mut turned[..n];
+    let mut gaps = [0.0; nrb_core::scenario::limits::HORIZON + 1];
     // Along the line the error is at least (a − k dt v_max)₊ whatever the turns: a constant.
     let along: f64 = (0..=n)
         .map(|k| weights(k) * (t.along - k as f64 * reach).max(0.0).powi(2))
         .sum();
     // g and a subgradient at `x`: ψ_j and L_k forwards, then the suffix sums backwards
     // (∂g/∂u_i = 2 r_ω u_i − 2 dt · reach Σ_{j>i, ψ_j<1} Σ_{k>j} w_k (ℓ − L_k)₊).
-    let evaluate = |x: &[f64], gradient: &mut [f64], turned: &mut [f64]| {
+    let evaluate = |x: &[f64], gradient: &mut [f64]| {
         let mut psi = 0.0;
         for j in 0..n {
             turned[j] = psi;
@@ -694,7 +635,6 @@ fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
         }
         let mut value = along;
         let mut lateral = 0.0;
-        let mut gaps = [0.0; nrb_core::scenario::limits::HORIZON + 1];
         for k in 0..=n {
             let gap = (t.lateral - lateral).max(0.0);
             gaps[k] = gap;
@@ -717,14 +657,51 @@ fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
         }
         value
     };
-    previous.copy_from_slice(u);
+    let mut u = [0.0; nrb_core::scenario::limits::HORIZON];
+    box_minimum_reaches(
+        &mut u[..n],
+        |_| 0.0,
+        |_| t.rate_max,
+        lipschitz,
+        room,
+        evaluate,
+    )
+}
+
+/// Whether the minimum of a convex `f` over the box `[lo(k), hi(k)]` reaches `room`, from `x`
+/// in the box: `evaluate(x, g)` gives `f(x)` and writes a subgradient into `g`. For any `x` in
+/// the box `f(x) + min_y gᵀ (y − x)` (each component at the end its gradient prefers) is below
+/// the minimum; accelerated projected gradient (FISTA, step `1 / lipschitz`) drives `x` to the
+/// minimum and that certificate up to it, until the certificate less `PROFILE_SLACK` of the
+/// cost reaches `room` (true), or `f(x)` falls below it, the two meet, or the iterations run out
+/// (false).
+fn box_minimum_reaches(
+    x: &mut [f64],
+    lo: impl Fn(usize) -> f64,
+    hi: impl Fn(usize) -> f64,
+    lipschitz: f64,
+    room: f64,
+    mut evaluate: impl FnMut(&[f64], &mut [f64]) -> f64,
+) -> bool {
+    let n = x.len();
+    if n > nrb_core::scenario::limits::HORIZON {
+        return false;
+    }
+    let mut previous = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut y = [0.0; nrb_core::scenario::limits::HORIZON];
+    let mut gradient = [0.0; nrb_core::scenario::limits::HORIZON];
+    let (previous, y, gradient) = (&mut previous[..n], &mut y[..n], &mut gradient[..n]);
+    previous.copy_from_slice(x);
     let mut momentum = 1.0_f64;
     for it in 0..=PROFILE_ITERATIONS {
         if it % PROFILE_CHECK == 0 || it == PROFILE_ITERATIONS {
-            let value = evaluate(u, gradient, turned);
+            let value = evaluate(x, gradient);
             let linear: f64 = (0..n)
-                .map(|i| (-gradient[i] * u[i]).min(gradient[i] * (t.rate_max - u[i])))
+                .map(|k| (gradient[k] * (lo(k) - x[k])).min(gradient[k] * (hi(k) - x[k])))
                 .sum();
+            // Less a slack of 1e-4 of the cost: the solver's edges keep the dynamics to 1e-6 per
+            // step, not exactly, and a straight edge's cost comes within 1.3e-5 of the profile
+            // bound.
             let certificate = value + linear - PROFILE_SLACK * value.abs();
             if !certificate.is_finite() {
                 return false;
@@ -732,6 +709,7 @@ fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
             if certificate >= room {
                 return true;
             }
+            // `min f ≤ f(x) < room`: no bound of this kind can reach it; nor can a converged one.
             if value < room || value - certificate <= PROFILE_GAP * value.abs() {
                 return false;
             }
@@ -742,13 +720,13 @@ fn turn_exceeds(b: &EdgeBound, room: f64) -> bool {
         let next = 0.5 * (1.0 + (1.0 + 4.0 * momentum * momentum).sqrt());
         let beta = (momentum - 1.0) / next;
         momentum = next;
-        for i in 0..n {
-            y[i] = u[i] + beta * (u[i] - previous[i]);
+        for k in 0..n {
+            y[k] = x[k] + beta * (x[k] - previous[k]);
         }
-        evaluate(y, gradient, turned);
-        previous.copy_from_slice(u);
-        for i in 0..n {
-            u[i] = (y[i] - gradient[i] / lipschitz).clamp(0.0, t.rate_max);
+        evaluate(y, gradient);
+        previous.copy_from_slice(x);
+        for k in 0..n {
+            x[k] = (y[k] - gradient[k] / lipschitz).clamp(lo(k), hi(k));
         }
     }
     false
