@@ -9,6 +9,7 @@ compares objective, feasibility and KKT residual.
     pip install casadi numpy
     python3 controller/reference/casadi_nmpc.py            # regenerate the fixtures
     python3 controller/reference/casadi_nmpc.py --holdout  # regenerate the held-out set only
+    python3 controller/reference/casadi_nmpc.py --holdout2 # the unicycle's second held-out set only
     python3 controller/reference/bench_ipopt.py             # IPOPT solve times only (BENCHMARKS.md)
 """
 import json
@@ -209,7 +210,18 @@ def holdout():
     write("steer_holdout_bicycle", "bicycle", "steer", compact(user_problems("bicycle", rng, 100)))
 
 
+def holdout2():
+    """A third draw for the unicycle (200 problems, its own seed), made after the pursuit guess
+    (controller/src/pursuit.rs) was designed on the two sets above, to judge it on problems it was
+    not made with."""
+    rng = np.random.default_rng(2028)
+    write("steer_holdout2_unicycle", "unicycle", "steer", compact(user_problems("unicycle", rng, 200)))
+
+
 def main():
+    if "--holdout2" in sys.argv:
+        holdout2()
+        return
     if "--holdout" in sys.argv:
         holdout()
         return
@@ -223,6 +235,7 @@ def main():
     write("steer_random_unicycle", "unicycle", "steer", user_problems("unicycle", rng, 60))
     write("steer_random_bicycle", "bicycle", "steer", user_problems("bicycle", rng, 60))
     holdout()
+    holdout2()
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@
 mod boxes;
 mod convexify;
 mod nmpc;
+mod pursuit;
 pub mod qp;
 mod tracking;
 

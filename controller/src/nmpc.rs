@@ -38,8 +38,10 @@
 
 use nalgebra::{SMatrix, SVector};
 use nrb_core::RobotModel;
+use nrb_core::scenario::SteeringGuess;
 
 use crate::convexify::convexify;
+use crate::pursuit::{Direction, pursuit_input};
 use crate::qp::{QpMethod, QpStatus, RiccatiQp};
 
 /// What the terminal constraint fixes.
@@ -298,6 +300,49 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         let zero = SVector::<f64, NU>::zeros();
         for u in self.u.iter_mut() {
             *u = zero.sup(&self.config.u_min).inf(&self.config.u_max);
+        }
+    }
+
+    /// The initial guess of a cold solve, as the scenario names it (`[steering] guess`).
+    pub fn initialize(&mut self, guess: SteeringGuess, x0: &SVector<f64, NX>) {
+        match guess {
+            SteeringGuess::StraightLine => self.initialize_straight_line(x0),
+            SteeringGuess::Pursuit => self.initialize_pursuit(x0),
+        }
+    }
+
+    /// Initial guess: the cheaper of the pursuit law's rollouts toward the final reference, forward
+    /// and in reverse (`crate::pursuit`, where the reason is); the straight line if neither has a
+    /// finite cost.
+    pub fn initialize_pursuit(&mut self, x0: &SVector<f64, NX>) {
+        self.warm_multipliers = false;
+        let target = self.reference[self.horizon];
+        let mut best = f64::INFINITY;
+        for direction in Direction::BOTH {
+            self.trial_x[0] = *x0;
+            for k in 0..self.horizon {
+                let c = &self.config;
+                let u = pursuit_input(
+                    &self.model,
+                    c.dt_s,
+                    &self.trial_x[k],
+                    &target,
+                    direction,
+                    &c.u_min,
+                    &c.u_max,
+                );
+                self.trial_u[k] = u;
+                self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &u);
+            }
+            let cost = self.stage_cost(&self.trial_x, &self.trial_u);
+            if cost < best {
+                best = cost;
+                std::mem::swap(&mut self.x, &mut self.trial_x);
+                std::mem::swap(&mut self.u, &mut self.trial_u);
+            }
+        }
+        if !best.is_finite() {
+            self.initialize_straight_line(x0);
         }
     }
 

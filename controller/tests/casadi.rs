@@ -235,7 +235,9 @@ struct Outcome {
 }
 
 /// The problems of `case` solved as `nrb steer` solves them: the steering configuration of the
-/// scenario file (checked to be the fixture's problem), the target, the straight-line guess.
+/// scenario file (checked to be the fixture's problem), the target, the scenario's initial guess
+/// (`[steering] guess`: the unicycle's pursuit rollout, the bicycle's straight line; IPOPT starts
+/// from the straight line, so the comparison is with its optimum from the problem's plain start).
 fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
     let doc = fixture(case);
     let path = format!("{}/../scenarios/{scenario}", env!("CARGO_MANIFEST_DIR"));
@@ -267,7 +269,7 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
         let target = SVector::<f64, NX>::from_column_slice(&floats(&p["references"][0]));
         nmpc.set_target(&target);
         let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
-        nmpc.initialize_straight_line(&x0);
+        nmpc.initialize(s.steering_guess, &x0);
         let r = nmpc.solve(&x0, &mut || false);
         // A problem IPOPT did not solve has no optimum to compare with.
         if !p["ipopt_converged"].as_bool().unwrap() {
@@ -302,11 +304,13 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 
 /// Problems of the class a planner poses (`user_problems` in the reference script): start and
 /// target anywhere in the world, any headings, the bicycle at rest at the start in half of them.
-/// What is asserted is where the solver stands, so that it cannot slip back unseen; the issue's
-/// target (95% within 1e-4 of IPOPT's objective or better, none unconverged) is not reached.
-/// Each converged solution of ours that is worse is a local minimum of its own: IPOPT started on
-/// it (bound push off) stays within 1e-7 of its objective. They are other manoeuvres (another
-/// direction of turn or of driving, as IPOPT's own are on the problems where ours is better). Two
+/// What is asserted is where the solver stands, so that it cannot slip back unseen. The issue's
+/// target (95% within 1e-4 of IPOPT's objective or better, none unconverged) is met by the
+/// unicycle from its pursuit guess (every problem of all three sets; from the straight line
+/// 57/60, 94/100 and 183/200), not by the bicycle. Each converged solution of ours that is worse
+/// is a local minimum of its own: IPOPT started on it (bound push off) stays within 1e-7 of its
+/// objective. They are other manoeuvres (another direction of turn or of driving, as IPOPT's own
+/// are on the problems where ours is better). Two
 /// held-out bicycle solves (#8 and #60) stop at the 100-iteration cap still descending, long
 /// manoeuvres on which IPOPT takes 94 and 121 iterations; `converged_at_least` keeps the others.
 ///
@@ -350,7 +354,7 @@ fn random_steering<const NX: usize>(
 
 #[test]
 fn random_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 57, 60, 700);
+    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 60, 60, 260);
 }
 
 #[test]
@@ -362,10 +366,18 @@ fn random_bicycle_steering_against_ipopt() {
 /// class, another seed), where a change made for the problems above must hold too.
 #[test]
 fn held_out_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 94, 100, 1_400);
+    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 100, 100, 420);
 }
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
     random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 96, 13_000);
+}
+
+/// A second held-out draw for the unicycle (`--holdout2` in the reference script: 200 problems,
+/// seed 2028), drawn after the pursuit guess was designed on the two sets above, so that its
+/// result is on problems it was not made with.
+#[test]
+fn second_held_out_unicycle_steering_against_ipopt() {
+    random_steering::<3>("steer_holdout2_unicycle", "unicycle.toml", 200, 200, 1_000);
 }

@@ -173,3 +173,30 @@ fn closed_loop_covariance_needs_uncorrelated_noise() {
     assert_eq!(err.path, "planner.covariance", "{err}");
     assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
 }
+
+/// `[steering] guess` defaults by model, can be named, and is refused in `[tracking]` with its key.
+#[test]
+fn the_steering_guess_defaults_by_model_and_belongs_to_steering() {
+    use nrb_core::scenario::SteeringGuess;
+    assert_eq!(
+        load("scenarios/unicycle.toml").unwrap().steering_guess,
+        SteeringGuess::Pursuit
+    );
+    assert_eq!(
+        load("scenarios/bicycle.toml").unwrap().steering_guess,
+        SteeringGuess::StraightLine
+    );
+    let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    let named = text.replacen("[steering]\n", "[steering]\nguess = \"straight_line\"\n", 1);
+    assert_ne!(named, text);
+    let s = Scenario::from_toml_str(&named, "named").unwrap();
+    assert_eq!(s.steering_guess, SteeringGuess::StraightLine);
+    let tracking = text.replacen("[tracking]\n", "[tracking]\nguess = \"pursuit\"\n", 1);
+    assert_ne!(tracking, text);
+    let err = Scenario::from_toml_str(&tracking, "tracking").unwrap_err();
+    assert_eq!(err.path, "tracking.guess", "{err}");
+    assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
+    let unknown = text.replacen("[steering]\n", "[steering]\nguess = \"spiral\"\n", 1);
+    let err = Scenario::from_toml_str(&unknown, "unknown").unwrap_err();
+    assert!(err.to_string().contains("spiral"), "{err}");
+}

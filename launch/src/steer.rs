@@ -30,6 +30,11 @@ struct Problem {
     terminal: &'static str,
     from: Vec<f64>,
     to: Vec<f64>,
+    /// The initial guess (`[steering] guess`) and its trajectory, so that another solver can
+    /// start where this one did.
+    guess: &'static str,
+    guess_states: Vec<Vec<f64>>,
+    guess_inputs: Vec<Vec<f64>>,
 }
 
 #[derive(Debug, Serialize)]
@@ -71,7 +76,10 @@ fn solve<const NX: usize>(
     let x0 = SVector::<f64, NX>::from_column_slice(from);
     let target = SVector::<f64, NX>::from_column_slice(to);
     nmpc.set_target(&target);
-    nmpc.initialize_straight_line(&x0);
+    nmpc.initialize(s.steering_guess, &x0);
+    let rows = |v: &[f64]| v.to_vec();
+    let guess_states = nmpc.states().iter().map(|x| rows(x.as_slice())).collect();
+    let guess_inputs = nmpc.inputs().iter().map(|u| rows(u.as_slice())).collect();
     let started = Instant::now();
     let report: SolveReport = nmpc.solve(&x0, &mut || false);
     let solve_seconds = started.elapsed().as_secs_f64();
@@ -94,6 +102,9 @@ fn solve<const NX: usize>(
             terminal: terminal_name(terminal),
             from: from.to_vec(),
             to: to.to_vec(),
+            guess: s.steering_guess.name(),
+            guess_states,
+            guess_inputs,
         },
         status: report.status.name(),
         iterations: report.iterations,

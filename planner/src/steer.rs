@@ -8,7 +8,7 @@
 use nalgebra::SVector;
 use nrb_controller::{Nmpc, NmpcConfig, NmpcError, SolveStatus, Terminal};
 use nrb_core::Scenario;
-use nrb_core::scenario::{CovarianceModel, PropagationEstimator};
+use nrb_core::scenario::{CovarianceModel, PropagationEstimator, SteeringGuess};
 use nrb_perception::{Ekf, FilterError, Gaussian, PropagationFilter, Propagator, Ukf};
 
 use crate::closed_loop::{ClosedLoop, ClosedLoopError, ClosedLoopModel};
@@ -54,6 +54,8 @@ pub struct Steerer<const NX: usize, const NZ: usize, const P: usize> {
     propagator: Propagator<NZ, P>,
     closed_loop: Option<ClosedLoopModel<NX, NZ, P>>,
     inputs: Vec<f64>,
+    /// Where each cold solve starts (`[steering] guess`).
+    guess: SteeringGuess,
     /// Of the stage and terminal weights, for [`Steerer::cost_lower_bound`].
     bound_weights: [BoundWeights; 2],
 }
@@ -81,6 +83,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                 CovarianceModel::ClosedLoop => Some(ClosedLoopModel::new(s)?),
             },
             inputs: Vec::with_capacity(2 * s.steering.horizon),
+            guess: s.steering_guess,
             bound_weights,
         })
     }
@@ -230,7 +233,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         target[2] = x0[2] + nrb_core::linalg::wrap_angle(target[2] - x0[2]);
         let target = &target;
         self.nmpc.set_target(target);
-        self.nmpc.initialize_straight_line(&x0);
+        self.nmpc.initialize(self.guess, &x0);
         let report = self.nmpc.solve(&x0, &mut || false);
         let usable = matches!(
             report.status,

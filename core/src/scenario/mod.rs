@@ -197,6 +197,37 @@ pub struct NmpcWeights {
     pub q_terminal: DMatrix<f64>,
 }
 
+/// The initial guess a cold steering solve starts from (`[steering] guess`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteeringGuess {
+    /// States on the straight line from the start to the target, zero inputs.
+    StraightLine,
+    /// The cheaper rollout of a law that turns toward the target and drives to it, forward or in
+    /// reverse (`nrb-controller`'s `pursuit`).
+    Pursuit,
+}
+
+impl SteeringGuess {
+    pub const fn name(self) -> &'static str {
+        match self {
+            SteeringGuess::StraightLine => "straight_line",
+            SteeringGuess::Pursuit => "pursuit",
+        }
+    }
+
+    /// The guess a scenario gets when it names none: the one that reaches IPOPT's optimum more
+    /// often on the planner's class of problems for that model (BENCHMARKS.md, issue 17): the
+    /// pursuit for the unicycle (160/160 within 1e-4 against 151/160 from the straight line), the
+    /// straight line for the bicycle (whose pursuit, blind to the street's sides, does worse).
+    pub const fn default_for(robot: RobotModel) -> Self {
+        match robot {
+            RobotModel::Unicycle => SteeringGuess::Pursuit,
+            RobotModel::Bicycle { .. } => SteeringGuess::StraightLine,
+        }
+    }
+}
+
 /// Which covariance the planner checks along an edge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -359,6 +390,8 @@ pub struct Scenario {
     pub ukf: UkfParams,
     pub inputs: InputBounds,
     pub steering: NmpcWeights,
+    /// The steering NMPC's cold-start guess (the planner's edges and `nrb steer`).
+    pub steering_guess: SteeringGuess,
     pub tracking: NmpcWeights,
     pub planner: PlannerSettings,
     pub risk: RiskAllocation,

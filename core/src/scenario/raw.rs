@@ -8,7 +8,7 @@ use serde::Deserialize;
 
 use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
-use crate::scenario::{CovarianceModel, Neighbors, PropagationEstimator};
+use crate::scenario::{CovarianceModel, Neighbors, PropagationEstimator, SteeringGuess};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -128,6 +128,7 @@ pub(crate) struct RawNmpc {
     pub q: toml::Value,
     pub r: toml::Value,
     pub q_terminal: toml::Value,
+    pub guess: Option<SteeringGuess>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -342,6 +342,17 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
     let inputs = validate_inputs(cx, raw.inputs, robot)?;
     let steering = validate_nmpc(cx, "steering", &raw.steering, robot)?;
     let tracking = validate_nmpc(cx, "tracking", &raw.tracking, robot)?;
+    let steering_guess = raw
+        .steering
+        .guess
+        .unwrap_or(SteeringGuess::default_for(robot));
+    if raw.tracking.guess.is_some() {
+        return Err(cx.err(
+            "tracking.guess",
+            ErrorKind::InvalidValue,
+            "the tracking NMPC starts from its reference and its last solution; `guess` is a [steering] key",
+        ));
+    }
     let planner = validate_planner(cx, &raw.planner, &world)?;
     limits::iterations(planner.iterations, steering.horizon)
         .map_err(|why| cx.err("planner.iterations", ErrorKind::TooLarge, why))?;
@@ -366,6 +377,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         ukf,
         inputs,
         steering,
+        steering_guess,
         tracking,
         planner,
         risk,
