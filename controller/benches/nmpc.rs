@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the NMPC on the problems of the CasADi fixtures: unicycle steering
-//! (N = 30) and bicycle steering (N = 50) from the straight-line guess, cycling through the 20
-//! seeded problems of each, and warm-started tracking (N = 10) along a reference in closed loop.
+//! (N = 30) and bicycle steering (N = 50) from the guess a scenario of that model gets by default
+//! (the unicycle's pursuit rollout, the bicycle's straight line), cycling through the 20 seeded
+//! problems of each, and warm-started tracking (N = 10) along a reference in closed loop.
 
 use std::hint::black_box;
 
@@ -78,13 +79,15 @@ fn steering<const NX: usize>(c: &mut Criterion, case: &str, name: &str) {
             target: SVector::from_column_slice(&floats(&p["references"][0])),
         })
         .collect();
+    // The guess a scenario of this model gets by default, as `nrb steer` and the planner start.
+    let guess = nrb_core::scenario::SteeringGuess::default_for(robot);
     let mut i = 0;
     c.bench_function(name, |b| {
         b.iter(|| {
             let p = &problems[i % problems.len()];
             i += 1;
             nmpc.set_target(&p.target);
-            nmpc.initialize_straight_line(&p.x0);
+            nmpc.initialize(guess, &p.x0);
             black_box(nmpc.solve(black_box(&p.x0), &mut || false).cost)
         })
     });
