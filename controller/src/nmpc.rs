@@ -207,7 +207,7 @@ impl<const NX: usize, const NU: usize> NmpcConfig<NX, NU> {
             x_min,
             x_max,
             terminal,
-            max_iterations: 100,
+            max_iterations: weights.max_iterations,
             warm_start_qp: false,
             tolerance: 1e-9,
             stationarity_tolerance: 1e-6,

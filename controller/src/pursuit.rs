@@ -4,9 +4,9 @@
 //! Why: from the straight line at zero inputs the first QP is posed where the robot does not
 //! move, so the heading has no effect on the position yet and the first steps pick a direction
 //! of turn and of driving that nothing in that linearization informs. The SQP then ends in the
-//! local minimum of that manoeuvre: turning the wrong way and backing out of it, a few percent
-//! to a sixth above IPOPT's objective on one unicycle problem in sixteen. A rollout that already
-//! drives the manoeuvre starts the SQP in its basin, and as a rollout it has no defects to close.
+//! local minimum of that manoeuvre, such as turning the wrong way and backing out of it: above
+//! IPOPT's objective (by up to a sixth) on 26 of 360 random unicycle problems. A rollout that
+//! already drives the manoeuvre starts the SQP in its basin, and has no defects to close.
 //! The two directions are the two manoeuvres a nonholonomic robot facing away from its target
 //! can make; their rollout costs are the objective itself, so the cheaper one is the better
 //! start by the only measure the solve knows.

@@ -311,8 +311,9 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 /// is a local minimum of its own: IPOPT started on it (bound push off) stays within 1e-7 of its
 /// objective. They are other manoeuvres (another direction of turn or of driving, as IPOPT's own
 /// are on the problems where ours is better). Two
-/// held-out bicycle solves (#8 and #60) stop at the 100-iteration cap still descending, long
-/// manoeuvres on which IPOPT takes 94 and 121 iterations; `converged_at_least` keeps the others.
+/// held-out bicycle solves (#8 and #60) are long manoeuvres on which IPOPT takes 94 and 121
+/// iterations; they converged (2% and 4.5% below IPOPT's objective) once the bicycle scenario's
+/// steering cap became 200 (`steering.max_iterations`; at 100 they stopped still descending).
 ///
 /// `qp_at_most` bounds the QP iterations (active-set rounds and interior-point iterations) summed
 /// over the set: a count, not a time, so that a change that makes the QPs slower to solve shows.
@@ -371,7 +372,7 @@ fn held_out_unicycle_steering_against_ipopt() {
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 96, 13_000);
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 98, 13_000);
 }
 
 /// A second held-out draw for the unicycle (`--holdout2` in the reference script: 200 problems,

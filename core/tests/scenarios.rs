@@ -200,3 +200,34 @@ fn the_steering_guess_defaults_by_model_and_belongs_to_steering() {
     let err = Scenario::from_toml_str(&unknown, "unknown").unwrap_err();
     assert!(err.to_string().contains("spiral"), "{err}");
 }
+
+/// `max_iterations` defaults to 100, the bicycle's steering names 200, and a cap of 0 or above the
+/// limit is refused with its key.
+#[test]
+fn the_sqp_iteration_cap_is_a_key_of_each_nmpc() {
+    let u = load("scenarios/unicycle.toml").unwrap();
+    assert_eq!(u.steering.max_iterations, 100);
+    assert_eq!(u.tracking.max_iterations, 100);
+    assert_eq!(
+        load("scenarios/bicycle.toml")
+            .unwrap()
+            .steering
+            .max_iterations,
+        200
+    );
+    let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    for (value, kind) in [
+        ("0", ErrorKind::InvalidValue),
+        ("10001", ErrorKind::TooLarge),
+    ] {
+        let bad = text.replacen(
+            "[tracking]\n",
+            &format!("[tracking]\nmax_iterations = {value}\n"),
+            1,
+        );
+        assert_ne!(bad, text);
+        let err = Scenario::from_toml_str(&bad, "cap").unwrap_err();
+        assert_eq!(err.path, "tracking.max_iterations", "{err}");
+        assert_eq!(err.kind, kind, "{err}");
+    }
+}

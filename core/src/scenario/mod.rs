@@ -34,6 +34,9 @@ pub mod limits {
     pub const HORIZON: usize = 1000;
     /// Most planner iterations.
     pub const ITERATIONS: usize = 100_000;
+    /// Most SQP iterations per NMPC solve (`steering.max_iterations`, `tracking.max_iterations`):
+    /// it sizes nothing, but bounds the time one solve may take.
+    pub const SQP_ITERATIONS: usize = 10_000;
     /// Most planner iterations × steering horizon: the edge steps the tree may store (about
     /// 1.8 GB of distributions for the largest joint state, 10).
     pub const TREE_STEPS: usize = 2_000_000;
@@ -189,6 +192,9 @@ pub struct InputBounds {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NmpcWeights {
     pub horizon: usize,
+    /// The SQP's iteration cap per solve (`max_iterations`, default
+    /// [`NmpcWeights::DEFAULT_MAX_ITERATIONS`]).
+    pub max_iterations: usize,
     #[serde(with = "serde_rows")]
     pub q: DMatrix<f64>,
     #[serde(with = "serde_rows")]
@@ -226,6 +232,11 @@ impl SteeringGuess {
             RobotModel::Bicycle { .. } => SteeringGuess::StraightLine,
         }
     }
+}
+
+impl NmpcWeights {
+    /// The SQP's iteration cap when a scenario names none.
+    pub const DEFAULT_MAX_ITERATIONS: usize = 100;
 }
 
 /// Which covariance the planner checks along an edge.

@@ -128,6 +128,7 @@ pub(crate) struct RawNmpc {
     pub q: toml::Value,
     pub r: toml::Value,
     pub q_terminal: toml::Value,
+    pub max_iterations: Option<usize>,
     pub guess: Option<SteeringGuess>,
 }
 

@@ -746,8 +746,29 @@ fn validate_nmpc(cx: &Ctx, key: &str, r: &RawNmpc, robot: RobotModel) -> Result<
             format!("{} stages; at most {}", r.horizon, limits::HORIZON),
         ));
     }
+    let max_iterations = r
+        .max_iterations
+        .unwrap_or(NmpcWeights::DEFAULT_MAX_ITERATIONS);
+    if max_iterations == 0 {
+        return Err(cx.err(
+            format!("{key}.max_iterations"),
+            ErrorKind::InvalidValue,
+            "expected an iteration cap ≥ 1",
+        ));
+    }
+    if max_iterations > limits::SQP_ITERATIONS {
+        return Err(cx.err(
+            format!("{key}.max_iterations"),
+            ErrorKind::TooLarge,
+            format!(
+                "{max_iterations} iterations; at most {}",
+                limits::SQP_ITERATIONS
+            ),
+        ));
+    }
     Ok(NmpcWeights {
         horizon: r.horizon,
+        max_iterations,
         q: covariance(cx, &format!("{key}.q"), &r.q, n, Need::SemiDefinite)?,
         r: covariance(cx, &format!("{key}.r"), &r.r, m, Need::PositiveDefinite)?,
         q_terminal: covariance(
