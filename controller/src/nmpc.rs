@@ -303,18 +303,23 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         }
     }
 
-    /// The initial guess of a cold solve, as the scenario names it (`[steering] guess`).
-    pub fn initialize(&mut self, guess: SteeringGuess, x0: &SVector<f64, NX>) {
+    /// The initial guess of a cold solve, as the scenario names it (`[steering] guess`). Returns
+    /// the guess it set: the straight line where the pursuit's rollouts have no finite cost.
+    pub fn initialize(&mut self, guess: SteeringGuess, x0: &SVector<f64, NX>) -> SteeringGuess {
         match guess {
-            SteeringGuess::StraightLine => self.initialize_straight_line(x0),
-            SteeringGuess::Pursuit => self.initialize_pursuit(x0),
+            SteeringGuess::StraightLine => {
+                self.initialize_straight_line(x0);
+                SteeringGuess::StraightLine
+            }
+            SteeringGuess::Pursuit if self.initialize_pursuit(x0) => SteeringGuess::Pursuit,
+            SteeringGuess::Pursuit => SteeringGuess::StraightLine,
         }
     }
 
     /// Initial guess: the cheaper of the pursuit law's rollouts toward the final reference, forward
-    /// and in reverse (`crate::pursuit`, where the reason is); the straight line if neither has a
-    /// finite cost.
-    pub fn initialize_pursuit(&mut self, x0: &SVector<f64, NX>) {
+    /// and in reverse (`crate::pursuit`, where the reason is); the straight line, and false, if
+    /// neither has a finite cost.
+    pub fn initialize_pursuit(&mut self, x0: &SVector<f64, NX>) -> bool {
         self.warm_multipliers = false;
         let target = self.reference[self.horizon];
         let mut best = f64::INFINITY;
@@ -343,7 +348,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         }
         if !best.is_finite() {
             self.initialize_straight_line(x0);
+            return false;
         }
+        true
     }
 
     /// Receding-horizon warm start: drops the first stage and repeats the last.

@@ -6,7 +6,8 @@
 //! of turn and of driving that nothing in that linearization informs. The SQP then ends in the
 //! local minimum of that manoeuvre, such as turning the wrong way and backing out of it: above
 //! IPOPT's objective (by up to a sixth) on 26 of 360 random unicycle problems. A rollout that
-//! already drives the manoeuvre starts the SQP in its basin, and has no defects to close.
+//! already drives the manoeuvre starts the SQP in its basin, and has no defects to close (but
+//! where it leaves the world box, into which the solve clamps it).
 //! The two directions are the two manoeuvres a nonholonomic robot facing away from its target
 //! can make; their rollout costs are the objective itself, so the cheaper one is the better
 //! start by the only measure the solve knows.
@@ -37,7 +38,7 @@ impl Direction {
     }
 }
 
-/// The law's input at robot state `x` (position, heading and, for the bicycle, speed first):
+/// The law's input at robot state `x` (position and heading, then the bicycle's speed):
 /// the heading error to the line toward `target` (in `direction`) turned away by
 /// [`TURN_GAIN`] per step, the speed along the heading only as far as the robot faces that
 /// line, nothing past the target. Within the input box.
@@ -57,6 +58,8 @@ pub(crate) fn pursuit_input<const NX: usize, const NU: usize>(
     if direction == Direction::Reverse {
         toward += std::f64::consts::PI;
     }
+    // On the target the line toward it is undefined (atan2(0, 0) = 0) and the law's heading there
+    // arbitrary; the solve corrects it, and aiming at the target's heading there is untried.
     let e = wrap_angle(toward - x[2]);
     let facing = e.cos().max(0.0);
     let mut u = SVector::<f64, NU>::zeros();
@@ -77,8 +80,14 @@ pub(crate) fn pursuit_input<const NX: usize, const NU: usize>(
                 (wheelbase_m * rate / v).atan()
             } else {
                 // At rest the steering angle acts only once the wheels roll: set it for the turn
-                // the speed about to build will make.
-                d * e.signum() * u_max[1]
+                // the speed about to build will make. Facing away from the line (|e| ≥ π/2) no
+                // speed builds, so the law stands still: one reason it does worse than the
+                // straight line for the bicycle, which is not its default.
+                if e == 0.0 {
+                    0.0
+                } else {
+                    d * e.signum() * u_max[1]
+                }
             };
         }
     }

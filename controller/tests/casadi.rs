@@ -1,8 +1,9 @@
 //! The NMPC against CasADi + IPOPT on the committed fixtures of
 //! `controller/reference/casadi_nmpc.py`: 20 seeded steering problems per model and 10 tracking
 //! problems per model, same formulation, bounds and initial guess, and 60 random steering
-//! problems per model of the class a planner poses with 100 more held out (at the end of this
-//! file). Where both reach the same local optimum (state trajectories within 1e-2), the
+//! problems per model of the class a planner poses with 100 more held out and, for the unicycle,
+//! 200 more drawn after its pursuit guess was designed (at the end of this file; those start from
+//! the scenario's guess, IPOPT from the straight line). Where both reach the same local optimum (state trajectories within 1e-2), the
 //! objectives agree to 1e-6 relative; every solution of ours is feasible to 1e-8, and every
 //! converged one passes our KKT check (stationarity relative to the gradient ≤ 1e-6). Some
 //! bicycle problems are degenerate (the steering angle is nearly free where the speed is nearly

@@ -28,6 +28,9 @@ struct Problem {
     x_max: Vec<Option<f64>>,
     wheelbase: Option<f64>,
     terminal: &'static str,
+    /// The SQP's iteration cap (`[steering] max_iterations`): a solve that reaches it reports
+    /// `max_iterations`.
+    max_iterations: usize,
     from: Vec<f64>,
     to: Vec<f64>,
     /// The initial guess (`[steering] guess`) and its trajectory, so that another solver can
@@ -76,7 +79,7 @@ fn solve<const NX: usize>(
     let x0 = SVector::<f64, NX>::from_column_slice(from);
     let target = SVector::<f64, NX>::from_column_slice(to);
     nmpc.set_target(&target);
-    nmpc.initialize(s.steering_guess, &x0);
+    let guess = nmpc.initialize(s.steering_guess, &x0);
     let rows = |v: &[f64]| v.to_vec();
     let guess_states = nmpc.states().iter().map(|x| rows(x.as_slice())).collect();
     let guess_inputs = nmpc.inputs().iter().map(|u| rows(u.as_slice())).collect();
@@ -100,9 +103,10 @@ fn solve<const NX: usize>(
                 nrb_core::RobotModel::Unicycle => None,
             },
             terminal: terminal_name(terminal),
+            max_iterations: s.steering.max_iterations,
             from: from.to_vec(),
             to: to.to_vec(),
-            guess: s.steering_guess.name(),
+            guess: guess.name(),
             guess_states,
             guess_inputs,
         },

@@ -28,7 +28,8 @@ pub const MAX_TRACKED_OBSTACLES: usize = 3;
 /// program allocate without bound. Each limit bounds memory that grows with its size: an NMPC's
 /// workspaces with its horizon, the planner's tree (every node keeps its edge's distributions)
 /// with iterations × steering horizon, and a run (its recording, a Monte Carlo's kept paths)
-/// with its step cap. `risk.steps` sizes nothing (it only sets `α = β / (T + 1)`) and has none.
+/// with its step cap; the SQP's iteration cap sizes nothing but bounds a solve's time.
+/// `risk.steps` sizes nothing (it only sets `α = β / (T + 1)`) and has none.
 pub mod limits {
     /// Most stages of the steering or the tracking NMPC (200 s at Δt = 0.2 s).
     pub const HORIZON: usize = 1000;
@@ -224,7 +225,7 @@ impl SteeringGuess {
 
     /// The guess a scenario gets when it names none: the one that reaches IPOPT's optimum more
     /// often on the planner's class of problems for that model (BENCHMARKS.md, issue 17): the
-    /// pursuit for the unicycle (160/160 within 1e-4 against 151/160 from the straight line), the
+    /// pursuit for the unicycle (360/360 within 1e-4 against 334/360 from the straight line), the
     /// straight line for the bicycle (whose pursuit, blind to the street's sides, does worse).
     pub const fn default_for(robot: RobotModel) -> Self {
         match robot {
