@@ -3,8 +3,9 @@
 //! problems per model, same formulation, bounds and initial guess, and 60 random steering
 //! problems per model of the class a planner poses with 100 more held out and, for the unicycle,
 //! 200 more drawn after its pursuit guess was designed (at the end of this file; those start from
-//! the scenario's guess, IPOPT from the straight line). Where both reach the same local optimum (state trajectories within 1e-2), the
-//! objectives agree to 1e-6 relative; every solution of ours is feasible to 1e-8, and every
+//! the scenario's guess, IPOPT from the straight line). Where both reach the same local optimum
+//! (state trajectories within 1e-2), the objectives agree to 1e-6 relative; every solution of
+//! ours is feasible to 1e-8, and every
 //! converged one passes our KKT check (stationarity relative to the gradient ≤ 1e-6). Some
 //! bicycle problems are degenerate (the steering angle is nearly free where the speed is nearly
 //! zero): there the SQP can stop at its iteration cap, with the objective already at IPOPT's to
@@ -311,10 +312,10 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 /// 57/60, 94/100 and 183/200), not by the bicycle. Each converged solution of ours that is worse
 /// is a local minimum of its own: IPOPT started on it (bound push off) stays within 1e-7 of its
 /// objective. They are other manoeuvres (another direction of turn or of driving, as IPOPT's own
-/// are on the problems where ours is better). Two
-/// held-out bicycle solves (#8 and #60) are long manoeuvres on which IPOPT takes 94 and 121
-/// iterations; they converged (2% and 4.5% below IPOPT's objective) once the bicycle scenario's
-/// steering cap became 200 (`steering.max_iterations`; at 100 they stopped still descending).
+/// are on the problems where ours is better). Two held-out bicycle solves (#8 and #60) are long
+/// manoeuvres on which IPOPT takes 94 and 121 iterations; they converged (2% and 4.5% below
+/// IPOPT's objective) once the bicycle scenario's steering cap became 200
+/// (`steering.max_iterations`; at 100 they stopped still descending).
 ///
 /// `qp_at_most` bounds the QP iterations (active-set rounds and interior-point iterations) summed
 /// over the set: a count, not a time, so that a change that makes the QPs slower to solve shows.

@@ -80,9 +80,16 @@ fn solve<const NX: usize>(
     let target = SVector::<f64, NX>::from_column_slice(to);
     nmpc.set_target(&target);
     let guess = nmpc.initialize(s.steering_guess, &x0);
-    let rows = |v: &[f64]| v.to_vec();
-    let guess_states = nmpc.states().iter().map(|x| rows(x.as_slice())).collect();
-    let guess_inputs = nmpc.inputs().iter().map(|u| rows(u.as_slice())).collect();
+    let guess_states = nmpc
+        .states()
+        .iter()
+        .map(|x| x.as_slice().to_vec())
+        .collect();
+    let guess_inputs = nmpc
+        .inputs()
+        .iter()
+        .map(|u| u.as_slice().to_vec())
+        .collect();
     let started = Instant::now();
     let report: SolveReport = nmpc.solve(&x0, &mut || false);
     let solve_seconds = started.elapsed().as_secs_f64();
