@@ -353,6 +353,23 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         true
     }
 
+    /// Initial guess: the rollout from `x0` of the inputs `input(k)` (clamped into their bounds),
+    /// e.g. those of a solution from a nearby start. A rollout has no defects to close, so the
+    /// SQP starts on the manoeuvre those inputs drive instead of choosing one afresh.
+    pub fn initialize_rollout(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        mut input: impl FnMut(usize) -> SVector<f64, NU>,
+    ) {
+        self.warm_multipliers = false;
+        self.x[0] = *x0;
+        for k in 0..self.horizon {
+            let u = input(k).sup(&self.config.u_min).inf(&self.config.u_max);
+            self.u[k] = u;
+            self.x[k + 1] = self.step_model(&self.x[k], &u);
+        }
+    }
+
     /// Receding-horizon warm start: drops the first stage and repeats the last.
     pub fn shift_warm_start(&mut self) {
         self.multipliers.rotate_left(1);

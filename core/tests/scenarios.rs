@@ -231,3 +231,28 @@ fn the_sqp_iteration_cap_is_a_key_of_each_nmpc() {
         assert_eq!(err.kind, kind, "{err}");
     }
 }
+
+/// `planner.resteer` defaults by model (cold for the unicycle, warm for the bicycle), can be
+/// named, and an unknown name is refused with its key.
+#[test]
+fn the_resteer_start_defaults_by_model() {
+    use nrb_core::scenario::Resteer;
+    assert_eq!(
+        load("scenarios/unicycle.toml").unwrap().planner.resteer,
+        Resteer::Cold
+    );
+    assert_eq!(
+        load("scenarios/bicycle.toml").unwrap().planner.resteer,
+        Resteer::Warm
+    );
+    let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    let named = text.replacen("[planner]\n", "[planner]\nresteer = \"warm\"\n", 1);
+    assert_ne!(named, text);
+    let s = Scenario::from_toml_str(&named, "named").unwrap();
+    assert_eq!(s.planner.resteer, Resteer::Warm);
+    let unknown = text.replacen("[planner]\n", "[planner]\nresteer = \"lukewarm\"\n", 1);
+    let err = Scenario::from_toml_str(&unknown, "unknown").unwrap_err();
+    assert!(err.to_string().contains("lukewarm"), "{err}");
+    assert_eq!(err.path, "planner.resteer", "{err}");
+    assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
+}

@@ -77,6 +77,11 @@ fn parse_neighbors(name: &str) -> Result<nrb_core::scenario::Neighbors, String> 
     nrb_core::scenario::Neighbors::try_from(name.to_string())
 }
 
+/// `--resteer NAME` through the one table of names.
+fn parse_resteer(name: &str) -> Result<nrb_core::scenario::Resteer, String> {
+    nrb_core::scenario::Resteer::try_from(name.to_string())
+}
+
 /// Bad input when `--iterations N` asks for more than the scenario limits allow
 /// (`nrb_core::scenario::limits`, the same check validation applies to `planner.iterations`).
 pub fn check_iterations(s: &Scenario, iterations: Option<usize>) -> Result<(), Failure> {
@@ -140,6 +145,10 @@ pub struct Args {
     /// scenario's `planner.neighbors`).
     #[arg(long, value_parser = parse_neighbors)]
     pub neighbors: Option<nrb_core::scenario::Neighbors>,
+    /// Where a rewired node's descendants are re-steered from: `cold` (the scenario's steering
+    /// guess) or `warm` (their old inputs) (default: the scenario's `planner.resteer`).
+    #[arg(long, value_parser = parse_resteer)]
+    pub resteer: Option<nrb_core::scenario::Resteer>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -163,6 +172,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         covariance,
         estimator,
         neighbors,
+        resteer,
         threads,
         goal_nodes,
         out,
@@ -183,6 +193,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     }
     if let Some(n) = neighbors {
         s.planner.neighbors = n;
+    }
+    if let Some(r) = resteer {
+        s.planner.resteer = r;
     }
     check_iterations(&s, iterations)?;
     if !supported(&s) {

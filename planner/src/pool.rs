@@ -3,8 +3,9 @@
 //! thread as one more worker. A job steers, and propagates and checks the edge when its cost can
 //! still win, so the calling thread is left only the bookkeeping of the tree.
 //!
-//! A job's result depends on the job alone (a steering solve starts from scratch), never on
-//! which thread ran it or when, so the tree is the same for any thread count. Speculative jobs
+//! A job's result depends on the job alone (a steering solve starts from the scenario's guess or
+//! from the job's own warm start, not from a worker's last solve), not on which thread ran it or
+//! when, so the tree is the same for any thread count. Speculative jobs
 //! (queued before the caller knows whether it needs them) carry a rank — a lower bound of their
 //! cost, or a depth in a subtree — and are skipped once the cutoff falls to it; the caller uses
 //! only results that it would have asked for anyway, so what was skipped depends on timing but
@@ -32,6 +33,8 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     /// The start node's closed-loop covariance (`planner.covariance = "closed_loop"`).
     pub start_closed: Option<ClosedLoop<NZ>>,
     pub target: SVector<f64, NX>,
+    /// The inputs the solve starts from ([`Steerer::solve`]); `None`: cold.
+    pub warm_start: Option<Vec<[f64; 2]>>,
     pub base_cost: f64,
     pub step: usize,
     /// The risk the path to the start node has used.
@@ -67,6 +70,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
             start,
             start_closed,
             target,
+            warm_start: None,
             base_cost,
             step,
             spent,
@@ -167,7 +171,7 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
             return Steered::Skipped;
         }
     }
-    let Some(mut edge) = steerer.solve(&job.start, &job.target) else {
+    let Some(mut edge) = steerer.solve(&job.start, &job.target, job.warm_start.as_deref()) else {
         return Steered::Failed;
     };
     let limit = if job.cutoff_is_cost {
@@ -213,6 +217,11 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
     bits(a.start.mean.as_slice(), b.start.mean.as_slice())
         && bits(a.start.covariance.as_slice(), b.start.covariance.as_slice())
         && bits(a.target.as_slice(), b.target.as_slice())
+        && match (&a.warm_start, &b.warm_start) {
+            (Some(x), Some(y)) => x.len() == y.len() && x.iter().zip(y).all(|(x, y)| bits(x, y)),
+            (None, None) => true,
+            _ => false,
+        }
         && a.step == b.step
         && a.spent.bits() == b.spent.bits()
         && match (&a.start_closed, &b.start_closed) {

@@ -83,6 +83,8 @@ pub struct PlanReport {
     pub estimator: &'static str,
     /// `radius` or `k_nearest`: how the near nodes were chosen.
     pub neighbors: &'static str,
+    /// `cold` or `warm`: where the re-steering of rewired nodes' descendants started.
+    pub resteer: &'static str,
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
@@ -204,6 +206,7 @@ impl PlanReport {
             covariance: s.planner.covariance.name(),
             estimator: s.planner.estimator.name(),
             neighbors: s.planner.neighbors.name(),
+            resteer: s.planner.resteer.name(),
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,

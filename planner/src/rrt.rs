@@ -3,8 +3,13 @@
 //! its cost `J[N] = J[parent] + ΔJ`, and its absolute time in steps from the root.
 //!
 //! Invariant: every live node holds exactly what [`Steerer::steer`] produces from its parent's
-//! stored terminal distribution to its stored target, and that edge passes [`RiskChecker`]. A
-//! rewire re-steers and re-checks the whole subtree; it is dropped if any descendant becomes
+//! stored terminal distribution to its stored target from the edge's stored initial guess
+//! (`Edge::warm_start`: `None`, the scenario's guess, or after a warm re-steer the inputs of the
+//! edge it replaced), and that edge passes [`RiskChecker`]. A rewire re-steers and re-checks the
+//! whole subtree, whose starts moved by what their parents' ends moved; with
+//! `planner.resteer = "warm"` each descendant from the rollout of its old inputs, a guess near
+//! the new optimum that keeps the old manoeuvre, where a cold solve chooses it afresh (the SQP
+//! iterations each takes, and the trees: BENCHMARKS.md). A rewire is dropped if any descendant becomes
 //! infeasible or the best goal cost would rise, so the best cost never increases. (A re-steered
 //! node other than the best may end just outside the goal region, so the goal-node count can
 //! dip.)
@@ -14,7 +19,7 @@
 //! gathered by candidate index, so the tree is the same for any thread count.
 
 use nalgebra::SVector;
-use nrb_core::scenario::{DistanceMetric, Neighbors, Scenario};
+use nrb_core::scenario::{DistanceMetric, Neighbors, Resteer, Scenario};
 use nrb_core::{CheckKind, Rect, Rng};
 use nrb_perception::Gaussian;
 
@@ -153,6 +158,7 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     gamma: f64,
     mu_max: f64,
     neighbors: Neighbors,
+    resteer: Resteer,
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
     /// either way, which a test checks with it off).
     pub prune_by_bound: bool,
@@ -241,6 +247,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             gamma: p.gamma,
             mu_max: p.mu_max,
             neighbors: p.neighbors,
+            resteer: p.resteer,
             prune_by_bound: true,
             resteer_in_phases: true,
             stats: PlanStats::default(),
@@ -964,18 +971,19 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     }
 
     /// Queues the re-steering of each `(node, depth)` (at `depth` below the rewired node) from
-    /// its parent's terminal, each job under the node's id and skipped once the cutoff falls
-    /// below its depth.
+    /// its parent's terminal (from its edge's inputs with `planner.resteer = "warm"`, the module
+    /// docs say why), each job under the node's id and skipped once the cutoff falls below its depth.
     fn submit_resteers(&mut self, nodes: impl IntoIterator<Item = (usize, usize)>) {
         let jobs: Vec<Job<NX, NZ>> = nodes
             .into_iter()
             .map(|(id, depth)| {
                 let n = &self.nodes[id];
-                let target = n.edge.as_ref().expect("non-root").target;
+                let edge = n.edge.as_ref().expect("non-root");
                 let parent = n.parent.expect("non-root");
                 Job {
                     rank: depth as f64,
-                    ..self.job(id, parent, target, f64::INFINITY)
+                    warm_start: (self.resteer == Resteer::Warm).then(|| edge.inputs.clone()),
+                    ..self.job(id, parent, edge.target, f64::INFINITY)
                 }
             })
             .collect();

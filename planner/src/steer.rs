@@ -23,6 +23,10 @@ pub struct Edge<const NX: usize, const NZ: usize> {
     /// empty otherwise), filled in with the distributions.
     pub closed_loop: Vec<ClosedLoop<NZ>>,
     pub inputs: Vec<[f64; 2]>,
+    /// The inputs the solve started from, rolled out from the edge's start: those of the edge
+    /// it replaced, when re-steered after a rewire above it (its start moved a little, so the
+    /// old manoeuvre is nearly optimal still). `None`: a cold solve from `[steering] guess`.
+    pub warm_start: Option<Vec<[f64; 2]>>,
     /// ΔJ: the steering objective of the edge.
     pub cost: f64,
     pub status: SolveStatus,
@@ -205,26 +209,29 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
     }
 
     /// Steers from the distribution `from` (with its closed-loop covariance, in that mode) to
-    /// the robot state `target`: the NMPC solve, then the covariance propagation along its
-    /// inputs. `None` when the solver gives no dynamically consistent trajectory or the
-    /// propagation fails.
+    /// the robot state `target`: the NMPC solve (from the rollout of `warm_start`'s inputs if
+    /// given, else cold), then the covariance propagation along its inputs. `None` when the
+    /// solver gives no dynamically consistent trajectory or the propagation fails.
     pub fn steer(
         &mut self,
         from: &Gaussian<NZ>,
         from_closed: Option<&ClosedLoop<NZ>>,
         target: &SVector<f64, NX>,
+        warm_start: Option<&[[f64; 2]]>,
     ) -> Option<Edge<NX, NZ>> {
-        let mut edge = self.solve(from, target)?;
+        let mut edge = self.solve(from, target, warm_start)?;
         self.propagate(from, from_closed, &mut edge).then_some(edge)
     }
 
     /// The NMPC solve alone: the edge's inputs and cost, no distributions yet (a candidate whose
-    /// cost cannot win needs no propagation). `None` when the solver gives no dynamically
-    /// consistent trajectory.
+    /// cost cannot win needs no propagation). It starts from the rollout of `warm_start`'s
+    /// inputs when they cover the horizon, else from `[steering] guess`. `None` when the solver
+    /// gives no dynamically consistent trajectory.
     pub fn solve(
         &mut self,
         from: &Gaussian<NZ>,
         target: &SVector<f64, NX>,
+        warm_start: Option<&[[f64; 2]]>,
     ) -> Option<Edge<NX, NZ>> {
         let x0 = SVector::<f64, NX>::from_fn(|i, _| from.mean[i]);
         // The heading is an angle: steer to the target heading's turn nearest to the current one,
@@ -233,7 +240,15 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         target[2] = x0[2] + nrb_core::linalg::wrap_angle(target[2] - x0[2]);
         let target = &target;
         self.nmpc.set_target(target);
-        self.nmpc.initialize(self.guess, &x0);
+        let warm_start = warm_start.filter(|u| u.len() == self.nmpc.horizon());
+        match warm_start {
+            Some(u) => self
+                .nmpc
+                .initialize_rollout(&x0, |k| SVector::<f64, 2>::new(u[k][0], u[k][1])),
+            None => {
+                self.nmpc.initialize(self.guess, &x0);
+            }
+        }
         let report = self.nmpc.solve(&x0, &mut || false);
         let usable = matches!(
             report.status,
@@ -248,6 +263,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             distributions: Vec::new(),
             closed_loop: Vec::new(),
             inputs: self.nmpc.inputs().iter().map(|u| [u[0], u[1]]).collect(),
+            warm_start: warm_start.map(<[_]>::to_vec),
             cost: report.cost,
             status: report.status,
         })

@@ -1,5 +1,6 @@
 //! NRB-RRT* properties on a small world: the tree invariant (every node is exactly what steering
-//! from its parent's terminal distribution to its target gives, DR-feasible, and its path's risk
+//! from its parent's terminal distribution to its target gives from the edge's own initial guess,
+//! cold or, once re-steered, its old inputs; DR-feasible, and its path's risk
 //! the parent's plus its edge's, within β), under every risk allocation and both forms of near
 //! nodes, the same tree for any thread count, and a best cost that never increases.
 
@@ -43,6 +44,43 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     }
     tree_invariant(&closed_loop());
     tree_invariant(&k_nearest());
+    tree_invariant(&warm(k_nearest()));
+    tree_invariant(&warm(closed_loop()));
+}
+
+/// A warm re-steer starts from the inputs the node held before it: one iteration at a time, each
+/// edge that changed with a warm start is compared with the node's inputs of the iteration
+/// before. A node re-steered twice in one iteration (below two rewired nodes of one rewire loop,
+/// or rewired itself and then below another) starts its second from its first new edge, so some
+/// differ (10 of 57 here); inputs taken from anywhere else would match none.
+#[test]
+fn a_warm_resteer_starts_from_the_inputs_it_replaces() {
+    let mut p = P::new(&warm(k_nearest()), CheckKind::Dr, 3, 2).unwrap();
+    let mut before: Vec<Vec<[f64; 2]>> = Vec::new();
+    let (mut changed, mut matched) = (0, 0);
+    for _ in 0..150 {
+        p.iterate();
+        for (id, old) in before.iter().enumerate().skip(1) {
+            let edge = p.nodes[id].edge.as_ref().unwrap();
+            if let Some(w) = edge.warm_start.as_ref().filter(|_| edge.inputs != *old) {
+                changed += 1;
+                matched += usize::from(w == old);
+            }
+        }
+        before = p
+            .nodes
+            .iter()
+            .map(|n| n.edge.as_ref().map_or(Vec::new(), |e| e.inputs.clone()))
+            .collect();
+    }
+    assert!(changed > 0, "no warm re-steer");
+    assert!(matched * 4 >= changed * 3, "{matched} of {changed}");
+}
+
+/// Descendants re-steered from their old inputs (`planner.resteer = "warm"`).
+fn warm(mut s: Scenario) -> Scenario {
+    s.planner.resteer = nrb_core::scenario::Resteer::Warm;
+    s
 }
 
 /// The uniform allocation with the k nearest as near nodes.
@@ -65,12 +103,31 @@ fn tree_invariant(s: &Scenario) {
     p.run(120, None, &mut |_| false);
     assert!(p.stats.rewires > 0, "the run must exercise rewiring");
     let mut fresh = Steerer::<3, 5, 5>::new(&s).unwrap();
+    let warm = p.nodes[1..]
+        .iter()
+        .filter_map(|n| n.edge.as_ref().unwrap().warm_start.as_ref())
+        .inspect(|u| assert_eq!(u.len(), s.steering.horizon))
+        .count();
+    if s.planner.resteer == nrb_core::scenario::Resteer::Warm {
+        assert!(
+            warm > 0 && warm <= p.stats.resteer_calls,
+            "{warm} warm-started edges, {} re-steers",
+            p.stats.resteer_calls
+        );
+    } else {
+        assert_eq!(warm, 0, "cold re-steers keep no warm start");
+    }
     for id in 1..p.nodes.len() {
         let node = &p.nodes[id];
         let parent = &p.nodes[node.parent.unwrap()];
         let edge = node.edge.as_ref().unwrap();
         let again = fresh
-            .steer(&parent.terminal, parent.closed_loop.as_ref(), &edge.target)
+            .steer(
+                &parent.terminal,
+                parent.closed_loop.as_ref(),
+                &edge.target,
+                edge.warm_start.as_deref(),
+            )
             .expect("steerable");
         assert_eq!(
             &again, edge,
@@ -99,6 +156,7 @@ fn same_tree_and_counters_for_any_thread_count() {
     }
     same_tree_for_any_thread_count(&closed_loop());
     same_tree_for_any_thread_count(&k_nearest());
+    same_tree_for_any_thread_count(&warm(k_nearest()));
 }
 
 /// The k-nearest form's k is `⌈e (1 + 1/d) log n⌉` (d = 2), and its near nodes grow a tree of
@@ -242,6 +300,7 @@ fn a_subtree_resteered_in_phases_changes_nothing_but_the_work() {
     phases_change_nothing_but_the_work(&s, 1, 500);
     s.planner.neighbors = nrb_core::scenario::Neighbors::KNearest;
     phases_change_nothing_but_the_work(&s, 1, 500);
+    phases_change_nothing_but_the_work(&warm(s), 1, 500);
 }
 
 #[test]
@@ -298,7 +357,7 @@ fn bound_below_steered_cost<const NX: usize, const NZ: usize, const NP: usize>(s
             target[3] = rng.uniform_in(-3.0, 3.0);
         }
         let bound = steerer.cost_lower_bound(from.mean.as_slice(), &target);
-        let Some(edge) = steerer.steer(&from, None, &target) else {
+        let Some(edge) = steerer.steer(&from, None, &target, None) else {
             continue;
         };
         tested += 1;

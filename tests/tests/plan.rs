@@ -444,6 +444,24 @@ fn closed_loop_dr_plans_pass_the_check_on_the_deviation_covariance() {
     assert!(deviation > estimate, "{deviation} vs {estimate}");
 }
 
+/// `--resteer` overrides the scenario's `planner.resteer` (the bicycle's default is warm), the
+/// JSON says which, both plans pass the independent check, and the flag reaches the planner: the
+/// paper-rule plan re-steers descendants of rewired nodes, so the two trees differ.
+#[test]
+fn the_resteer_flag_reaches_the_planner() {
+    let warm = plan_file_with("scenarios/bicycle.toml", &[]);
+    let cold = plan_file_with("scenarios/bicycle.toml", &["--resteer", "cold"]);
+    assert_eq!(warm["resteer"], "warm");
+    assert_eq!(cold["resteer"], "cold");
+    assert!(
+        f(&warm["resteer_calls"]) > 0.0,
+        "no re-steers to start warm"
+    );
+    verify(&warm);
+    verify(&cold);
+    assert_ne!(warm["cost"], cold["cost"]);
+}
+
 /// The paper's bicycle comparison: the EKF propagates the planner's distributions when asked,
 /// the JSON says so, and its plan passes the same independent check as the UKF's.
 #[test]

@@ -289,6 +289,44 @@ impl PropagationEstimator {
     }
 }
 
+/// The one table of an enum's names in scenarios and flags (`ALL`), and what is derived from it:
+/// `name`, `from_name`, and the `String` conversions serde parses and writes it through.
+macro_rules! named_enum {
+    ($ty:ident, [$(($variant:ident, $name:literal)),+ $(,)?]) => {
+        impl $ty {
+            /// Every value, with its name in scenarios and flags (the one table of this enum).
+            pub const ALL: &'static [($ty, &'static str)] = &[$(($ty::$variant, $name)),+];
+
+            pub fn name(self) -> &'static str {
+                Self::ALL
+                    .iter()
+                    .find(|(v, _)| *v == self)
+                    .map_or("", |(_, name)| name)
+            }
+
+            pub fn from_name(name: &str) -> Option<Self> {
+                Self::ALL.iter().find(|(_, s)| *s == name).map(|(v, _)| *v)
+            }
+        }
+
+        impl TryFrom<String> for $ty {
+            type Error = String;
+            fn try_from(s: String) -> Result<Self, String> {
+                Self::from_name(&s).ok_or_else(|| {
+                    let names: Vec<&str> = Self::ALL.iter().map(|(_, n)| *n).collect();
+                    format!("unknown variant `{s}`, expected one of {names:?}")
+                })
+            }
+        }
+
+        impl From<$ty> for &'static str {
+            fn from(v: $ty) -> Self {
+                v.name()
+            }
+        }
+    };
+}
+
 /// Which tree nodes the planner connects a new node to and rewires through (its "near nodes").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(try_from = "String", into = "&'static str")]
@@ -301,38 +339,34 @@ pub enum Neighbors {
     KNearest,
 }
 
-impl Neighbors {
-    /// Every value, with its name in scenarios and flags (the one table of this enum).
-    pub const ALL: [(Neighbors, &'static str); 2] = [
-        (Neighbors::Radius, "radius"),
-        (Neighbors::KNearest, "k_nearest"),
-    ];
+named_enum!(Neighbors, [(Radius, "radius"), (KNearest, "k_nearest")]);
 
-    pub fn name(self) -> &'static str {
-        Self::ALL
-            .iter()
-            .find(|(n, _)| *n == self)
-            .map_or("", |(_, name)| name)
-    }
-
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.iter().find(|(_, s)| *s == name).map(|(n, _)| *n)
-    }
+/// Where the planner's re-steering of a rewired node's descendants starts (their starts moved by
+/// what their parents' ends moved).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum Resteer {
+    /// From `[steering] guess`, as a new edge: every edge is what a cold steer from its parent
+    /// gives.
+    Cold,
+    /// From the rollout of the edge's old inputs: fewer SQP iterations (the bicycle's about a
+    /// sixth), the manoeuvre kept, an edge that depends on the one it replaced.
+    Warm,
 }
 
-impl TryFrom<String> for Neighbors {
-    type Error = String;
-    fn try_from(s: String) -> Result<Self, String> {
-        Self::from_name(&s).ok_or_else(|| {
-            let names: Vec<&str> = Self::ALL.iter().map(|(_, n)| *n).collect();
-            format!("unknown variant `{s}`, expected one of {names:?}")
-        })
-    }
-}
+named_enum!(Resteer, [(Cold, "cold"), (Warm, "warm")]);
 
-impl From<Neighbors> for &'static str {
-    fn from(n: Neighbors) -> Self {
-        n.name()
+impl Resteer {
+    /// The default where a scenario names none, by what was measured for each model (BENCHMARKS.md,
+    /// issue 17): warm for the bicycle, whose cold solves take about 19 SQP iterations against a
+    /// warm re-steer's 3.4 (plans 14–40% faster on six seeds, best costs within 2% either way);
+    /// cold for the unicycle, whose cold solves are cheap (5.3 against 3.2) and whose warm trees
+    /// reached the small fixture's goal on half as many seeds (16 against 31 of 160).
+    pub const fn default_for(robot: RobotModel) -> Self {
+        match robot {
+            RobotModel::Unicycle => Resteer::Cold,
+            RobotModel::Bicycle { .. } => Resteer::Warm,
+        }
     }
 }
 
@@ -374,6 +408,9 @@ pub struct PlannerSettings {
     pub estimator: PropagationEstimator,
     /// The near nodes: within the shrinking radius, or the k nearest (default `radius`).
     pub neighbors: Neighbors,
+    /// Where a rewired node's descendants are re-steered from (default by model,
+    /// [`Resteer::default_for`]).
+    pub resteer: Resteer,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -402,7 +439,8 @@ pub struct Scenario {
     pub ukf: UkfParams,
     pub inputs: InputBounds,
     pub steering: NmpcWeights,
-    /// The steering NMPC's cold-start guess (the planner's edges and `nrb steer`).
+    /// The steering NMPC's cold-start guess (the planner's new edges, its re-steers with
+    /// `planner.resteer = "cold"`, and `nrb steer`).
     pub steering_guess: SteeringGuess,
     pub tracking: NmpcWeights,
     pub planner: PlannerSettings,

@@ -8,7 +8,7 @@ use serde::Deserialize;
 
 use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
-use crate::scenario::{CovarianceModel, Neighbors, PropagationEstimator, SteeringGuess};
+use crate::scenario::{CovarianceModel, Neighbors, PropagationEstimator, Resteer, SteeringGuess};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -164,6 +164,7 @@ pub(crate) struct RawPlanner {
     pub covariance: Option<CovarianceModel>,
     pub estimator: Option<PropagationEstimator>,
     pub neighbors: Option<Neighbors>,
+    pub resteer: Option<Resteer>,
 }
 
 #[derive(Debug, Deserialize)]

@@ -353,7 +353,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
             "the tracking NMPC starts from its reference and its last solution; `guess` is a [steering] key",
         ));
     }
-    let planner = validate_planner(cx, &raw.planner, &world)?;
+    let planner = validate_planner(cx, &raw.planner, &world, robot)?;
     limits::iterations(planner.iterations, steering.horizon)
         .map_err(|why| cx.err("planner.iterations", ErrorKind::TooLarge, why))?;
     if let Some(why) = planner.covariance.refusal(&noise) {
@@ -782,7 +782,12 @@ fn validate_nmpc(cx: &Ctx, key: &str, r: &RawNmpc, robot: RobotModel) -> Result<
 }
 
 /// `planner`: the NRB-RRT* settings; the sample region must lie in the world.
-fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSettings> {
+fn validate_planner(
+    cx: &Ctx,
+    rp: &RawPlanner,
+    world: &Rect,
+    robot: RobotModel,
+) -> Result<PlannerSettings> {
     if rp.iterations == 0 {
         return Err(cx.err(
             "planner.iterations",
@@ -853,6 +858,7 @@ fn validate_planner(cx: &Ctx, rp: &RawPlanner, world: &Rect) -> Result<PlannerSe
         covariance: rp.covariance.unwrap_or(CovarianceModel::Estimate),
         estimator: rp.estimator.unwrap_or(PropagationEstimator::Ukf),
         neighbors: rp.neighbors.unwrap_or(Neighbors::Radius),
+        resteer: rp.resteer.unwrap_or(Resteer::default_for(robot)),
     })
 }
 
