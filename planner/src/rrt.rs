@@ -9,10 +9,10 @@
 //! whole subtree, whose starts moved by what their parents' ends moved; with
 //! `planner.resteer = "warm"` each descendant from the rollout of its old inputs, a guess near
 //! the new optimum that keeps the old manoeuvre, where a cold solve chooses it afresh (the SQP
-//! iterations each takes, and the trees: BENCHMARKS.md). A rewire is dropped if any descendant becomes
-//! infeasible or the best goal cost would rise, so the best cost never increases. (A re-steered
-//! node other than the best may end just outside the goal region, so the goal-node count can
-//! dip.)
+//! iterations each takes, and the trees: BENCHMARKS.md). A rewire is dropped if any descendant
+//! becomes infeasible or the best goal cost would rise, so the best cost never increases. (A
+//! re-steered node other than the best may end just outside the goal region, so the goal-node
+//! count can dip.)
 //!
 //! Steering candidates (choose-parent, rewire and re-steered descendants) run in parallel on a
 //! [`Pool`] of workers that also propagate and check the edges whose cost can win; results are
@@ -972,7 +972,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 
     /// Queues the re-steering of each `(node, depth)` (at `depth` below the rewired node) from
     /// its parent's terminal (from its edge's inputs with `planner.resteer = "warm"`, the module
-    /// docs say why), each job under the node's id and skipped once the cutoff falls below its depth.
+    /// docs say why), each job under the node's id and skipped once the cutoff falls below its
+    /// depth.
     fn submit_resteers(&mut self, nodes: impl IntoIterator<Item = (usize, usize)>) {
         let jobs: Vec<Job<NX, NZ>> = nodes
             .into_iter()
