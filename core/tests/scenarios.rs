@@ -256,3 +256,18 @@ fn the_resteer_start_defaults_by_model() {
     assert_eq!(err.path, "planner.resteer", "{err}");
     assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
 }
+
+/// `planner.sampling` is `uniform` unless named, and `informed` can be named (an unknown name is
+/// refused by the fixture `sampling_unknown`).
+#[test]
+fn sampling_is_uniform_unless_named() {
+    use nrb_core::scenario::Sampling;
+    for name in ["scenarios/unicycle.toml", "scenarios/bicycle.toml"] {
+        assert_eq!(load(name).unwrap().planner.sampling, Sampling::Uniform);
+    }
+    let text = std::fs::read_to_string(repo().join("scenarios/bicycle.toml")).unwrap();
+    let named = text.replacen("[planner]\n", "[planner]\nsampling = \"informed\"\n", 1);
+    assert_ne!(named, text);
+    let s = Scenario::from_toml_str(&named, "named").unwrap();
+    assert_eq!(s.planner.sampling, Sampling::Informed);
+}

@@ -82,6 +82,11 @@ fn parse_resteer(name: &str) -> Result<nrb_core::scenario::Resteer, String> {
     nrb_core::scenario::Resteer::try_from(name.to_string())
 }
 
+/// `--sampling NAME` through the one table of names.
+fn parse_sampling(name: &str) -> Result<nrb_core::scenario::Sampling, String> {
+    nrb_core::scenario::Sampling::try_from(name.to_string())
+}
+
 /// Bad input when `--iterations N` asks for more than the scenario limits allow
 /// (`nrb_core::scenario::limits`, the same check validation applies to `planner.iterations`).
 pub fn check_iterations(s: &Scenario, iterations: Option<usize>) -> Result<(), Failure> {
@@ -149,6 +154,11 @@ pub struct Args {
     /// guess) or `warm` (their old inputs) (default: the scenario's `planner.resteer`).
     #[arg(long, value_parser = parse_resteer)]
     pub resteer: Option<nrb_core::scenario::Resteer>,
+    /// Where samples are drawn once a path exists: `uniform` (everywhere) or `informed` (only
+    /// where a node cheaper than the best goal node could be made) (default: the scenario's
+    /// `planner.sampling`).
+    #[arg(long, value_parser = parse_sampling)]
+    pub sampling: Option<nrb_core::scenario::Sampling>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -173,6 +183,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         estimator,
         neighbors,
         resteer,
+        sampling,
         threads,
         goal_nodes,
         out,
@@ -196,6 +207,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     }
     if let Some(r) = resteer {
         s.planner.resteer = r;
+    }
+    if let Some(r) = sampling {
+        s.planner.sampling = r;
     }
     check_iterations(&s, iterations)?;
     if !supported(&s) {

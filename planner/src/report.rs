@@ -85,6 +85,8 @@ pub struct PlanReport {
     pub neighbors: &'static str,
     /// `cold` or `warm`: where the re-steering of rewired nodes' descendants started.
     pub resteer: &'static str,
+    /// `uniform` or `informed`: where the samples were drawn once a path existed.
+    pub sampling: &'static str,
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
@@ -98,6 +100,9 @@ pub struct PlanReport {
     /// Candidate edges not steered: the parent's cost plus a lower bound of the edge's cost
     /// could not win.
     pub pruned_by_bound: usize,
+    /// With `informed` sampling: samples redrawn because no node made from them could be
+    /// cheaper than the best goal node (not counted in `iterations`).
+    pub rejected_samples: usize,
     pub risk: RiskReport,
     /// Per obstacle, then the world, then the uniform allocation's horizon: the candidate edges
     /// each rejected.
@@ -207,6 +212,7 @@ impl PlanReport {
             estimator: s.planner.estimator.name(),
             neighbors: s.planner.neighbors.name(),
             resteer: s.planner.resteer.name(),
+            sampling: s.planner.sampling.name(),
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,
@@ -215,6 +221,7 @@ impl PlanReport {
             rejected_rewires: planner.stats.rejected_rewires,
             infeasible_edges: planner.stats.infeasible_edges,
             pruned_by_bound: planner.stats.pruned_by_bound,
+            rejected_samples: planner.stats.rejected_samples,
             risk,
             rejections: planner.rejections.clone(),
             diagnosis,

@@ -14,12 +14,16 @@
 //! re-steered node other than the best may end just outside the goal region, so the goal-node
 //! count can dip.)
 //!
+//! With `planner.sampling = "informed"`, once a goal node exists, a draw is redrawn when no node
+//! made from it could be cheaper than the best goal node ([`Planner::could_improve`]): such a
+//! node, its descendants and the nodes it would rewire all cost at least the best goal cost.
+//!
 //! Steering candidates (choose-parent, rewire and re-steered descendants) run in parallel on a
 //! [`Pool`] of workers that also propagate and check the edges whose cost can win; results are
 //! gathered by candidate index, so the tree is the same for any thread count.
 
 use nalgebra::SVector;
-use nrb_core::scenario::{DistanceMetric, Neighbors, Resteer, Scenario};
+use nrb_core::scenario::{DistanceMetric, Neighbors, Resteer, Sampling, Scenario};
 use nrb_core::{CheckKind, Rect, Rng};
 use nrb_perception::Gaussian;
 
@@ -139,7 +143,15 @@ pub struct PlanStats {
     pub rejected_rewires: usize,
     /// Candidates not steered because their cost lower bound could not win.
     pub pruned_by_bound: usize,
+    /// With informed sampling: draws redrawn because no node made from them could be cheaper
+    /// than the best goal node.
+    pub rejected_samples: usize,
 }
+
+/// With informed sampling, the draws an iteration makes before it gives up and adds nothing: a
+/// tree whose best path no draw in 100 can improve has (nearly) converged, and an iteration
+/// that kept drawing would take longer than its steering would have.
+pub const INFORMED_DRAWS: usize = 100;
 
 #[derive(Debug)]
 pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
@@ -147,7 +159,8 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     pool: Pool<NX, NZ, P>,
     grid: Grid,
     rng: Rng,
-    /// The next iteration's sample, drawn early for a speculation (the draws keep their order).
+    /// The next iteration's first draw, made early for a speculation (the draws keep their
+    /// order).
     next_sample: Option<SVector<f64, NX>>,
     metric: DistanceMetric,
     sample: Rect,
@@ -159,6 +172,7 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     mu_max: f64,
     neighbors: Neighbors,
     resteer: Resteer,
+    sampling: Sampling,
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
     /// either way, which a test checks with it off).
     pub prune_by_bound: bool,
@@ -248,6 +262,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             mu_max: p.mu_max,
             neighbors: p.neighbors,
             resteer: p.resteer,
+            sampling: p.sampling,
             prune_by_bound: true,
             resteer_in_phases: true,
             stats: PlanStats::default(),
@@ -509,6 +524,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         if self.pool.threads() < 2 {
             return;
         }
+        // Its first draw, which informed sampling may redraw (the iteration decides on the tree
+        // as it is then): keeping the first draw the tree as it is now keeps saved nothing
+        // measurable (3000 unicycle iterations, three seeds, BENCHMARKS.md).
         let sample = self.sample();
         self.next_sample = Some(sample);
         if let Some(nearest) = self.nearest_node(&sample) {
@@ -518,21 +536,24 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         }
     }
 
+    /// With informed sampling, the best goal cost, which a draw must be able to beat to be kept;
+    /// `None` with uniform sampling or before a goal node exists.
+    fn informed_best(&self) -> Option<f64> {
+        match self.sampling {
+            Sampling::Uniform => None,
+            Sampling::Informed => self.best_goal().map(|g| self.nodes[g].cost),
+        }
+    }
+
     /// One tree expansion (paper Algorithm 1): Sample, NearestNode and saturation, NearNodes,
     /// Steer from the nearest node (and DR-Feasible), ChooseParent, then Rewire.
     pub fn iterate(&mut self) {
         self.stats.iterations += 1;
-        let sample = match self.next_sample.take() {
-            Some(sample) => sample,
-            None => self.sample(),
-        };
-        let Some(nearest) = self.nearest_node(&sample) else {
-            return;
-        };
-        let target = self.saturate(nearest, sample);
         // All near nodes are rewiring candidates (the nearest too, unless it becomes the parent);
         // the nearest is steered first for choose-parent, the others after it.
-        let all_near = self.near(&target);
+        let Some((nearest, target, all_near)) = self.draw() else {
+            return;
+        };
         // Each other near node with its cost and the lower bound of its connection's cost.
         let near: Vec<(usize, f64, f64)> = all_near
             .iter()
@@ -585,6 +606,61 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             self.choose_parent(nearest, (edge, c, risk), target, &near, speculative);
         let id = self.add_node(parent, edge, cost, risk);
         self.rewire(id, &all_near);
+    }
+
+    /// Sample, NearestNode and saturation, NearNodes: the nearest node, the steering target and
+    /// the near nodes of the iteration's draw. With informed sampling once a goal node exists,
+    /// of the first of up to [`INFORMED_DRAWS`] draws from whose target a node cheaper than the
+    /// best goal node could be made now ([`Planner::could_improve`]); `None` when every draw was
+    /// rejected or the tree has no live node. The draws come from the one sampling stream in
+    /// order, whichever are rejected, so a first draw made early for a speculation is the one
+    /// this would make.
+    fn draw(&mut self) -> Option<(usize, SVector<f64, NX>, Vec<usize>)> {
+        let best = self.informed_best();
+        for _ in 0..INFORMED_DRAWS {
+            let sample = match self.next_sample.take() {
+                Some(sample) => sample,
+                None => self.sample(),
+            };
+            let nearest = self.nearest_node(&sample)?;
+            let target = self.saturate(nearest, sample);
+            let near = self.near(&target);
+            match best {
+                Some(best) if !self.could_improve(best, nearest, &target, &near) => {
+                    self.stats.rejected_samples += 1;
+                }
+                _ => return Some((nearest, target, near)),
+            }
+        }
+        None
+    }
+
+    /// Whether a node at `target` made now could cost less than `best`: its parent is the
+    /// nearest node or a near node, so it costs at least the cheapest of their costs plus the
+    /// lower bounds of their edges' costs ([`Steerer::cost_lower_bound`], then
+    /// [`Steerer::cannot_cost_less`]). Edge costs are sums of squares, so a node that costs `best`
+    /// or more has no descendant, and makes no rewired node, cheaper than the best goal node.
+    /// The bound is of a node made from the tree as it stands: the edge cost has no part that
+    /// a chain of short edges cannot make as small as it likes, so no bound of the cost from the
+    /// root to `target` independent of the tree exceeds 0 (the informed set of Gammell et al.
+    /// needs one), and a node whose parent a later rewire makes cheaper could have come under
+    /// `best` after all.
+    pub fn could_improve(
+        &self,
+        best: f64,
+        nearest: usize,
+        target: &SVector<f64, NX>,
+        near: &[usize],
+    ) -> bool {
+        std::iter::once(nearest)
+            .chain(near.iter().copied())
+            .any(|u| {
+                let room = best - self.nodes[u].cost;
+                let from = self.nodes[u].terminal.mean.as_slice();
+                room > 0.0
+                    && self.pool.own.cost_lower_bound(from, target) < room
+                    && !self.pool.own.cannot_cost_less(from, target, room)
+            })
     }
 
     /// ChooseParent (lines 10–14): the parent of the new node at `target`, among the nearest node
@@ -1057,16 +1133,61 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 mod tests {
     use super::*;
 
-    /// In the k-nearest form, the near nodes of any target are the k live nodes nearest to it
-    /// in the planner's metric (ties to the smaller id), as a search of every node finds them.
-    #[test]
-    fn the_k_nearest_are_the_nearest_in_the_metric() {
+    /// The small test world (`tests/fixtures/plan_small.toml`).
+    fn small() -> Scenario {
         let path = format!(
             "{}/../tests/fixtures/plan_small.toml",
             env!("CARGO_MANIFEST_DIR")
         );
-        let mut s =
-            Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+        Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap()
+    }
+
+    /// A draw that informed sampling rejects could not have made a node cheaper than the best
+    /// goal node: steered from each of its possible parents (the nearest node and the near
+    /// nodes), no edge costs less than the room the parent leaves under the best goal cost.
+    /// The draws after a run that found a path, some kept and some rejected.
+    #[test]
+    fn a_rejected_draw_could_not_have_beaten_the_best_goal_node() {
+        let mut s = small();
+        s.planner.sampling = Sampling::Informed;
+        let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, 3, 1).unwrap();
+        p.run(150, None, &mut |_| false);
+        let best = p.best_goal().map(|g| p.nodes[g].cost).expect("a path");
+        assert!(p.stats.rejected_samples > 0, "{:?}", p.stats);
+        let mut fresh = Steerer::<3, 5, 5>::new(&s).unwrap();
+        let (mut rejected, mut kept, mut steered) = (0, 0, 0);
+        for _ in 0..200 {
+            let sample = p.sample();
+            let nearest = p.nearest_node(&sample).unwrap();
+            let target = p.saturate(nearest, sample);
+            let near = p.near(&target);
+            if p.could_improve(best, nearest, &target, &near) {
+                kept += 1;
+                continue;
+            }
+            rejected += 1;
+            for u in std::iter::once(nearest).chain(near) {
+                let n = &p.nodes[u];
+                if let Some(edge) = fresh.solve(&n.terminal, &target, None) {
+                    steered += 1;
+                    assert!(
+                        n.cost + edge.cost >= best,
+                        "node {u} ({}) reaches {target:?} for {}, under {best}",
+                        n.cost,
+                        edge.cost
+                    );
+                }
+            }
+        }
+        assert!(rejected > 0 && kept > 0, "{rejected} rejected, {kept} kept");
+        assert!(steered > 0);
+    }
+
+    /// In the k-nearest form, the near nodes of any target are the k live nodes nearest to it
+    /// in the planner's metric (ties to the smaller id), as a search of every node finds them.
+    #[test]
+    fn the_k_nearest_are_the_nearest_in_the_metric() {
+        let mut s = small();
         s.planner.neighbors = Neighbors::KNearest;
         let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, 5, 1).unwrap();
         p.run(150, None, &mut |_| false);

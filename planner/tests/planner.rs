@@ -1,8 +1,9 @@
 //! NRB-RRT* properties on a small world: the tree invariant (every node is exactly what steering
 //! from its parent's terminal distribution to its target gives from the edge's own initial guess,
 //! cold or, once re-steered, its old inputs; DR-feasible, and its path's risk
-//! the parent's plus its edge's, within β), under every risk allocation and both forms of near
-//! nodes, the same tree for any thread count, and a best cost that never increases.
+//! the parent's plus its edge's, within β), under every risk allocation, both forms of near
+//! nodes, informed sampling and for the bicycle too, the same tree for any thread count, and a
+//! best cost that never increases.
 
 use nrb_core::{Allocation, CheckKind, Scenario};
 use nrb_planner::{Planner, Steerer};
@@ -19,7 +20,10 @@ type P = Planner<3, 5, 5>;
 
 /// The node's edge re-checked from its parent: its path's risk must be the parent's followed by
 /// the edge's, bit for bit, and within the budget.
-fn checked_edge(p: &P, id: usize) -> bool {
+fn checked_edge<const NX: usize, const NZ: usize, const NP: usize>(
+    p: &Planner<NX, NZ, NP>,
+    id: usize,
+) -> bool {
     let node = &p.nodes[id];
     let parent = &p.nodes[node.parent.unwrap()];
     match p.feasible(node.parent.unwrap(), node.edge.as_ref().unwrap()) {
@@ -46,6 +50,17 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     tree_invariant(&k_nearest());
     tree_invariant(&warm(k_nearest()));
     tree_invariant(&warm(closed_loop()));
+    let mut informed = k_nearest();
+    informed.planner.sampling = nrb_core::scenario::Sampling::Informed;
+    tree_invariant(&informed);
+}
+
+/// The bicycle's tree, with its default warm re-steers (four states, the joint state of six).
+#[test]
+fn the_bicycles_nodes_are_what_steering_from_their_parents_gives() {
+    let s = scenario("bicycle");
+    assert_eq!(s.planner.resteer, nrb_core::scenario::Resteer::Warm);
+    tree_invariant_of::<4, 6, 4>(&s, 7, 80);
 }
 
 /// A warm re-steer starts from the inputs the node held before it: one iteration at a time, each
@@ -98,11 +113,20 @@ fn closed_loop() -> Scenario {
 }
 
 fn tree_invariant(s: &Scenario) {
+    tree_invariant_of::<3, 5, 5>(s, 3, 120);
+}
+
+/// The tree invariant of a planner on `s` with `seed` after `iterations`.
+fn tree_invariant_of<const NX: usize, const NZ: usize, const NP: usize>(
+    s: &Scenario,
+    seed: u64,
+    iterations: usize,
+) {
     let s = s.clone();
-    let mut p = P::new(&s, CheckKind::Dr, 3, 2).unwrap();
-    p.run(120, None, &mut |_| false);
+    let mut p = Planner::<NX, NZ, NP>::new(&s, CheckKind::Dr, seed, 2).unwrap();
+    p.run(iterations, None, &mut |_| false);
     assert!(p.stats.rewires > 0, "the run must exercise rewiring");
-    let mut fresh = Steerer::<3, 5, 5>::new(&s).unwrap();
+    let mut fresh = Steerer::<NX, NZ, NP>::new(&s).unwrap();
     let warm = p.nodes[1..]
         .iter()
         .filter_map(|n| n.edge.as_ref().unwrap().warm_start.as_ref())
@@ -301,6 +325,47 @@ fn a_subtree_resteered_in_phases_changes_nothing_but_the_work() {
     s.planner.neighbors = nrb_core::scenario::Neighbors::KNearest;
     phases_change_nothing_but_the_work(&s, 1, 500);
     phases_change_nothing_but_the_work(&warm(s), 1, 500);
+}
+
+/// Informed sampling (`planner.sampling = "informed"`) grows the uniform tree until a goal node
+/// exists and redraws after: the two trees are the same, bit for bit, through the iteration
+/// that found the first path, and differ by the end; the informed tree and its counters are the
+/// same for any thread count (a speculated draw is the first draw either way).
+#[test]
+fn informed_sampling_redraws_only_once_a_path_exists() {
+    let tree = |p: &P| {
+        p.nodes
+            .iter()
+            .map(|n| (n.parent, n.cost.to_bits(), n.step))
+            .collect::<Vec<_>>()
+    };
+    let mut s = fixture();
+    let mut uniform = P::new(&s, CheckKind::Dr, 3, 2).unwrap();
+    s.planner.sampling = nrb_core::scenario::Sampling::Informed;
+    let mut informed = P::new(&s, CheckKind::Dr, 3, 2).unwrap();
+    let mut found = None;
+    for it in 0..150 {
+        uniform.iterate();
+        informed.iterate();
+        if found.is_none() {
+            assert_eq!(tree(&uniform), tree(&informed), "iteration {it}");
+            assert_eq!(informed.stats.rejected_samples, 0);
+            found = informed.best_goal().map(|_| it);
+        }
+    }
+    assert!(found.is_some_and(|it| it < 140), "first path at {found:?}");
+    assert!(informed.stats.rejected_samples > 0);
+    assert_eq!(uniform.stats.rejected_samples, 0);
+    assert_ne!(tree(&uniform), tree(&informed));
+    for threads in [1, 3] {
+        let mut other = P::new(&s, CheckKind::Dr, 3, threads).unwrap();
+        other.run(150, None, &mut |_| false);
+        assert_eq!(tree(&other), tree(&informed), "tree with {threads} threads");
+        assert_eq!(
+            other.stats, informed.stats,
+            "counters with {threads} threads"
+        );
+    }
 }
 
 #[test]

@@ -462,6 +462,28 @@ fn the_resteer_flag_reaches_the_planner() {
     assert_ne!(warm["cost"], cold["cost"]);
 }
 
+/// `--sampling informed` overrides the scenario's `planner.sampling` (`uniform`): the JSON says
+/// which, the informed plan redraws samples once its path exists (the uniform plan never does),
+/// and passes the independent check.
+#[test]
+fn the_sampling_flag_reaches_the_planner() {
+    let args = ["--iterations", "400", "--goal-nodes", "0"];
+    let uniform = plan_file_with("scenarios/unicycle.toml", &args);
+    let informed = plan_file_with(
+        "scenarios/unicycle.toml",
+        &[&args[..], &["--sampling", "informed"]].concat(),
+    );
+    assert_eq!(uniform["sampling"], "uniform");
+    assert_eq!(informed["sampling"], "informed");
+    assert_eq!(f(&uniform["rejected_samples"]), 0.0);
+    assert!(
+        informed["cost"].is_number(),
+        "no path to inform the sampling"
+    );
+    assert!(f(&informed["rejected_samples"]) > 0.0);
+    verify(&informed);
+}
+
 /// The paper's bicycle comparison: the EKF propagates the planner's distributions when asked,
 /// the JSON says so, and its plan passes the same independent check as the UKF's.
 #[test]

@@ -370,6 +370,20 @@ impl Resteer {
     }
 }
 
+/// Where the planner draws its samples once a path to the goal exists.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum Sampling {
+    /// The whole sample region (and the goal region with `goal_bias`) throughout (the paper's).
+    Uniform,
+    /// As `Uniform` until a goal node exists; then a target from which no tree node, at its cost
+    /// now plus the lower bound of its edge's cost, could make a node cheaper than the best goal
+    /// node is redrawn: the iterations go where a better path could pass.
+    Informed,
+}
+
+named_enum!(Sampling, [(Uniform, "uniform"), (Informed, "informed")]);
+
 /// The planner's distance metric (paper eq. nonhol_dist).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -411,6 +425,8 @@ pub struct PlannerSettings {
     /// Where a rewired node's descendants are re-steered from (default by model,
     /// [`Resteer::default_for`]).
     pub resteer: Resteer,
+    /// Uniform throughout, or informed once a path exists (default `uniform`).
+    pub sampling: Sampling,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -8,7 +8,9 @@ use serde::Deserialize;
 
 use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
-use crate::scenario::{CovarianceModel, Neighbors, PropagationEstimator, Resteer, SteeringGuess};
+use crate::scenario::{
+    CovarianceModel, Neighbors, PropagationEstimator, Resteer, Sampling, SteeringGuess,
+};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -165,6 +167,7 @@ pub(crate) struct RawPlanner {
     pub estimator: Option<PropagationEstimator>,
     pub neighbors: Option<Neighbors>,
     pub resteer: Option<Resteer>,
+    pub sampling: Option<Sampling>,
 }
 
 #[derive(Debug, Deserialize)]

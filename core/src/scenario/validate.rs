@@ -859,6 +859,7 @@ fn validate_planner(
         estimator: rp.estimator.unwrap_or(PropagationEstimator::Ukf),
         neighbors: rp.neighbors.unwrap_or(Neighbors::Radius),
         resteer: rp.resteer.unwrap_or(Resteer::default_for(robot)),
+        sampling: rp.sampling.unwrap_or(Sampling::Uniform),
     })
 }
 
