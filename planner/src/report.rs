@@ -100,8 +100,9 @@ pub struct PlanReport {
     /// Candidate edges not steered: the parent's cost plus a lower bound of the edge's cost
     /// could not win.
     pub pruned_by_bound: usize,
-    /// With `informed` sampling: samples redrawn because no node made from them could be
-    /// cheaper than the best goal node (not counted in `iterations`).
+    /// With `informed` sampling: draws rejected because no node made from them could be
+    /// cheaper than the best goal node (an iteration that rejects all 100 of its draws counts
+    /// in `iterations` and adds nothing).
     pub rejected_samples: usize,
     pub risk: RiskReport,
     /// Per obstacle, then the world, then the uniform allocation's horizon: the candidate edges

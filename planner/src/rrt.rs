@@ -143,8 +143,9 @@ pub struct PlanStats {
     pub rejected_rewires: usize,
     /// Candidates not steered because their cost lower bound could not win.
     pub pruned_by_bound: usize,
-    /// With informed sampling: draws redrawn because no node made from them could be cheaper
-    /// than the best goal node.
+    /// With informed sampling: draws rejected because no node made from them could be cheaper
+    /// than the best goal node (an iteration that rejects all [`INFORMED_DRAWS`] counts as an
+    /// iteration and adds nothing).
     pub rejected_samples: usize,
 }
 
@@ -174,7 +175,8 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     resteer: Resteer,
     sampling: Sampling,
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
-    /// either way, which a test checks with it off).
+    /// either way, which a test checks with it off). Informed sampling uses the bounds either
+    /// way: with it, they decide which draws are kept, so a tighter bound is another tree.
     pub prune_by_bound: bool,
     /// After a rewire, re-steer the subtree in phases: the descendants that failed before
     /// first, and those that can keep the best goal cost from rising before the others (on by
@@ -524,9 +526,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         if self.pool.threads() < 2 {
             return;
         }
-        // Its first draw, which informed sampling may redraw (the iteration decides on the tree
-        // as it is then): keeping the first draw the tree as it is now keeps saved nothing
-        // measurable (3000 unicycle iterations, three seeds, BENCHMARKS.md).
+        // Its first draw, which informed sampling may reject (the iteration decides on the tree
+        // as it is then). Deciding here, on the tree as it is now, which draw to speculate on
+        // saved nothing measurable (3000 unicycle iterations, three seeds, BENCHMARKS.md).
         let sample = self.sample();
         self.next_sample = Some(sample);
         if let Some(nearest) = self.nearest_node(&sample) {
@@ -1166,8 +1168,12 @@ mod tests {
                 continue;
             }
             rejected += 1;
+            // A parent at the best cost or above cannot beat it whatever the bound says.
             for u in std::iter::once(nearest).chain(near) {
                 let n = &p.nodes[u];
+                if n.cost >= best {
+                    continue;
+                }
                 if let Some(edge) = fresh.solve(&n.terminal, &target, None) {
                     steered += 1;
                     assert!(

@@ -50,9 +50,10 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     tree_invariant(&k_nearest());
     tree_invariant(&warm(k_nearest()));
     tree_invariant(&warm(closed_loop()));
-    let mut informed = k_nearest();
+    // Long enough to find a path and reject draws after it.
+    let mut informed = fixture();
     informed.planner.sampling = nrb_core::scenario::Sampling::Informed;
-    tree_invariant(&informed);
+    tree_invariant_of::<3, 5, 5>(&informed, 3, 150);
 }
 
 /// The bicycle's tree, with its default warm re-steers (four states, the joint state of six).
@@ -132,6 +133,9 @@ fn tree_invariant_of<const NX: usize, const NZ: usize, const NP: usize>(
         .filter_map(|n| n.edge.as_ref().unwrap().warm_start.as_ref())
         .inspect(|u| assert_eq!(u.len(), s.steering.horizon))
         .count();
+    if s.planner.sampling == nrb_core::scenario::Sampling::Informed {
+        assert!(p.stats.rejected_samples > 0, "{:?}", p.stats);
+    }
     if s.planner.resteer == nrb_core::scenario::Resteer::Warm {
         assert!(
             warm > 0 && warm <= p.stats.resteer_calls,
@@ -271,6 +275,9 @@ fn pruning_changes_nothing_but_the_work<const NX: usize, const NZ: usize, const 
 #[test]
 fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
     pruning_changes_nothing_but_the_work::<3, 5, 5>(&fixture(), 5, 150);
+    let mut informed = fixture();
+    informed.planner.sampling = nrb_core::scenario::Sampling::Informed;
+    pruning_changes_nothing_but_the_work::<3, 5, 5>(&informed, 3, 150);
 }
 
 /// The bicycle's bound over the speed profile prunes the most.

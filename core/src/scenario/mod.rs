@@ -376,9 +376,10 @@ impl Resteer {
 pub enum Sampling {
     /// The whole sample region (and the goal region with `goal_bias`) throughout (the paper's).
     Uniform,
-    /// As `Uniform` until a goal node exists; then a target from which no tree node, at its cost
-    /// now plus the lower bound of its edge's cost, could make a node cheaper than the best goal
-    /// node is redrawn: the iterations go where a better path could pass.
+    /// As `Uniform` until a goal node exists; then a target from which no possible parent (the
+    /// nearest node or a near node), at its cost now plus the lower bound of its edge's cost,
+    /// could make a node cheaper than the best goal node is redrawn: the iterations go where a
+    /// better path could pass.
     Informed,
 }
 
