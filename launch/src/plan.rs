@@ -250,8 +250,16 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         },
     )
     .map_err(Failure::Internal)?;
+    // Informed sampling says how many draws it rejected: its few goal nodes are by design.
+    let rejected = match s.planner.sampling {
+        nrb_core::scenario::Sampling::Uniform => String::new(),
+        nrb_core::scenario::Sampling::Informed => format!(
+            ", {} draws rejected by informed sampling",
+            report.rejected_samples
+        ),
+    };
     progress.message(&format!(
-        "plan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}",
+        "plan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}{rejected}",
         report.status,
         report.iterations,
         report.plan_seconds,

@@ -464,15 +464,21 @@ fn the_resteer_flag_reaches_the_planner() {
 
 /// `--sampling informed` overrides the scenario's `planner.sampling` (`uniform`): the JSON says
 /// which, the informed plan redraws samples once its path exists (the uniform plan never does),
-/// and passes the independent check.
+/// its summary line says how many, and it passes the independent check.
 #[test]
 fn the_sampling_flag_reaches_the_planner() {
     let args = ["--iterations", "400", "--goal-nodes", "0"];
     let uniform = plan_file_with("scenarios/unicycle.toml", &args);
-    let informed = plan_file_with(
+    let (code, informed, stderr) = plan_with(
         "scenarios/unicycle.toml",
         &[&args[..], &["--sampling", "informed"]].concat(),
     );
+    assert_eq!(code, Some(0), "{stderr}");
+    let said = format!(
+        ", {} draws rejected by informed sampling",
+        informed["rejected_samples"]
+    );
+    assert!(stderr.contains(&said), "{stderr}");
     assert_eq!(uniform["sampling"], "uniform");
     assert_eq!(informed["sampling"], "informed");
     assert_eq!(f(&uniform["rejected_samples"]), 0.0);
