@@ -72,19 +72,9 @@ impl From<EstimatorArg> for nrb_core::scenario::PropagationEstimator {
     }
 }
 
-/// `--neighbors NAME` through the one table of names.
-fn parse_neighbors(name: &str) -> Result<nrb_core::scenario::Neighbors, String> {
-    nrb_core::scenario::Neighbors::try_from(name.to_string())
-}
-
-/// `--resteer NAME` through the one table of names.
-fn parse_resteer(name: &str) -> Result<nrb_core::scenario::Resteer, String> {
-    nrb_core::scenario::Resteer::try_from(name.to_string())
-}
-
-/// `--sampling NAME` through the one table of names.
-fn parse_sampling(name: &str) -> Result<nrb_core::scenario::Sampling, String> {
-    nrb_core::scenario::Sampling::try_from(name.to_string())
+/// `--neighbors`, `--resteer`, `--sampling NAME`: through the enum's one table of names.
+fn parse_named<T: TryFrom<String, Error = String>>(name: &str) -> Result<T, String> {
+    T::try_from(name.to_string())
 }
 
 /// Bad input when `--iterations N` asks for more than the scenario limits allow
@@ -148,16 +138,16 @@ pub struct Args {
     pub estimator: Option<EstimatorArg>,
     /// The near nodes: `radius` (within the shrinking radius) or `k_nearest` (default: the
     /// scenario's `planner.neighbors`).
-    #[arg(long, value_parser = parse_neighbors)]
+    #[arg(long, value_parser = parse_named::<nrb_core::scenario::Neighbors>)]
     pub neighbors: Option<nrb_core::scenario::Neighbors>,
     /// Where a rewired node's descendants are re-steered from: `cold` (the scenario's steering
     /// guess) or `warm` (their old inputs) (default: the scenario's `planner.resteer`).
-    #[arg(long, value_parser = parse_resteer)]
+    #[arg(long, value_parser = parse_named::<nrb_core::scenario::Resteer>)]
     pub resteer: Option<nrb_core::scenario::Resteer>,
     /// Where samples are drawn once a path exists: `uniform` (everywhere) or `informed` (only
     /// where a node cheaper than the best goal node could be made) (default: the scenario's
     /// `planner.sampling`).
-    #[arg(long, value_parser = parse_sampling)]
+    #[arg(long, value_parser = parse_named::<nrb_core::scenario::Sampling>)]
     pub sampling: Option<nrb_core::scenario::Sampling>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
@@ -251,12 +241,13 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     )
     .map_err(Failure::Internal)?;
     // Informed sampling says how many draws it rejected: its few goal nodes are by design.
-    let rejected = match s.planner.sampling {
-        nrb_core::scenario::Sampling::Uniform => String::new(),
-        nrb_core::scenario::Sampling::Informed => format!(
+    let rejected = if s.planner.sampling == nrb_core::scenario::Sampling::Informed {
+        format!(
             ", {} draws rejected by informed sampling",
             report.rejected_samples
-        ),
+        )
+    } else {
+        String::new()
     };
     progress.message(&format!(
         "plan: {} after {} iterations in {:.2} s, {} nodes, {} in the goal, cost {}{rejected}",

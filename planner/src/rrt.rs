@@ -1135,13 +1135,19 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 mod tests {
     use super::*;
 
-    /// The small test world (`tests/fixtures/plan_small.toml`).
-    fn small() -> Scenario {
+    /// A planner on the small test world (`tests/fixtures/plan_small.toml`) as `change` leaves
+    /// it, on one thread, after 150 iterations with `seed`; and its scenario.
+    fn grown(seed: u64, change: impl FnOnce(&mut Scenario)) -> (Planner<3, 5, 5>, Scenario) {
         let path = format!(
             "{}/../tests/fixtures/plan_small.toml",
             env!("CARGO_MANIFEST_DIR")
         );
-        Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap()
+        let mut s =
+            Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+        change(&mut s);
+        let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, seed, 1).unwrap();
+        p.run(150, None, &mut |_| false);
+        (p, s)
     }
 
     /// A draw that informed sampling rejects could not have made a node cheaper than the best
@@ -1150,10 +1156,7 @@ mod tests {
     /// The draws after a run that found a path, some kept and some rejected.
     #[test]
     fn a_rejected_draw_could_not_have_beaten_the_best_goal_node() {
-        let mut s = small();
-        s.planner.sampling = Sampling::Informed;
-        let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, 3, 1).unwrap();
-        p.run(150, None, &mut |_| false);
+        let (mut p, s) = grown(3, |s| s.planner.sampling = Sampling::Informed);
         let best = p.best_goal().map(|g| p.nodes[g].cost).expect("a path");
         assert!(p.stats.rejected_samples > 0, "{:?}", p.stats);
         let mut fresh = Steerer::<3, 5, 5>::new(&s).unwrap();
@@ -1193,10 +1196,7 @@ mod tests {
     /// in the planner's metric (ties to the smaller id), as a search of every node finds them.
     #[test]
     fn the_k_nearest_are_the_nearest_in_the_metric() {
-        let mut s = small();
-        s.planner.neighbors = Neighbors::KNearest;
-        let mut p = Planner::<3, 5, 5>::new(&s, CheckKind::Dr, 5, 1).unwrap();
-        p.run(150, None, &mut |_| false);
+        let (mut p, _) = grown(5, |s| s.planner.neighbors = Neighbors::KNearest);
         let k = p.k();
         assert!(p.node_count() > k);
         for _ in 0..50 {
