@@ -3,7 +3,9 @@
 //! non-monotone, with a second-order correction) on the exact Hessian of the Lagrangian, pivots
 //! that are not positive definite shifted and the stage blocks convexified only when that QP
 //! cannot be solved; its QPs go to [`qp::RiccatiQp`], a primal-dual active-set phase on the input
-//! boxes and then, if needed, a Mehrotra interior point, both on Riccati recursions; and
+//! boxes and then, if needed, a Mehrotra interior point, both on Riccati recursions; or, for
+//! a one-off steering solve, by a primal-dual interior point that follows IPOPT's algorithm
+//! (`Nmpc::solve_interior_point`), whose Newton systems go to the same Riccati recursion; and
 //! [`Tracker`], the receding-horizon tracking law with its safe stop.
 //!
 //! Nothing here reads a clock, a file or the environment: the initial state, the reference, the

@@ -38,11 +38,13 @@
 
 use nalgebra::{SMatrix, SVector};
 use nrb_core::RobotModel;
-use nrb_core::scenario::SteeringGuess;
+use nrb_core::scenario::{SteeringGuess, SteeringSolver};
 
 use crate::convexify::convexify;
 use crate::pursuit::{Direction, pursuit_input};
 use crate::qp::{QpMethod, QpStatus, RiccatiQp};
+
+mod barrier;
 
 /// What the terminal constraint fixes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -159,6 +161,8 @@ pub struct Nmpc<const NX: usize, const NU: usize> {
     rho: f64,
     /// The trust region on the input steps (∞: none), set after a cut-back step.
     input_radius: f64,
+    /// The interior point's iterate and workspaces (`barrier`).
+    barrier: barrier::Barrier<NX, NU>,
 }
 
 /// Defects below which a stationary iterate is made feasible by a rollout ([`Nmpc::polish`]).
@@ -248,6 +252,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
             input_radius: f64::INFINITY,
+            barrier: barrier::Barrier::new(horizon),
         })
     }
 
@@ -745,8 +750,59 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             }
             iterations = it + 1;
         }
-        // Whatever stopped the iteration, hand back a dynamically consistent trajectory when the
-        // defects are small: the rollout of the inputs (if it keeps the bounds).
+        self.finish(status, iterations, qp_iterations)
+    }
+
+    /// Solves from the current guess by the method a scenario names (`[steering] solver`).
+    pub fn solve_by(
+        &mut self,
+        solver: SteeringSolver,
+        x0: &SVector<f64, NX>,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> SolveReport {
+        match solver {
+            SteeringSolver::Sqp => self.solve(x0, deadline),
+            SteeringSolver::InteriorPoint => self.solve_interior_point(x0, deadline),
+        }
+    }
+
+    /// Solves from the current guess with `x_0 = x0` by the interior point of `barrier` (IPOPT's
+    /// algorithm on this problem's structure; `qp_iterations` counts its factorizations), for a
+    /// free terminal state. Where it does not converge (a line search its restoration by rollout
+    /// cannot rescue, the iteration cap) or the terminal state is constrained, the SQP solves
+    /// from the same guess instead, and its report (iterations summed) is returned.
+    pub fn solve_interior_point(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        deadline: &mut dyn FnMut() -> bool,
+    ) -> SolveReport {
+        if self.config.terminal != Terminal::Free {
+            return self.solve(x0, deadline);
+        }
+        self.barrier.guess_x.copy_from_slice(&self.x);
+        self.barrier.guess_u.copy_from_slice(&self.u);
+        let (status, iterations, factorizations) = self.barrier_solve(x0, deadline);
+        if matches!(status, SolveStatus::Converged | SolveStatus::TimeLimit) {
+            return self.finish(status, iterations, factorizations);
+        }
+        self.x.copy_from_slice(&self.barrier.guess_x);
+        self.u.copy_from_slice(&self.barrier.guess_u);
+        self.warm_multipliers = false;
+        let mut report = self.solve(x0, deadline);
+        report.iterations += iterations;
+        report.qp_iterations += factorizations;
+        report
+    }
+
+    /// The report of a solve that ended with `status`. Whatever stopped the iteration, a
+    /// dynamically consistent trajectory is handed back when the defects are small: the rollout
+    /// of the inputs (if it keeps the bounds).
+    fn finish(
+        &mut self,
+        status: SolveStatus,
+        iterations: usize,
+        qp_iterations: usize,
+    ) -> SolveReport {
         let (_, defect_max) = self.defects(&self.x, &self.u);
         if status != SolveStatus::Converged && defect_max > 0.0 && defect_max <= FINAL_POLISH_DEFECT
         {
@@ -1058,5 +1114,52 @@ mod tests {
             residual <= 1e-5 * scale,
             "{residual} at the solution (scale {scale})"
         );
+    }
+    /// The interior point ends at a KKT point of the problem: feasible, stationary with its own
+    /// multipliers (handed to `kkt_residual` unscaled), on seeded random steering problems of
+    /// the bicycle with the start at rest or moving. A constrained terminal state is the SQP's.
+    #[test]
+    fn the_interior_point_ends_at_a_kkt_point() {
+        let mut m = bicycle();
+        let mut rng = nrb_core::Rng::seed_from_u64(11);
+        for trial in 0..12 {
+            let x0 = SVector::<f64, 4>::new(
+                rng.uniform_in(-1.0, 1.0),
+                rng.uniform_in(-1.0, 1.0),
+                rng.uniform_in(-3.0, 3.0),
+                if trial % 2 == 0 {
+                    0.0
+                } else {
+                    rng.uniform_in(0.0, 2.0)
+                },
+            );
+            let target = SVector::<f64, 4>::new(
+                rng.uniform_in(-6.0, 6.0),
+                rng.uniform_in(-6.0, 6.0),
+                rng.uniform_in(-1.0, 1.0),
+                0.0,
+            );
+            m.set_target(&target);
+            m.initialize_straight_line(&x0);
+            let r = m.solve_interior_point(&x0, &mut || false);
+            assert_eq!(r.status, SolveStatus::Converged, "trial {trial}: {r:?}");
+            assert!(r.constraint_violation <= 1e-8, "trial {trial}: {r:?}");
+            assert!(
+                r.kkt_residual <= 1e-5 * r.gradient_scale,
+                "trial {trial}: {r:?}"
+            );
+            assert!(
+                r.qp_iterations >= r.iterations,
+                "one factorization per iteration at least"
+            );
+        }
+        m.config.terminal = Terminal::Position;
+        let x0 = SVector::<f64, 4>::new(0.0, 0.0, 0.0, 1.0);
+        m.set_target(&SVector::<f64, 4>::new(3.0, 0.5, 0.0, 0.0));
+        m.initialize_straight_line(&x0);
+        let r = m.solve_interior_point(&x0, &mut || false);
+        m.initialize_straight_line(&x0);
+        let sqp = m.solve(&x0, &mut || false);
+        assert_eq!(r, sqp, "a constrained terminal state goes to the SQP");
     }
 }

@@ -272,7 +272,7 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
         nmpc.set_target(&target);
         let x0 = SVector::<f64, NX>::from_column_slice(&floats(&p["x0"]));
         nmpc.initialize(s.steering_guess, &x0);
-        let r = nmpc.solve(&x0, &mut || false);
+        let r = nmpc.solve_by(s.steering_solver, &x0, &mut || false);
         // A problem IPOPT did not solve has no optimum to compare with.
         if !p["ipopt_converged"].as_bool().unwrap() {
             eprintln!(
@@ -305,20 +305,19 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 }
 
 /// Problems of the class a planner poses (`user_problems` in the reference script): start and
-/// target anywhere in the world, any headings, the bicycle at rest at the start in half of them.
-/// What is asserted is where the solver stands, so that it cannot slip back unseen. The issue's
-/// target (95% within 1e-4 of IPOPT's objective or better, none unconverged) is met by the
-/// unicycle from its pursuit guess (every problem of all three sets; from the straight line
-/// 57/60, 94/100 and 183/200), not by the bicycle. Each converged solution of ours that is worse
-/// is a local minimum of its own: IPOPT started on it (bound push off) stays within 1e-7 of its
-/// objective. They are other manoeuvres (another direction of turn or of driving, as IPOPT's own
-/// are on the problems where ours is better). Two held-out bicycle solves (#8 and #60) are long
-/// manoeuvres on which IPOPT takes 94 and 121 iterations; they converged (2% and 4.5% below
-/// IPOPT's objective) once the bicycle scenario's steering cap became 200
-/// (`steering.max_iterations`; at 100 they stopped still descending).
+/// target anywhere in the world, any headings, the bicycle at rest at the start in half of them,
+/// each solved as the scenario says (`[steering] guess` and `solver`). What is asserted is where
+/// the solver stands, so that it cannot slip back unseen. The target (95% within 1e-4 of
+/// IPOPT's objective or better, none unconverged) is met by both models: the unicycle by the SQP
+/// from its pursuit guess (every problem of all three sets), the bicycle by the interior point
+/// (IPOPT's algorithm, `controller/src/nmpc/barrier.rs`) from the straight line, 59/60 and 95/98
+/// held out, all converged (the SQP from the same guess: 43/60 and 60/98). Its misses are local
+/// minima of their own; one held-out problem (#46) ends at a line search that the restoration
+/// by rollout cannot rescue, where IPOPT's restoration phase goes on, and is solved by the SQP.
 ///
-/// `qp_at_most` bounds the QP iterations (active-set rounds and interior-point iterations) summed
-/// over the set: a count, not a time, so that a change that makes the QPs slower to solve shows.
+/// `qp_at_most` bounds the QP iterations (for the SQP, active-set rounds and interior-point
+/// iterations; for the interior point, its factorizations) summed over the set: a count, not a
+/// time, so that a change that makes the solves dearer shows.
 fn random_steering<const NX: usize>(
     case: &str,
     scenario: &str,
@@ -362,7 +361,7 @@ fn random_unicycle_steering_against_ipopt() {
 
 #[test]
 fn random_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 43, 60, 7_000);
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 59, 60, 16_000);
 }
 
 /// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same
@@ -374,7 +373,7 @@ fn held_out_unicycle_steering_against_ipopt() {
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 60, 98, 13_000);
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 95, 98, 25_000);
 }
 
 /// A second held-out draw for the unicycle (`--holdout2` in the reference script: 200 problems,

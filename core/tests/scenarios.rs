@@ -201,7 +201,7 @@ fn the_steering_guess_defaults_by_model_and_belongs_to_steering() {
     assert!(err.to_string().contains("spiral"), "{err}");
 }
 
-/// `max_iterations` defaults to 100, the bicycle's steering names 200, and a cap of 0 or above the
+/// `max_iterations` defaults to 100, the bicycle's steering names 500, and a cap of 0 or above the
 /// limit is refused with its key.
 #[test]
 fn the_sqp_iteration_cap_is_a_key_of_each_nmpc() {
@@ -213,7 +213,7 @@ fn the_sqp_iteration_cap_is_a_key_of_each_nmpc() {
             .unwrap()
             .steering
             .max_iterations,
-        200
+        500
     );
     let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
     for (value, kind) in [
@@ -270,4 +270,36 @@ fn sampling_is_uniform_unless_named() {
     assert_ne!(named, text);
     let s = Scenario::from_toml_str(&named, "named").unwrap();
     assert_eq!(s.planner.sampling, Sampling::Informed);
+}
+
+/// `[steering] solver` defaults by model (the interior point for the bicycle, the SQP for the
+/// unicycle), can be named, refuses an unknown method, and is refused in `[tracking]`.
+#[test]
+fn the_steering_solver_defaults_by_model_and_belongs_to_steering() {
+    use nrb_core::scenario::SteeringSolver;
+    assert_eq!(
+        load("scenarios/unicycle.toml").unwrap().steering_solver,
+        SteeringSolver::Sqp
+    );
+    assert_eq!(
+        load("scenarios/bicycle.toml").unwrap().steering_solver,
+        SteeringSolver::InteriorPoint
+    );
+    let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    let named = text.replacen(
+        "[steering]\n",
+        "[steering]\nsolver = \"interior_point\"\n",
+        1,
+    );
+    assert_ne!(named, text);
+    let s = Scenario::from_toml_str(&named, "named").unwrap();
+    assert_eq!(s.steering_solver, SteeringSolver::InteriorPoint);
+    let tracking = text.replacen("[tracking]\n", "[tracking]\nsolver = \"sqp\"\n", 1);
+    assert_ne!(tracking, text);
+    let err = Scenario::from_toml_str(&tracking, "tracking").unwrap_err();
+    assert_eq!(err.path, "tracking.solver", "{err}");
+    assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
+    let unknown = text.replacen("[steering]\n", "[steering]\nsolver = \"newton\"\n", 1);
+    let err = Scenario::from_toml_str(&unknown, "unknown").unwrap_err();
+    assert!(err.to_string().contains("newton"), "{err}");
 }

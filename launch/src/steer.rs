@@ -38,6 +38,8 @@ struct Problem {
     guess: &'static str,
     guess_states: Vec<Vec<f64>>,
     guess_inputs: Vec<Vec<f64>>,
+    /// The method (`[steering] solver`): `sqp` or `interior_point`.
+    solver: &'static str,
 }
 
 #[derive(Debug, Serialize)]
@@ -91,7 +93,7 @@ fn solve<const NX: usize>(
         .map(|u| u.as_slice().to_vec())
         .collect();
     let started = Instant::now();
-    let report: SolveReport = nmpc.solve(&x0, &mut || false);
+    let report: SolveReport = nmpc.solve_by(s.steering_solver, &x0, &mut || false);
     let solve_seconds = started.elapsed().as_secs_f64();
     Ok(SteerOutput {
         problem: Problem {
@@ -116,6 +118,7 @@ fn solve<const NX: usize>(
             guess: guess.name(),
             guess_states,
             guess_inputs,
+            solver: s.steering_solver.name(),
         },
         status: report.status.name(),
         iterations: report.iterations,

@@ -22,6 +22,7 @@
 
 mod active_set;
 mod interior_point;
+mod newton;
 mod riccati;
 
 use nalgebra::{SMatrix, SVector};

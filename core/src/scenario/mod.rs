@@ -385,6 +385,38 @@ pub enum Sampling {
 
 named_enum!(Sampling, [(Uniform, "uniform"), (Informed, "informed")]);
 
+/// The method of a one-off steering solve (`[steering] solver`: `nrb steer`). The planner's
+/// edges are always solved by the SQP: the interior point takes about a hundred iterations on
+/// every edge, easy or not, and made bicycle plans three times slower (BENCHMARKS.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum SteeringSolver {
+    /// The line-search SQP on the exact Hessian (`nrb-controller`'s `Nmpc::solve`).
+    Sqp,
+    /// The primal-dual interior point with a filter line search, IPOPT's algorithm
+    /// (`Nmpc::solve_interior_point`), the SQP where it does not converge.
+    InteriorPoint,
+}
+
+named_enum!(
+    SteeringSolver,
+    [(Sqp, "sqp"), (InteriorPoint, "interior_point")]
+);
+
+impl SteeringSolver {
+    /// The solver a scenario gets when it names none, by what was measured on the planner's
+    /// class of problems (BENCHMARKS.md, issue 17): the interior point for the bicycle (within
+    /// 1e-4 of IPOPT's objective or better on 59/60 and 95/98 held out, against the SQP's 43/60
+    /// and 60/98), the SQP for the unicycle (from its pursuit guess, at IPOPT's objective or
+    /// better on all 360).
+    pub const fn default_for(robot: RobotModel) -> Self {
+        match robot {
+            RobotModel::Unicycle => SteeringSolver::Sqp,
+            RobotModel::Bicycle { .. } => SteeringSolver::InteriorPoint,
+        }
+    }
+}
+
 /// The planner's distance metric (paper eq. nonhol_dist).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
@@ -459,6 +491,9 @@ pub struct Scenario {
     /// The steering NMPC's cold-start guess (the planner's new edges, its re-steers with
     /// `planner.resteer = "cold"`, and `nrb steer`).
     pub steering_guess: SteeringGuess,
+    /// The method of `nrb steer`'s solve (`[steering] solver`, default by model; not the
+    /// planner's, whose edges the SQP solves).
+    pub steering_solver: SteeringSolver,
     pub tracking: NmpcWeights,
     pub planner: PlannerSettings,
     pub risk: RiskAllocation,

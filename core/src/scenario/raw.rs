@@ -10,6 +10,7 @@ use crate::noise::Distribution;
 use crate::risk::{Allocation, CheckKind};
 use crate::scenario::{
     CovarianceModel, Neighbors, PropagationEstimator, Resteer, Sampling, SteeringGuess,
+    SteeringSolver,
 };
 
 #[derive(Debug, Deserialize)]
@@ -132,6 +133,7 @@ pub(crate) struct RawNmpc {
     pub q_terminal: toml::Value,
     pub max_iterations: Option<usize>,
     pub guess: Option<SteeringGuess>,
+    pub solver: Option<SteeringSolver>,
 }
 
 #[derive(Debug, Deserialize)]

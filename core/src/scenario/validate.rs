@@ -346,6 +346,17 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         .steering
         .guess
         .unwrap_or(SteeringGuess::default_for(robot));
+    let steering_solver = raw
+        .steering
+        .solver
+        .unwrap_or(SteeringSolver::default_for(robot));
+    if raw.tracking.solver.is_some() {
+        return Err(cx.err(
+            "tracking.solver",
+            ErrorKind::InvalidValue,
+            "the tracking NMPC is solved by the SQP, warm from its last solution; `solver` is a [steering] key",
+        ));
+    }
     if raw.tracking.guess.is_some() {
         return Err(cx.err(
             "tracking.guess",
@@ -378,6 +389,7 @@ fn build(cx: &Ctx, raw: RawScenario) -> Result<Scenario> {
         inputs,
         steering,
         steering_guess,
+        steering_solver,
         tracking,
         planner,
         risk,
