@@ -33,7 +33,12 @@ struct Problem<const NX: usize> {
     target: SVector<f64, NX>,
 }
 
-fn steering<const NX: usize>(c: &mut Criterion, case: &str, name: &str) {
+fn steering<const NX: usize>(
+    c: &mut Criterion,
+    case: &str,
+    name: &str,
+    solver: nrb_core::scenario::SteeringSolver,
+) {
     let doc = fixture(case);
     let robot = match doc["model"].as_str().unwrap() {
         "unicycle" => RobotModel::Unicycle,
@@ -63,7 +68,11 @@ fn steering<const NX: usize>(c: &mut Criterion, case: &str, name: &str) {
         x_min: bound("x_min", f64::NEG_INFINITY),
         x_max: bound("x_max", f64::INFINITY),
         terminal: Terminal::Free,
-        max_iterations: 100,
+        // The interior point's cap is the bicycle scenario's (it takes IPOPT's ~100 iterations).
+        max_iterations: match solver {
+            nrb_core::scenario::SteeringSolver::Sqp => 100,
+            nrb_core::scenario::SteeringSolver::InteriorPoint => 500,
+        },
         warm_start_qp: false,
         tolerance: 1e-9,
         stationarity_tolerance: 1e-6,
@@ -88,7 +97,7 @@ fn steering<const NX: usize>(c: &mut Criterion, case: &str, name: &str) {
             i += 1;
             nmpc.set_target(&p.target);
             nmpc.initialize(guess, &p.x0);
-            black_box(nmpc.solve(black_box(&p.x0), &mut || false).cost)
+            black_box(nmpc.solve_by(solver, black_box(&p.x0), &mut || false).cost)
         })
     });
 }
@@ -136,8 +145,15 @@ fn tracking(c: &mut Criterion) {
 }
 
 fn benches(c: &mut Criterion) {
-    steering::<3>(c, "steer_unicycle", "nmpc steer unicycle N = 30 cold");
-    steering::<4>(c, "steer_bicycle", "nmpc steer bicycle N = 50 cold");
+    use nrb_core::scenario::SteeringSolver::{InteriorPoint, Sqp};
+    steering::<3>(c, "steer_unicycle", "nmpc steer unicycle N = 30 cold", Sqp);
+    steering::<4>(c, "steer_bicycle", "nmpc steer bicycle N = 50 cold", Sqp);
+    steering::<4>(
+        c,
+        "steer_bicycle",
+        "nmpc steer bicycle N = 50 cold, interior point",
+        InteriorPoint,
+    );
     tracking(c);
 }
 

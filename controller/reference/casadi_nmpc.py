@@ -10,6 +10,7 @@ compares objective, feasibility and KKT residual.
     python3 controller/reference/casadi_nmpc.py            # regenerate the fixtures
     python3 controller/reference/casadi_nmpc.py --holdout  # regenerate the held-out set only
     python3 controller/reference/casadi_nmpc.py --holdout2 # the unicycle's second held-out set only
+    python3 controller/reference/casadi_nmpc.py --holdout3 # the bicycle's second held-out set only
     python3 controller/reference/bench_ipopt.py             # IPOPT solve times only (BENCHMARKS.md)
 """
 import json
@@ -218,7 +219,18 @@ def holdout2():
     write("steer_holdout2_unicycle", "unicycle", "steer", compact(user_problems("unicycle", rng, 200)))
 
 
+def holdout3():
+    """A second held-out draw for the bicycle (200 problems, its own seed), made after its
+    interior point (controller/src/nmpc/barrier.rs) was built on the two bicycle sets above, to
+    judge it on problems it was not made with."""
+    rng = np.random.default_rng(2029)
+    write("steer_holdout2_bicycle", "bicycle", "steer", compact(user_problems("bicycle", rng, 200)))
+
+
 def main():
+    if "--holdout3" in sys.argv:
+        holdout3()
+        return
     if "--holdout2" in sys.argv:
         holdout2()
         return
@@ -236,6 +248,7 @@ def main():
     write("steer_random_bicycle", "bicycle", "steer", user_problems("bicycle", rng, 60))
     holdout()
     holdout2()
+    holdout3()
 
 
 if __name__ == "__main__":

@@ -1117,7 +1117,8 @@ mod tests {
     }
     /// The interior point ends at a KKT point of the problem: feasible, stationary with its own
     /// multipliers (handed to `kkt_residual` unscaled), on seeded random steering problems of
-    /// the bicycle with the start at rest or moving. A constrained terminal state is the SQP's.
+    /// the bicycle with the start at rest or moving, from the straight line or from a feasible
+    /// rollout. A constrained terminal state is the SQP's.
     #[test]
     fn the_interior_point_ends_at_a_kkt_point() {
         let mut m = bicycle();
@@ -1140,7 +1141,12 @@ mod tests {
                 0.0,
             );
             m.set_target(&target);
-            m.initialize_straight_line(&x0);
+            if trial % 3 == 0 {
+                // A rollout is feasible: the line search starts at θ = 0.
+                m.initialize_rollout(&x0, |_| SVector::<f64, 2>::new(0.3, -0.2));
+            } else {
+                m.initialize_straight_line(&x0);
+            }
             let r = m.solve_interior_point(&x0, &mut || false);
             assert_eq!(r.status, SolveStatus::Converged, "trial {trial}: {r:?}");
             assert!(r.constraint_violation <= 1e-8, "trial {trial}: {r:?}");

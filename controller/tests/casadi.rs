@@ -298,7 +298,7 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
         out.push(o);
     }
     assert!(
-        skipped <= 2,
+        skipped * 50 <= out.len() + skipped,
         "{case}: IPOPT did not converge on {skipped} problems"
     );
     out
@@ -310,9 +310,9 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
 /// the solver stands, so that it cannot slip back unseen. The target (95% within 1e-4 of
 /// IPOPT's objective or better, none unconverged) is met by both models: the unicycle by the SQP
 /// from its pursuit guess (every problem of all three sets), the bicycle by the interior point
-/// (IPOPT's algorithm, `controller/src/nmpc/barrier.rs`) from the straight line, 59/60 and 95/98
-/// held out, all converged (the SQP from the same guess: 43/60 and 60/98). Its misses are local
-/// minima of their own; one held-out problem (#46) ends at a line search that the restoration
+/// (IPOPT's algorithm, `controller/src/nmpc/barrier.rs`) from the straight line, 59/60, 95/98
+/// held out and 193/196 on a second held-out set, all converged (the SQP from the same guess:
+/// 43/60, 60/98 and 133/196). Its misses are local minima of their own; one held-out problem (#46) ends at a line search that the restoration
 /// by rollout cannot rescue, where IPOPT's restoration phase goes on, and is solved by the SQP.
 ///
 /// `qp_at_most` bounds the QP iterations (for the SQP, active-set rounds and interior-point
@@ -382,4 +382,14 @@ fn held_out_bicycle_steering_against_ipopt() {
 #[test]
 fn second_held_out_unicycle_steering_against_ipopt() {
     random_steering::<3>("steer_holdout2_unicycle", "unicycle.toml", 200, 200, 1_000);
+}
+
+/// A second held-out draw for the bicycle (`--holdout3` in the reference script: 200 problems,
+/// seed 2029), drawn after its interior point was built on the two bicycle sets above, so that
+/// its result is on problems it was not made with. IPOPT stops on 4 of them with
+/// "Infeasible_Problem_Detected" (a local failure, as on two of the first held-out set); they
+/// are skipped.
+#[test]
+fn second_held_out_bicycle_steering_against_ipopt() {
+    random_steering::<4>("steer_holdout2_bicycle", "bicycle.toml", 193, 196, 55_000);
 }

@@ -50,6 +50,8 @@ const KAPPA_INC: f64 = 8.0;
 const KAPPA_DEC: f64 = 1.0 / 3.0;
 const MAX_GRADIENT: f64 = 100.0;
 const MULTIPLIER_INIT_MAX: f64 = 1e3;
+/// The shortest step the line search tries.
+const MIN_STEP: f64 = 1e-16;
 /// Bound multipliers above this are reset to 1 after a restoration (IPOPT's
 /// `bound_mult_reset_threshold`).
 const MULTIPLIER_RESET: f64 = 1e3;
@@ -710,7 +712,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 if theta <= theta_min {
                     m = m.min(SWITCH_DELTA * theta.powf(S_THETA) / (-slope).powf(S_PHI));
                 }
-                GAMMA_ALPHA * m
+                // At a feasible iterate (θ = 0) the formula gives 0, and halving would never
+                // stop short of it.
+                (GAMMA_ALPHA * m).max(MIN_STEP)
             } else {
                 GAMMA_ALPHA * GAMMA_THETA
             };

@@ -406,9 +406,9 @@ named_enum!(
 impl SteeringSolver {
     /// The solver a scenario gets when it names none, by what was measured on the planner's
     /// class of problems (BENCHMARKS.md, issue 17): the interior point for the bicycle (within
-    /// 1e-4 of IPOPT's objective or better on 59/60 and 95/98 held out, against the SQP's 43/60
-    /// and 60/98), the SQP for the unicycle (from its pursuit guess, at IPOPT's objective or
-    /// better on all 360).
+    /// 1e-4 of IPOPT's objective or better on 59/60, 95/98 and 193/196 held out, against the
+    /// SQP's 43/60, 60/98 and 133/196), the SQP for the unicycle (from its pursuit guess, at
+    /// IPOPT's objective or better on all 360).
     pub const fn default_for(robot: RobotModel) -> Self {
         match robot {
             RobotModel::Unicycle => SteeringSolver::Sqp,
