@@ -3,7 +3,9 @@
 //! Each iteration's QP goes to [`RiccatiQp`]: first to its active-set phase alone, with pivots
 //! that are not positive definite shifted; only if that QP cannot be solved are the stage blocks
 //! convexified (`crate::convexify`) and the QP solved in full (the active-set phase, then the
-//! Mehrotra interior point).
+//! Mehrotra interior point). The same NLP can instead be solved by IPOPT's algorithm, a
+//! primal-dual interior point on the whole problem (`barrier`, [`Nmpc::solve_interior_point`]);
+//! what follows is the SQP's.
 //!
 //! ```text
 //! min  Σ_{k<N} ‖x_k − r_k‖²_Q + ‖u_k − ū_k‖²_R + ‖x_N − r_N‖²_{Q_T}
@@ -24,8 +26,8 @@
 //! Hessian (IPOPT's inertia correction) rarely rescued a QP and cost a third of the time.
 //!
 //! Convergence is judged on the KKT conditions (stationarity with the QP's multipliers relative
-//! to the gradient, feasibility absolute). Bounds are linear, so every iterate satisfies them
-//! exactly; the dynamics defects are driven to zero through an ℓ1 merit function with Armijo
+//! to the gradient, feasibility absolute). Bounds are linear, so every SQP iterate satisfies
+//! them exactly; the dynamics defects are driven to zero through an ℓ1 merit function with Armijo
 //! backtracking. The line search is non-monotone over the last four merit values, a refused full
 //! step is retried once with a second-order correction and, at a nearly feasible iterate, once as
 //! the rollout of its inputs; a stationary iterate with tiny defects is made feasible by the
@@ -122,6 +124,8 @@ pub struct SolveReport {
     pub qp_iterations: usize,
     /// `max(1, ‖∇J‖∞, ‖π‖∞)` at the solution: the scale the stationarity test is relative to.
     pub gradient_scale: f64,
+    /// The method whose iterate this is: the SQP's where the interior point handed over to it.
+    pub method: SteeringSolver,
 }
 
 /// Why an `Nmpc` cannot be built.
@@ -235,6 +239,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         if horizon == 0 {
             return Err(NmpcError::Horizon);
         }
+        let barrier = barrier::Barrier::new(horizon, config.max_iterations);
         Ok(Self {
             model,
             config,
@@ -252,7 +257,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             saved_offsets: vec![SVector::zeros(); horizon],
             rho: 0.0,
             input_radius: f64::INFINITY,
-            barrier: barrier::Barrier::new(horizon),
+            barrier,
         })
     }
 
@@ -769,8 +774,10 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     /// Solves from the current guess with `x_0 = x0` by the interior point of `barrier` (IPOPT's
     /// algorithm on this problem's structure; `qp_iterations` counts its factorizations), for a
     /// free terminal state. Where it does not converge (a line search its restoration by rollout
-    /// cannot rescue, the iteration cap) or the terminal state is constrained, the SQP solves
-    /// from the same guess instead, and its report (iterations summed) is returned.
+    /// cannot rescue, a fixed variable) or the terminal state is constrained, the SQP solves
+    /// from the same guess instead, within what is left of the iteration cap (none after the
+    /// interior point's cap or the deadline), and its report is returned with the iterations
+    /// and factorizations summed and `method` saying so.
     pub fn solve_interior_point(
         &mut self,
         x0: &SVector<f64, NX>,
@@ -782,13 +789,25 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         self.barrier.guess_x.copy_from_slice(&self.x);
         self.barrier.guess_u.copy_from_slice(&self.u);
         let (status, iterations, factorizations) = self.barrier_solve(x0, deadline);
-        if matches!(status, SolveStatus::Converged | SolveStatus::TimeLimit) {
-            return self.finish(status, iterations, factorizations);
+        let remaining = self.config.max_iterations.saturating_sub(iterations);
+        if matches!(status, SolveStatus::Converged | SolveStatus::TimeLimit)
+            || remaining == 0
+            || deadline()
+        {
+            // The multipliers are the interior point's, not a shifted SQP's.
+            self.multipliers.copy_from_slice(&self.qp.sol.pi);
+            self.warm_multipliers = false;
+            let mut report = self.finish(status, iterations, factorizations);
+            report.method = SteeringSolver::InteriorPoint;
+            return report;
         }
+        // The SQP from the same guess, within what is left of the iteration cap.
         self.x.copy_from_slice(&self.barrier.guess_x);
         self.u.copy_from_slice(&self.barrier.guess_u);
         self.warm_multipliers = false;
+        let cap = std::mem::replace(&mut self.config.max_iterations, remaining);
         let mut report = self.solve(x0, deadline);
+        self.config.max_iterations = cap;
         report.iterations += iterations;
         report.qp_iterations += factorizations;
         report
@@ -819,6 +838,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             kkt_residual: self.kkt_residual(true),
             qp_iterations,
             gradient_scale: self.gradient_scale(),
+            method: SteeringSolver::Sqp,
         }
     }
 
@@ -1157,6 +1177,11 @@ mod tests {
             assert!(
                 r.qp_iterations >= r.iterations,
                 "one factorization per iteration at least"
+            );
+            assert_eq!(
+                r.method,
+                SteeringSolver::InteriorPoint,
+                "trial {trial}: {r:?}"
             );
         }
         m.config.terminal = Terminal::Position;

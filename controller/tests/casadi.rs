@@ -14,6 +14,7 @@
 use nalgebra::{SMatrix, SVector};
 use nrb_controller::{Nmpc, NmpcConfig, SolveStatus, Terminal};
 use nrb_core::RobotModel;
+use nrb_core::scenario::SteeringSolver;
 use serde_json::Value;
 
 fn fixture(case: &str) -> Value {
@@ -234,13 +235,14 @@ struct Outcome {
     relative: f64,
     violation: f64,
     qp_iterations: usize,
+    method: SteeringSolver,
 }
 
 /// The problems of `case` solved as `nrb steer` solves them: the steering configuration of the
 /// scenario file (checked to be the fixture's problem), the target, the scenario's initial guess
 /// (`[steering] guess`: the unicycle's pursuit rollout, the bicycle's straight line; IPOPT starts
 /// from the straight line, so the comparison is with its optimum from the problem's plain start).
-fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
+fn outcomes<const NX: usize>(case: &str, scenario: &str) -> (Vec<Outcome>, SteeringSolver) {
     let doc = fixture(case);
     let path = format!("{}/../scenarios/{scenario}", env!("CARGO_MANIFEST_DIR"));
     let s =
@@ -288,6 +290,7 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
             relative: (r.cost - theirs) / theirs.abs().max(1e-12),
             violation: r.constraint_violation,
             qp_iterations: r.qp_iterations,
+            method: r.method,
         };
         if o.relative > 1e-4 || o.status != SolveStatus::Converged {
             eprintln!(
@@ -301,7 +304,7 @@ fn outcomes<const NX: usize>(case: &str, scenario: &str) -> Vec<Outcome> {
         skipped * 50 <= out.len() + skipped,
         "{case}: IPOPT did not converge on {skipped} problems"
     );
-    out
+    (out, s.steering_solver)
 }
 
 /// Problems of the class a planner poses (`user_problems` in the reference script): start and
@@ -324,8 +327,9 @@ fn random_steering<const NX: usize>(
     at_least: usize,
     converged_at_least: usize,
     qp_at_most: usize,
+    handed_over_at_most: usize,
 ) {
-    let o = outcomes::<NX>(case, scenario);
+    let (o, solver) = outcomes::<NX>(case, scenario);
     assert!(o.len() >= 50, "{case}: {} problems", o.len());
     for (i, o) in o.iter().enumerate() {
         assert!(o.violation <= 1e-8, "{case} #{i}: {o:?}");
@@ -337,9 +341,14 @@ fn random_steering<const NX: usize>(
         .filter(|o| o.status == SolveStatus::Converged)
         .count();
     let qp: usize = o.iter().map(|o| o.qp_iterations).sum();
+    let handed_over = o.iter().filter(|o| o.method != solver).count();
     eprintln!(
-        "{case}: {good}/{} within 1e-4 of IPOPT's objective or better ({better} better by more), {converged} converged, {qp} QP iterations",
+        "{case}: {good}/{} within 1e-4 of IPOPT's objective or better ({better} better by more), {converged} converged, {qp} QP iterations, {handed_over} handed over to the SQP",
         o.len()
+    );
+    assert!(
+        handed_over <= handed_over_at_most,
+        "{case}: the interior point handed {handed_over} problems over to the SQP"
     );
     assert!(qp <= qp_at_most, "{case}: {qp} QP iterations");
     assert!(
@@ -356,24 +365,24 @@ fn random_steering<const NX: usize>(
 
 #[test]
 fn random_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 60, 60, 260);
+    random_steering::<3>("steer_random_unicycle", "unicycle.toml", 60, 60, 260, 0);
 }
 
 #[test]
 fn random_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 59, 60, 16_000);
+    random_steering::<4>("steer_random_bicycle", "bicycle.toml", 59, 60, 16_000, 0);
 }
 
 /// The held-out draw (`holdout` in the reference script: 100 more problems per model of the same
 /// class, another seed), where a change made for the problems above must hold too.
 #[test]
 fn held_out_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 100, 100, 420);
+    random_steering::<3>("steer_holdout_unicycle", "unicycle.toml", 100, 100, 420, 0);
 }
 
 #[test]
 fn held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 95, 98, 25_000);
+    random_steering::<4>("steer_holdout_bicycle", "bicycle.toml", 95, 98, 25_000, 1);
 }
 
 /// A second held-out draw for the unicycle (`--holdout2` in the reference script: 200 problems,
@@ -381,7 +390,14 @@ fn held_out_bicycle_steering_against_ipopt() {
 /// result is on problems it was not made with.
 #[test]
 fn second_held_out_unicycle_steering_against_ipopt() {
-    random_steering::<3>("steer_holdout2_unicycle", "unicycle.toml", 200, 200, 1_000);
+    random_steering::<3>(
+        "steer_holdout2_unicycle",
+        "unicycle.toml",
+        200,
+        200,
+        1_000,
+        0,
+    );
 }
 
 /// A second held-out draw for the bicycle (`--holdout3` in the reference script: 200 problems,
@@ -391,5 +407,12 @@ fn second_held_out_unicycle_steering_against_ipopt() {
 /// are skipped.
 #[test]
 fn second_held_out_bicycle_steering_against_ipopt() {
-    random_steering::<4>("steer_holdout2_bicycle", "bicycle.toml", 193, 196, 55_000);
+    random_steering::<4>(
+        "steer_holdout2_bicycle",
+        "bicycle.toml",
+        193,
+        196,
+        55_000,
+        4,
+    );
 }

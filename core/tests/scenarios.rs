@@ -273,7 +273,8 @@ fn sampling_is_uniform_unless_named() {
 }
 
 /// `[steering] solver` defaults by model (the interior point for the bicycle, the SQP for the
-/// unicycle), can be named, refuses an unknown method, and is refused in `[tracking]`.
+/// unicycle), can be named, refuses an unknown method, and is refused in `[tracking]`; the
+/// planner's `edge_solver` is the SQP unless named, apart from it.
 #[test]
 fn the_steering_solver_defaults_by_model_and_belongs_to_steering() {
     use nrb_core::scenario::SteeringSolver;
@@ -299,6 +300,20 @@ fn the_steering_solver_defaults_by_model_and_belongs_to_steering() {
     let err = Scenario::from_toml_str(&tracking, "tracking").unwrap_err();
     assert_eq!(err.path, "tracking.solver", "{err}");
     assert_eq!(err.kind, ErrorKind::InvalidValue, "{err}");
+    assert_eq!(
+        load("scenarios/bicycle.toml").unwrap().planner.edge_solver,
+        SteeringSolver::Sqp,
+        "the planner's edges are the SQP's unless named"
+    );
+    let edges = text.replacen(
+        "[planner]\n",
+        "[planner]\nedge_solver = \"interior_point\"\n",
+        1,
+    );
+    assert_ne!(edges, text);
+    let s = Scenario::from_toml_str(&edges, "edges").unwrap();
+    assert_eq!(s.planner.edge_solver, SteeringSolver::InteriorPoint);
+    assert_eq!(s.steering_solver, SteeringSolver::Sqp);
     let unknown = text.replacen("[steering]\n", "[steering]\nsolver = \"newton\"\n", 1);
     let err = Scenario::from_toml_str(&unknown, "unknown").unwrap_err();
     assert!(err.to_string().contains("newton"), "{err}");

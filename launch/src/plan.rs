@@ -72,7 +72,8 @@ impl From<EstimatorArg> for nrb_core::scenario::PropagationEstimator {
     }
 }
 
-/// `--neighbors`, `--resteer`, `--sampling NAME`: through the enum's one table of names.
+/// `--neighbors`, `--resteer`, `--sampling`, `--edge-solver NAME`: through the enum's one table of
+/// names.
 fn parse_named<T: TryFrom<String, Error = String>>(name: &str) -> Result<T, String> {
     T::try_from(name.to_string())
 }
@@ -149,6 +150,10 @@ pub struct Args {
     /// `planner.sampling`).
     #[arg(long, value_parser = parse_named::<nrb_core::scenario::Sampling>)]
     pub sampling: Option<nrb_core::scenario::Sampling>,
+    /// The method of the cold edge solves: `sqp` or `interior_point` (IPOPT's algorithm)
+    /// (default: the scenario's `planner.edge_solver`).
+    #[arg(long, value_parser = parse_named::<nrb_core::scenario::SteeringSolver>)]
+    pub edge_solver: Option<nrb_core::scenario::SteeringSolver>,
     /// Steering threads (the plan does not depend on it).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -174,6 +179,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         neighbors,
         resteer,
         sampling,
+        edge_solver,
         threads,
         goal_nodes,
         out,
@@ -200,6 +206,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     }
     if let Some(r) = sampling {
         s.planner.sampling = r;
+    }
+    if let Some(e) = edge_solver {
+        s.planner.edge_solver = e;
     }
     check_iterations(&s, iterations)?;
     if !supported(&s) {

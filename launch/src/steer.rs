@@ -28,8 +28,8 @@ struct Problem {
     x_max: Vec<Option<f64>>,
     wheelbase: Option<f64>,
     terminal: &'static str,
-    /// The SQP's iteration cap (`[steering] max_iterations`): a solve that reaches it reports
-    /// `max_iterations`.
+    /// The iteration cap (`[steering] max_iterations`) of the SQP, or of the interior point and
+    /// the SQP it may hand over to together: a solve that reaches it reports `max_iterations`.
     max_iterations: usize,
     from: Vec<f64>,
     to: Vec<f64>,
@@ -52,6 +52,9 @@ pub struct SteerOutput {
     constraint_violation: f64,
     kkt_residual: f64,
     qp_iterations: usize,
+    /// `sqp` or `interior_point`: the method whose iterate this is (the SQP where the interior
+    /// point handed the problem over, or for a constrained terminal state).
+    method: &'static str,
     states: Vec<Vec<f64>>,
     inputs: Vec<Vec<f64>>,
 }
@@ -127,6 +130,7 @@ fn solve<const NX: usize>(
         constraint_violation: report.constraint_violation,
         kkt_residual: report.kkt_residual,
         qp_iterations: report.qp_iterations,
+        method: report.method.name(),
         states: nmpc
             .states()
             .iter()

@@ -87,6 +87,8 @@ pub struct PlanReport {
     pub resteer: &'static str,
     /// `uniform` or `informed`: where the samples were drawn once a path existed.
     pub sampling: &'static str,
+    /// `sqp` or `interior_point`: the method of the cold edge solves (`planner.edge_solver`).
+    pub edge_solver: &'static str,
     pub seed: u64,
     pub dt_s: f64,
     pub steer_calls: usize,
@@ -214,6 +216,7 @@ impl PlanReport {
             neighbors: s.planner.neighbors.name(),
             resteer: s.planner.resteer.name(),
             sampling: s.planner.sampling.name(),
+            edge_solver: s.planner.edge_solver.name(),
             seed,
             dt_s: s.model.dt_s,
             steer_calls: planner.stats.steer_calls,

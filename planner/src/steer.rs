@@ -8,7 +8,7 @@
 use nalgebra::SVector;
 use nrb_controller::{Nmpc, NmpcConfig, NmpcError, SolveStatus, Terminal};
 use nrb_core::Scenario;
-use nrb_core::scenario::{CovarianceModel, PropagationEstimator, SteeringGuess};
+use nrb_core::scenario::{CovarianceModel, PropagationEstimator, SteeringGuess, SteeringSolver};
 use nrb_perception::{Ekf, FilterError, Gaussian, PropagationFilter, Propagator, Ukf};
 
 use crate::closed_loop::{ClosedLoop, ClosedLoopError, ClosedLoopModel};
@@ -60,6 +60,9 @@ pub struct Steerer<const NX: usize, const NZ: usize, const P: usize> {
     inputs: Vec<f64>,
     /// Where each cold solve starts (`[steering] guess`).
     guess: SteeringGuess,
+    /// How a cold solve is solved (`planner.edge_solver`); a warm re-steer always by the SQP,
+    /// which starts on the old manoeuvre where an interior point would first push it off it.
+    solver: SteeringSolver,
     /// Of the stage and terminal weights, for [`Steerer::cost_lower_bound`].
     bound_weights: [BoundWeights; 2],
 }
@@ -88,6 +91,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             },
             inputs: Vec::with_capacity(2 * s.steering.horizon),
             guess: s.steering_guess,
+            solver: s.planner.edge_solver,
             bound_weights,
         })
     }
@@ -241,15 +245,17 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
         let target = &target;
         self.nmpc.set_target(target);
         let warm_start = warm_start.filter(|u| u.len() == self.nmpc.horizon());
-        match warm_start {
-            Some(u) => self
-                .nmpc
-                .initialize_rollout(&x0, |k| SVector::<f64, 2>::new(u[k][0], u[k][1])),
+        let report = match warm_start {
+            Some(u) => {
+                self.nmpc
+                    .initialize_rollout(&x0, |k| SVector::<f64, 2>::new(u[k][0], u[k][1]));
+                self.nmpc.solve(&x0, &mut || false)
+            }
             None => {
                 self.nmpc.initialize(self.guess, &x0);
+                self.nmpc.solve_by(self.solver, &x0, &mut || false)
             }
-        }
-        let report = self.nmpc.solve(&x0, &mut || false);
+        };
         let usable = matches!(
             report.status,
             SolveStatus::Converged | SolveStatus::MaxIterations | SolveStatus::Stalled

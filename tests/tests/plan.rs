@@ -537,3 +537,20 @@ fn iterations_past_the_limit_are_refused() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--trials 2000000"), "{stderr}");
 }
+
+/// `--edge-solver interior_point` overrides the scenario's `planner.edge_solver` (`sqp`): the
+/// JSON says which, the edges differ (another solver's optima, equal only to its tolerance), and
+/// the plan passes the independent check.
+#[test]
+fn the_edge_solver_flag_reaches_the_planner() {
+    let args = ["--iterations", "400", "--goal-nodes", "0"];
+    let sqp = plan_file_with("scenarios/unicycle.toml", &args);
+    let ip = plan_file_with(
+        "scenarios/unicycle.toml",
+        &[&args[..], &["--edge-solver", "interior_point"]].concat(),
+    );
+    assert_eq!(sqp["edge_solver"], "sqp");
+    assert_eq!(ip["edge_solver"], "interior_point");
+    assert_ne!(sqp["tree"], ip["tree"], "the flag changed no edge");
+    verify(&ip);
+}

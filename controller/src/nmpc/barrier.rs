@@ -1,24 +1,35 @@
 //! The NLP of [`Nmpc`] solved by a primal-dual interior point with a filter line search — the
-//! algorithm of IPOPT (Wächter & Biegler, Math. Program. 106, 2006), its default parameters, on
-//! this problem's Riccati structure — for steering from a cold guess.
+//! algorithm of IPOPT (Wächter & Biegler, Math. Program. 106, 2006) with IPOPT's default
+//! parameters where it has them, on this problem's Riccati structure — for steering from a cold
+//! guess.
 //!
 //! Why a second method beside the SQP: from the straight line at rest, the first SQP steps choose
 //! the manoeuvre (the direction of turn and of driving) in a linearization where the heading has
-//! no effect on the position yet, and on half of the bicycle's problems of the planner's class
-//! they chose another one than IPOPT's, a local minimum worse by up to 9%. The interior point
-//! follows the central path from a large barrier parameter instead: the early iterates solve a
-//! smoothed problem in which the inputs' bounds push them to the middle of their range, and the
-//! manoeuvre is chosen as that smoothing is taken away, as IPOPT chooses it.
+//! no effect on the position yet, and on 28–39% of the bicycle's random problems of the planner's
+//! class they chose another one than IPOPT's, a local minimum worse by up to several percent
+//! (issue 17 saw 0.04–8.9%). The interior point follows the central path from a large barrier
+//! parameter instead: the early iterates solve a smoothed problem in which the bounds' barrier
+//! keeps the inputs off their limits, and the manoeuvre is chosen as that smoothing is taken away,
+//! as IPOPT chooses it.
 //!
-//! What is IPOPT's here: the gradient-based objective scaling (at most 100 at the start), the
-//! bound push (1e-2), multipliers of 1 on the bounds and least-squares dynamics multipliers,
-//! μ₀ = 0.1 and the monotone (Fiacco–McCormick) barrier update, the fraction to the boundary,
-//! the inertia correction of the Hessian (a pivot of the Riccati recursion that is not positive
-//! definite is the wrong inertia), the filter with its switching condition and Armijo test, up to
-//! four second-order corrections, and the safeguard on the bound multipliers. What is not: the
-//! restoration phase (a line search that fails ends the solve as `Stalled`) and the watchdog.
-//! The bounds are on the variables themselves (IPOPT, called from CasADi's `Opti`, puts them
-//! into slacks of general constraints): every iterate keeps them.
+//! What is IPOPT's here: the gradient-based objective scaling (a gradient of at most 100 at the
+//! start), each bounded variable's bound carried by a slack (`x_j − s_j = 0`, as IPOPT has for
+//! CasADi's bounded constraints: the variables themselves may leave their bounds until the end),
+//! the bound push (1e-2), bound multipliers of 1 and least-squares multipliers refused above 1000
+//! (x₀'s own, a variable for IPOPT, counted), μ₀ = 0.1 and the monotone (Fiacco–McCormick)
+//! barrier update, the fraction to the boundary, the inertia correction of the Hessian (a pivot
+//! of the Riccati recursion that is not positive definite is the wrong inertia), the filter with
+//! its switching condition and Armijo test, up to four second-order corrections, and the
+//! safeguard on the bound multipliers.
+//!
+//! What is not: IPOPT's restoration phase — where it would enter it, the rollout of the current
+//! inputs is tried (up to three times a solve), and a line search it does not rescue ends the
+//! solve as `Stalled` (`Nmpc::solve_interior_point` then hands the problem to the SQP); its
+//! watchdog, acceptable-level termination, `bound_relax_factor`, damping of one-sided bounds,
+//! scaling floor, `obj_max_inc` and the Newton update of the bound multipliers after a
+//! restoration; its tiny-step rule accepts a step without forcing a barrier decrease, and x₀'s
+//! multipliers do not enter the optimality error's scaling. `MIN_STEP` and `MAX_RESTORATIONS` are
+//! this module's own.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -104,7 +115,9 @@ pub(super) struct Barrier<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> Barrier<NX, NU> {
-    pub(super) fn new(horizon: usize) -> Self {
+    /// Workspaces for `horizon` stages and up to `max_iterations` iterations (the filter gains
+    /// at most an entry per iteration and per restoration).
+    pub(super) fn new(horizon: usize, max_iterations: usize) -> Self {
         let nv = horizon * (NX + NU);
         let n1 = horizon + 1;
         let flat = || vec![0.0; nv];
@@ -135,10 +148,31 @@ impl<const NX: usize, const NU: usize> Barrier<NX, NU> {
             grad_u: vec![SVector::zeros(); horizon],
             defect: vec![SVector::zeros(); horizon],
             soc: vec![SVector::zeros(); horizon],
-            filter: Vec::with_capacity(256),
+            filter: Vec::with_capacity(max_iterations + MAX_RESTORATIONS + 1),
             delta: 0.0,
             guess_x: vec![SVector::zeros(); n1],
             guess_u: vec![SVector::zeros(); horizon],
+        }
+    }
+
+    /// Whether `(theta, phi)` is acceptable to the filter: not dominated by an entry.
+    fn filter_accepts(&self, theta: f64, phi: f64) -> bool {
+        !self.filter.iter().any(|&(ft, fp)| theta >= ft && phi >= fp)
+    }
+
+    /// Adds the entry of an iterate with `(theta, phi)`, dropping those it dominates.
+    fn filter_add(&mut self, theta: f64, phi: f64) {
+        let entry = ((1.0 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta);
+        self.filter
+            .retain(|&(ft, fp)| !(ft >= entry.0 && fp >= entry.1));
+        self.filter.push(entry);
+    }
+
+    /// The iterate moved by `alpha` along `(dw, ds)` into `trial_w`, `trial_s`.
+    fn set_trial(&mut self, alpha: f64) {
+        for j in 0..self.w.len() {
+            self.trial_w[j] = self.w[j] + alpha * self.dw[j];
+            self.trial_s[j] = self.s[j] + alpha * self.ds[j];
         }
     }
 
@@ -244,6 +278,12 @@ impl<const NX: usize, const NU: usize> Barrier<NX, NU> {
 #[inline]
 const fn at<const NX: usize, const NU: usize>(k: usize) -> usize {
     k * (NX + NU)
+}
+
+/// The filter's test against the current iterate `(theta, phi)`: enough less infeasible, or
+/// enough less costly.
+fn sufficient_decrease(theta_t: f64, phi_t: f64, theta: f64, phi: f64) -> bool {
+    theta_t <= (1.0 - GAMMA_THETA) * theta || phi_t <= phi - GAMMA_PHI * theta
 }
 
 /// Where a trial point stands against the filter and the current iterate.
@@ -517,6 +557,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 .skip(1)
                 .fold(0.0_f64, |m, v| m.max(v.amax()));
             for j in 0..nv {
+                b.yd_plus[j] = 0.0;
                 if b.bounded(j) {
                     b.yd_plus[j] = b.dw[j] - b.vl[j] + b.vh[j];
                     big = big.max(b.yd_plus[j].abs());
@@ -560,15 +601,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             b.trial_s[j] = b.pushed(j, b.trial_w[j]);
         }
         let (theta_r, phi_r) = self.barrier_merit(b, scale, mu);
-        b.filter
-            .push(((1.0 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta));
+        b.filter_add(theta, phi);
         let acceptable = theta_r.is_finite()
             && phi_r.is_finite()
-            && !b
-                .filter
-                .iter()
-                .any(|&(ft, fp)| theta_r >= ft && phi_r >= fp)
-            && (theta_r <= (1.0 - GAMMA_THETA) * theta || phi_r <= phi - GAMMA_PHI * theta);
+            && b.filter_accepts(theta_r, phi_r)
+            && sufficient_decrease(theta_r, phi_r, theta, phi);
         if !acceptable {
             return false;
         }
@@ -598,9 +635,21 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     ) -> (SolveStatus, usize, usize) {
         let n = self.horizon;
         let nv = b.w.len();
-        let tol = self.config.tolerance;
+        // A tolerance that is not positive would take μ to zero and the slacks onto their bounds.
+        let tol = self.config.tolerance.max(1e-14);
         self.x[0] = *x0;
         let scale = self.barrier_start(b);
+        if (0..nv).any(|j| {
+            b.bounded(j) && b.hi[j].partial_cmp(&b.lo[j]) != Some(std::cmp::Ordering::Greater)
+        }) {
+            // A fixed variable has no interior for a barrier: the SQP's.
+            return (SolveStatus::Infeasible, 0, 0);
+        }
+        if b.filter.capacity() < self.config.max_iterations + MAX_RESTORATIONS + 1 {
+            // Only where the cap was raised after construction.
+            b.filter
+                .reserve(self.config.max_iterations + MAX_RESTORATIONS + 1);
+        }
         let mut factorizations = 1;
         let bound_count = (0..nv)
             .map(|j| usize::from(b.lo[j].is_finite()) + usize::from(b.hi[j].is_finite()))
@@ -674,7 +723,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     }
                 }
                 if delta > DELTA_MAX {
-                    status = SolveStatus::Infeasible;
+                    // No shift makes the pivots positive definite: they are not finite.
+                    status = SolveStatus::NonFinite;
                     break;
                 }
                 delta_last = delta;
@@ -722,11 +772,11 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 b.dw[j].abs() <= 10.0 * f64::EPSILON * (1.0 + b.w[j].abs())
                     && b.ds[j].abs() <= 10.0 * f64::EPSILON * (1.0 + b.s[j].abs())
             });
-            let verdict = |filter: &[(f64, f64)], theta_t: f64, phi_t: f64, alpha: f64| {
+            let verdict = |b: &Barrier<NX, NU>, theta_t: f64, phi_t: f64, alpha: f64| {
                 if !(theta_t.is_finite() && phi_t.is_finite()) || theta_t > theta_max {
                     return Verdict::Refused;
                 }
-                if filter.iter().any(|&(ft, fp)| theta_t >= ft && phi_t >= fp) {
+                if !b.filter_accepts(theta_t, phi_t) {
                     return Verdict::Refused;
                 }
                 let switching = slope < 0.0
@@ -737,8 +787,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     } else {
                         Verdict::Refused
                     }
-                } else if theta_t <= (1.0 - GAMMA_THETA) * theta || phi_t <= phi - GAMMA_PHI * theta
-                {
+                } else if sufficient_decrease(theta_t, phi_t, theta, phi) {
                     Verdict::Filter
                 } else {
                     Verdict::Refused
@@ -747,16 +796,13 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let mut alpha = alpha_max;
             let mut outcome = None;
             loop {
-                for j in 0..nv {
-                    b.trial_w[j] = b.w[j] + alpha * b.dw[j];
-                    b.trial_s[j] = b.s[j] + alpha * b.ds[j];
-                }
-                let (theta_t, phi_t) = self.barrier_merit(b, scale, mu);
+                b.set_trial(alpha);
                 if tiny {
                     outcome = Some(Verdict::Armijo);
                     break;
                 }
-                let v = verdict(&b.filter, theta_t, phi_t, alpha);
+                let (theta_t, phi_t) = self.barrier_merit(b, scale, mu);
+                let v = verdict(b, theta_t, phi_t, alpha);
                 if !matches!(v, Verdict::Refused) {
                     outcome = Some(v);
                     break;
@@ -785,12 +831,9 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                             break;
                         }
                         alpha_soc = b.slack_step(tau);
-                        for j in 0..nv {
-                            b.trial_w[j] = b.w[j] + alpha_soc * b.dw[j];
-                            b.trial_s[j] = b.s[j] + alpha_soc * b.ds[j];
-                        }
+                        b.set_trial(alpha_soc);
                         let (ts, ps) = self.barrier_merit(b, scale, mu);
-                        let v = verdict(&b.filter, ts, ps, alpha);
+                        let v = verdict(b, ts, ps, alpha);
                         if !matches!(v, Verdict::Refused) {
                             found = Some(v);
                             break;
@@ -827,8 +870,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 break;
             };
             if matches!(verdict, Verdict::Filter) {
-                b.filter
-                    .push(((1.0 - GAMMA_THETA) * theta, phi - GAMMA_PHI * theta));
+                b.filter_add(theta, phi);
             }
             b.w.copy_from_slice(&b.trial_w);
             b.s.copy_from_slice(&b.trial_s);

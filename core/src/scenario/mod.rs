@@ -385,9 +385,10 @@ pub enum Sampling {
 
 named_enum!(Sampling, [(Uniform, "uniform"), (Informed, "informed")]);
 
-/// The method of a one-off steering solve (`[steering] solver`: `nrb steer`). The planner's
-/// edges are always solved by the SQP: the interior point takes about a hundred iterations on
-/// every edge, easy or not, and made bicycle plans three times slower (BENCHMARKS.md).
+/// The method of a cold steering solve: `nrb steer`'s (`[steering] solver`, default by model) and
+/// the planner's edges' (`[planner] edge_solver`, default `sqp`: the interior point takes about a
+/// hundred iterations on every edge, easy or not, and made bicycle plans three times slower,
+/// BENCHMARKS.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(try_from = "String", into = "&'static str")]
 pub enum SteeringSolver {
@@ -460,6 +461,9 @@ pub struct PlannerSettings {
     pub resteer: Resteer,
     /// Uniform throughout, or informed once a path exists (default `uniform`).
     pub sampling: Sampling,
+    /// The method of the cold edge solves (new edges, cold re-steers; default `sqp`). A warm
+    /// re-steer is always the SQP's.
+    pub edge_solver: SteeringSolver,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -491,8 +495,8 @@ pub struct Scenario {
     /// The steering NMPC's cold-start guess (the planner's new edges, its re-steers with
     /// `planner.resteer = "cold"`, and `nrb steer`).
     pub steering_guess: SteeringGuess,
-    /// The method of `nrb steer`'s solve (`[steering] solver`, default by model; not the
-    /// planner's, whose edges the SQP solves).
+    /// The method of `nrb steer`'s solve (`[steering] solver`, default by model; the planner's
+    /// edges have `planner.edge_solver`).
     pub steering_solver: SteeringSolver,
     pub tracking: NmpcWeights,
     pub planner: PlannerSettings,

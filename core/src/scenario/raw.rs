@@ -170,6 +170,7 @@ pub(crate) struct RawPlanner {
     pub neighbors: Option<Neighbors>,
     pub resteer: Option<Resteer>,
     pub sampling: Option<Sampling>,
+    pub edge_solver: Option<SteeringSolver>,
 }
 
 #[derive(Debug, Deserialize)]

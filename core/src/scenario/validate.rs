@@ -872,6 +872,7 @@ fn validate_planner(
         neighbors: rp.neighbors.unwrap_or(Neighbors::Radius),
         resteer: rp.resteer.unwrap_or(Resteer::default_for(robot)),
         sampling: rp.sampling.unwrap_or(Sampling::Uniform),
+        edge_solver: rp.edge_solver.unwrap_or(SteeringSolver::Sqp),
     })
 }
 
