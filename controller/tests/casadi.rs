@@ -242,11 +242,20 @@ struct Outcome {
 /// scenario file (checked to be the fixture's problem), the target, the scenario's initial guess
 /// (`[steering] guess`: the unicycle's pursuit rollout, the bicycle's straight line; IPOPT starts
 /// from the straight line, so the comparison is with its optimum from the problem's plain start).
-fn outcomes<const NX: usize>(case: &str, scenario: &str) -> (Vec<Outcome>, SteeringSolver) {
+fn outcomes<const NX: usize>(
+    case: &str,
+    scenario: &str,
+    steering_keys: &str,
+) -> (Vec<Outcome>, SteeringSolver) {
     let doc = fixture(case);
     let path = format!("{}/../scenarios/{scenario}", env!("CARGO_MANIFEST_DIR"));
-    let s =
-        nrb_core::Scenario::from_toml_str(&std::fs::read_to_string(&path).unwrap(), &path).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    let keyed = text.replacen("[steering]\n", &format!("[steering]\n{steering_keys}"), 1);
+    assert!(
+        steering_keys.is_empty() || keyed != text,
+        "{scenario}: no [steering]"
+    );
+    let s = nrb_core::Scenario::from_toml_str(&keyed, &path).unwrap();
     let cfg = NmpcConfig::<NX, 2>::from_scenario(&s, &s.steering, Terminal::Free).unwrap();
     let diag = |k: &str| {
         SMatrix::<f64, NX, NX>::from_diagonal(&SVector::from_column_slice(&floats(&doc[k])))
@@ -329,7 +338,34 @@ fn random_steering<const NX: usize>(
     qp_at_most: usize,
     handed_over_at_most: usize,
 ) {
-    let (o, solver) = outcomes::<NX>(case, scenario);
+    random_steering_keyed::<NX>(
+        case,
+        scenario,
+        "",
+        [
+            at_least,
+            converged_at_least,
+            qp_at_most,
+            handed_over_at_most,
+        ],
+    );
+}
+
+/// [`random_steering`] with `steering_keys` (TOML lines) added to the scenario's `[steering]`;
+/// `bounds` are its four bounds in order.
+fn random_steering_keyed<const NX: usize>(
+    case: &str,
+    scenario: &str,
+    steering_keys: &str,
+    bounds: [usize; 4],
+) {
+    let [
+        at_least,
+        converged_at_least,
+        qp_at_most,
+        handed_over_at_most,
+    ] = bounds;
+    let (o, solver) = outcomes::<NX>(case, scenario, steering_keys);
     assert!(o.len() >= 50, "{case}: {} problems", o.len());
     for (i, o) in o.iter().enumerate() {
         assert!(o.violation <= 1e-8, "{case} #{i}: {o:?}");
@@ -415,4 +451,25 @@ fn second_held_out_bicycle_steering_against_ipopt() {
         55_000,
         4,
     );
+}
+
+/// The interior point is IPOPT's algorithm: from IPOPT's own start (the straight line), on every
+/// unicycle problem of the three sets it ends at IPOPT's optimum, never at another (none better
+/// or worse by more than 1e-4), with no hand-over to the SQP. (The unicycle's default stays the
+/// SQP from its pursuit guess, at IPOPT's objective or better on all of them.)
+#[test]
+fn the_interior_point_lands_where_ipopt_does_on_the_unicycle() {
+    let keys = "solver = \"interior_point\"\nguess = \"straight_line\"\n";
+    for (case, n, factorizations) in [
+        ("steer_random_unicycle", 60, 2_100),
+        ("steer_holdout_unicycle", 100, 3_300),
+        ("steer_holdout2_unicycle", 200, 7_000),
+    ] {
+        random_steering_keyed::<3>(case, "unicycle.toml", keys, [n, n, factorizations, 0]);
+        let (o, _) = outcomes::<3>(case, "unicycle.toml", keys);
+        assert!(
+            o.iter().all(|o| o.relative.abs() <= 1e-4),
+            "{case}: an optimum other than IPOPT's"
+        );
+    }
 }
