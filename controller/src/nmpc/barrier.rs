@@ -63,8 +63,8 @@ const MAX_GRADIENT: f64 = 100.0;
 const MULTIPLIER_INIT_MAX: f64 = 1e3;
 /// The shortest step the line search tries.
 const MIN_STEP: f64 = 1e-16;
-/// Bound multipliers above this are reset to 1 after a restoration (IPOPT's
-/// `bound_mult_reset_threshold`).
+/// After a restoration, the bound multipliers go back to their start if any is above this
+/// (IPOPT's `bound_mult_reset_threshold`).
 const MULTIPLIER_RESET: f64 = 1e3;
 /// Restorations (by rollout) allowed in one solve.
 const MAX_RESTORATIONS: usize = 3;
@@ -173,6 +173,14 @@ impl<const NX: usize, const NU: usize> Barrier<NX, NU> {
         for j in 0..self.w.len() {
             self.trial_w[j] = self.w[j] + alpha * self.dw[j];
             self.trial_s[j] = self.s[j] + alpha * self.ds[j];
+        }
+    }
+
+    /// IPOPT's start for the bound multipliers: 1 on each finite bound, 0 where there is none.
+    fn reset_bound_multipliers(&mut self) {
+        for j in 0..self.w.len() {
+            self.vl[j] = if self.lo[j].is_finite() { 1.0 } else { 0.0 };
+            self.vh[j] = if self.hi[j].is_finite() { 1.0 } else { 0.0 };
         }
     }
 
@@ -507,19 +515,17 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             }
         }
         for j in 0..nv {
-            let (lo, hi) = (b.lo[j], b.hi[j]);
             b.s[j] = b.pushed(j, b.w[j]);
-            b.vl[j] = if lo.is_finite() { 1.0 } else { 0.0 };
-            b.vh[j] = if hi.is_finite() { 1.0 } else { 0.0 };
-            b.yd[j] = 0.0;
         }
+        b.reset_bound_multipliers();
+        b.yd.fill(0.0);
         b.lam.fill(SVector::zeros());
         b.filter.clear();
         // The objective scaled so that its gradient at the start is at most 100 (x_0's part, a
         // variable for IPOPT, included).
         self.barrier_linearize(b, 1.0);
-        let g0 = (self.config.q * (self.x[0] - self.reference[0]) * 2.0).amax();
-        let gmax = b.grad.iter().fold(g0, |m, v| m.max(v.abs()));
+        let g0 = self.config.q * (self.x[0] - self.reference[0]) * 2.0;
+        let gmax = b.grad.iter().fold(g0.amax(), |m, v| m.max(v.abs()));
         let scale = if gmax > MAX_GRADIENT {
             MAX_GRADIENT / gmax
         } else {
@@ -565,8 +571,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             }
             // IPOPT's x_0 is a variable fixed by an equality, whose multiplier takes up the
             // gradient there: −(∇f(x_0) + A_0ᵀλ_1). It counts toward the limit too.
-            let g0 = self.config.q * (self.x[0] - self.reference[0]) * (2.0 * scale);
-            let y0 = -(g0 + self.qp.stages[0].a.transpose() * b.lam_plus[1]);
+            let y0 = -(g0 * scale + self.qp.stages[0].a.transpose() * b.lam_plus[1]);
             big = big.max(y0.amax());
             if big <= MULTIPLIER_INIT_MAX {
                 b.lam.copy_from_slice(&b.lam_plus);
@@ -580,7 +585,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
     /// step: the rollout of the current inputs from `x_0` (no dynamics defects), the slacks
     /// pushed inside their bounds at the rolled-out values, taken if the filter (augmented with
     /// the current iterate) accepts it. The multipliers restart as IPOPT's do after its
-    /// restoration: the dynamics and slack multipliers at zero, large bound multipliers at 1.
+    /// restoration: the dynamics and slack multipliers at zero, and the bound multipliers back at
+    /// their start if any has grown above 1000.
     fn barrier_restore(
         &mut self,
         b: &mut Barrier<NX, NU>,
@@ -590,11 +596,12 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         phi: f64,
     ) -> bool {
         let n = self.horizon;
-        self.trial_x[0] = self.x[0];
+        self.trial_u.copy_from_slice(&self.u);
+        // Leaving the bounds is allowed here: the slacks carry them, and θ counts the excess.
+        self.roll_out_trial(f64::INFINITY);
         for k in 0..n {
-            self.trial_x[k + 1] = self.step_model(&self.trial_x[k], &self.u[k]);
             let o = at::<NX, NU>(k);
-            b.trial_w[o..o + NU].copy_from_slice(self.u[k].as_slice());
+            b.trial_w[o..o + NU].copy_from_slice(self.trial_u[k].as_slice());
             b.trial_w[o + NU..o + NU + NX].copy_from_slice(self.trial_x[k + 1].as_slice());
         }
         for j in 0..b.w.len() {
@@ -613,15 +620,12 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         b.s.copy_from_slice(&b.trial_s);
         b.lam.fill(SVector::zeros());
         b.yd.fill(0.0);
-        let largest =
-            b.vl.iter()
-                .chain(b.vh.iter())
-                .fold(0.0_f64, |m, v| m.max(*v));
-        for j in 0..b.w.len() {
-            if largest > MULTIPLIER_RESET {
-                b.vl[j] = if b.lo[j].is_finite() { 1.0 } else { 0.0 };
-                b.vh[j] = if b.hi[j].is_finite() { 1.0 } else { 0.0 };
-            }
+        if b.vl
+            .iter()
+            .chain(b.vh.iter())
+            .any(|v| *v > MULTIPLIER_RESET)
+        {
+            b.reset_bound_multipliers();
         }
         Self::unpack(&b.w, &mut self.x, &mut self.u);
         true
@@ -743,18 +747,15 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 theta_min = 1e-4 * theta.max(1.0);
             }
             // The filter line search on the barrier function φ and the constraint violation θ.
-            let slope_of = |b: &Barrier<NX, NU>| -> f64 {
-                (0..nv)
-                    .map(|j| {
-                        let mut d = b.grad[j] * b.dw[j];
-                        if b.bounded(j) {
-                            d += b.barrier_gradient(j, mu) * b.ds[j];
-                        }
-                        d
-                    })
-                    .sum()
-            };
-            let slope = slope_of(b);
+            let slope: f64 = (0..nv)
+                .map(|j| {
+                    let mut d = b.grad[j] * b.dw[j];
+                    if b.bounded(j) {
+                        d += b.barrier_gradient(j, mu) * b.ds[j];
+                    }
+                    d
+                })
+                .sum();
             let alpha_max = b.slack_step(tau);
             let mut alpha_z = b.multiplier_step(tau);
             let alpha_min = if slope < 0.0 {
