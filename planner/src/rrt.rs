@@ -57,6 +57,24 @@ pub struct Node<const NX: usize, const NZ: usize> {
     pub resteer_failed: Option<usize>,
 }
 
+impl<const NX: usize, const NZ: usize> Node<NX, NZ> {
+    /// The node without its edge: what a rewire's snapshot keeps of it.
+    fn without_edge(&self) -> Self {
+        Self {
+            parent: self.parent,
+            children: self.children.clone(),
+            cost: self.cost,
+            step: self.step,
+            edge: None,
+            terminal: self.terminal,
+            in_goal: self.in_goal,
+            risk: self.risk,
+            closed_loop: self.closed_loop,
+            resteer_failed: self.resteer_failed,
+        }
+    }
+}
+
 /// How planning stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
@@ -910,13 +928,20 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 a = up[a];
             }
         }
-        let saved: Vec<Node<NX, NZ>> = subtree.iter().map(|&id| self.nodes[id].clone()).collect();
+        // The snapshot leaves the edges out, nearly all of a node's size (a distribution per
+        // step): each edge that a re-steer replaces is kept aside instead, and the others stay
+        // where they are.
+        let saved: Vec<Node<NX, NZ>> = subtree
+            .iter()
+            .map(|&id| self.nodes[id].without_edge())
+            .collect();
+        let mut replaced: Vec<Option<Edge<NX, NZ>>> = (0..subtree.len()).map(|_| None).collect();
         let old_parent = self.nodes[node].parent.expect("never rewire the root");
         let positions: Vec<[f64; 2]> = subtree.iter().map(|&id| self.position(id)).collect();
 
         self.detach(node, old_parent);
         self.nodes[parent].children.push(node);
-        self.set_edge(node, parent, edge, cost, risk);
+        replaced[0] = self.set_edge(node, parent, edge, cost, risk);
         // Each descendant is re-steered from its parent's new terminal to its target as soon
         // as that parent is done, so branches run in parallel: first the paths to the nodes
         // that failed before, then the others. A node that fails ends the rewire; in its phase,
@@ -966,7 +991,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                     Steered::Checked(e, Ok(risk)) => {
                         let p = self.nodes[id].parent.expect("descendants have parents");
                         let c = self.nodes[p].cost + e.cost;
-                        self.set_edge(id, p, e, c, risk);
+                        // The first edge a node loses is the one a rollback restores.
+                        let old = self.set_edge(id, p, e, c, risk);
+                        replaced[k] = replaced[k].take().or(old);
                         done[k] = true;
                         if depths[k] < shallowest_failure && (!gated || c <= best_cost) {
                             let next: Vec<(usize, usize)> = self.nodes[id]
@@ -1037,8 +1064,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         // Roll back.
         let new_parent = self.nodes[node].parent.expect("attached");
         self.detach(node, new_parent);
-        for (k, &id) in subtree.iter().enumerate() {
-            self.nodes[id] = saved[k].clone();
+        for ((&id, mut n), old) in subtree.iter().zip(saved).zip(replaced) {
+            n.edge = old.or_else(|| self.nodes[id].edge.take());
+            self.nodes[id] = n;
         }
         for id in failed {
             self.nodes[id].resteer_failed = Some(self.stats.iterations);
@@ -1073,6 +1101,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.nodes[parent].children.retain(|&c| c != node);
     }
 
+    /// Gives node `id` the parent `parent` and its `edge` (its new cost and the risk the edge
+    /// uses); returns the edge it replaced.
     fn set_edge(
         &mut self,
         id: usize,
@@ -1080,7 +1110,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         edge: Edge<NX, NZ>,
         cost: f64,
         risk: PathRisk,
-    ) {
+    ) -> Option<Edge<NX, NZ>> {
         let terminal = *edge.terminal();
         let risk = self.nodes[parent].risk.then(risk);
         let n = &mut self.nodes[id];
@@ -1090,7 +1120,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         n.cost = cost;
         n.terminal = terminal;
         n.in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
-        n.edge = Some(edge);
+        let old = n.edge.replace(edge);
         let step = self.nodes[parent].step
             + self.nodes[id]
                 .edge
@@ -1099,6 +1129,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 .distributions
                 .len();
         self.nodes[id].step = step;
+        old
     }
 
     /// Runs `iterate` until `iterations`, `goal_nodes` goal nodes, or `should_stop()`.
