@@ -991,9 +991,12 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                     Steered::Checked(e, Ok(risk)) => {
                         let p = self.nodes[id].parent.expect("descendants have parents");
                         let c = self.nodes[p].cost + e.cost;
-                        // The first edge a node loses is the one a rollback restores.
+                        // A node is re-steered at most once per rewire, so what it loses here is
+                        // its edge from before the rewire, the one a rollback restores.
                         let old = self.set_edge(id, p, e, c, risk);
-                        replaced[k] = replaced[k].take().or(old);
+                        if replaced[k].is_none() {
+                            replaced[k] = old;
+                        }
                         done[k] = true;
                         if depths[k] < shallowest_failure && (!gated || c <= best_cost) {
                             let next: Vec<(usize, usize)> = self.nodes[id]
@@ -1101,8 +1104,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.nodes[parent].children.retain(|&c| c != node);
     }
 
-    /// Gives node `id` the parent `parent` and its `edge` (its new cost and the risk the edge
-    /// uses); returns the edge it replaced.
+    /// Sets node `id`'s parent link to `parent`, its `edge`, its new cost and the path risk
+    /// through `risk` (the callers move it between the parents' `children`); returns the edge it
+    /// replaced.
     fn set_edge(
         &mut self,
         id: usize,
