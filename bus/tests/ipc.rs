@@ -23,6 +23,9 @@ fn spawn_echo(run: &str) -> Child {
         .expect("echo starts")
 }
 
+// The values only need to vary: what is tested is that they arrive bit for bit, whatever
+// computed them (this crate has no `nrb_core::math`).
+#[allow(clippy::disallowed_methods)]
 fn estimate(t: u64) -> StateEstimate {
     let mut m = StateEstimate {
         t,

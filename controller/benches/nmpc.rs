@@ -3,6 +3,7 @@
 //! (the unicycle's pursuit rollout, the bicycle's straight line), cycling through the 20 seeded
 //! problems of each, and warm-started tracking (N = 10) along a reference in closed loop.
 
+use nrb_core::math;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -111,7 +112,7 @@ fn tracking(c: &mut Criterion) {
         let u = if k % 400 < 8 {
             [0.4, -1.0]
         } else {
-            [0.4, 0.1 * ((k as f64) * 0.02).sin()]
+            [0.4, 0.1 * math::sin((k as f64) * 0.02)]
         };
         let mut next = [0.0; 3];
         s.robot().step(0.2, x.as_slice(), &u, &mut next);

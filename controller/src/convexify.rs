@@ -6,6 +6,7 @@
 //! blocks in closed form, larger ones by a small symmetric eigendecomposition).
 
 use nalgebra::{SMatrix, SymmetricEigen};
+use nrb_core::math;
 
 /// Largest stage block handled by [`convexify`] (state + input dimension).
 const MAX_STAGE: usize = 8;
@@ -208,11 +209,11 @@ fn symmetric_eigen_3(a: &M3) -> ([f64; 3], [V3; 3]) {
     // one farthest from the other two is taken from this formula: near a double root (cos 3φ
     // near ±1) the pair's roots are only good to √ε, while the separated one stays accurate.
     let half_det = (b / p).determinant() * 0.5;
-    let phi = half_det.clamp(-1.0, 1.0).acos() / 3.0;
+    let phi = math::acos(half_det.clamp(-1.0, 1.0)) / 3.0;
     let beta = if half_det >= 0.0 {
-        2.0 * phi.cos()
+        2.0 * math::cos(phi)
     } else {
-        2.0 * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos()
+        2.0 * math::cos(phi + 2.0 * std::f64::consts::FRAC_PI_3)
     };
     let v0 = eigenvector_alone(&s, q + p * beta);
     let l0 = v0.dot(&(s * v0));
@@ -286,7 +287,7 @@ mod tests {
             // A random rotation, by the QR of a random matrix.
             let g = M3::from_fn(|_, _| rng.standard_normal());
             let q = g.qr().q();
-            let spread = 10f64.powf(rng.uniform() * 12.0 - 6.0);
+            let spread = math::powf(10f64, rng.uniform() * 12.0 - 6.0);
             let d = match trial % 5 {
                 0 => V3::new(
                     rng.standard_normal(),

@@ -434,13 +434,29 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             l1 += d.lp_norm(1);
             max = max.max(d.amax());
         }
+        (l1 + self.terminal_defect_l1(x), max)
+    }
+
+    /// [`Nmpc::defects`] at the iterate the QP was built at, read off its offsets
+    /// `c_k = f(x_k, u_k) − x_{k+1}` (`linearize` steps as `step` does, so these are the same
+    /// numbers, summed in the same order) instead of stepping the model again: that was a
+    /// third of the SQP's model evaluations.
+    fn built_defects(&self) -> (f64, f64) {
+        let (mut l1, mut max) = (0.0, 0.0_f64);
+        for st in &self.qp.stages[..self.horizon] {
+            l1 += st.c.lp_norm(1);
+            max = max.max(st.c.amax());
+        }
+        (l1 + self.terminal_defect_l1(&self.x), max)
+    }
+
+    fn terminal_defect_l1(&self, x: &[SVector<f64, NX>]) -> f64 {
         let mask = self.terminal_mask();
         let e = x[self.horizon] - self.reference[self.horizon];
-        l1 += (0..NX)
+        (0..NX)
             .filter(|&i| mask[i])
             .map(|i| e[i].abs())
-            .sum::<f64>();
-        (l1, max)
+            .sum::<f64>()
     }
 
     fn terminal_mask(&self) -> [bool; NX] {
@@ -629,7 +645,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 .map(|v| v.amax())
                 .chain(self.qp.sol.u.iter().map(|v| v.amax()))
                 .fold(0.0, f64::max);
-            let (defect_l1, defect_max) = self.defects(&self.x, &self.u);
+            let (defect_l1, defect_max) = self.built_defects();
             let kkt = self.kkt_residual(false);
             let gradient = self.gradient_scale();
             // A step that the trust region holds is no sign of stationarity (its multipliers
@@ -822,12 +838,14 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         iterations: usize,
         qp_iterations: usize,
     ) -> SolveReport {
-        let (_, defect_max) = self.defects(&self.x, &self.u);
-        if status != SolveStatus::Converged && defect_max > 0.0 && defect_max <= FINAL_POLISH_DEFECT
+        let (_, mut defect_max) = self.defects(&self.x, &self.u);
+        if status != SolveStatus::Converged
+            && defect_max > 0.0
+            && defect_max <= FINAL_POLISH_DEFECT
+            && self.polish(self.config.tolerance)
         {
-            self.polish(self.config.tolerance);
+            defect_max = self.defects(&self.x, &self.u).1;
         }
-        let (_, defect_max) = self.defects(&self.x, &self.u);
         SolveReport {
             status,
             iterations,

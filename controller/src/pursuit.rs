@@ -15,6 +15,7 @@
 use nalgebra::SVector;
 use nrb_core::RobotModel;
 use nrb_core::linalg::wrap_angle;
+use nrb_core::math;
 
 /// The share of the heading error the law turns away per step (within the input bounds): half,
 /// so that the turn ends in a few steps without overshooting at the bound.
@@ -53,15 +54,15 @@ pub(crate) fn pursuit_input<const NX: usize, const NU: usize>(
 ) -> SVector<f64, NU> {
     let d = direction.sign();
     let (dx, dy) = (target[0] - x[0], target[1] - x[1]);
-    let dist = dx.hypot(dy);
-    let mut toward = dy.atan2(dx);
+    let dist = math::hypot(dx, dy);
+    let mut toward = math::atan2(dy, dx);
     if direction == Direction::Reverse {
         toward += std::f64::consts::PI;
     }
     // On the target the line toward it is undefined (atan2(0, 0) = 0) and the law's heading there
     // arbitrary; the solve corrects it, and aiming at the target's heading there is untried.
     let e = wrap_angle(toward - x[2]);
-    let facing = e.cos().max(0.0);
+    let facing = math::cos(e).max(0.0);
     let mut u = SVector::<f64, NU>::zeros();
     match model {
         RobotModel::Unicycle => {
@@ -77,7 +78,7 @@ pub(crate) fn pursuit_input<const NX: usize, const NU: usize>(
             u[0] = (wanted - v) / dt;
             let rate = TURN_GAIN * e / dt;
             u[1] = if v.abs() > 1e-3 {
-                (wheelbase_m * rate / v).atan()
+                math::atan(wheelbase_m * rate / v)
             } else {
                 // At rest the steering angle acts only once the wheels roll: set it for the turn
                 // the speed about to build will make. Facing away from the line (|e| ≥ π/2) no

@@ -324,7 +324,7 @@ fn outcomes<const NX: usize>(
 /// from its pursuit guess (every problem of all three sets), the bicycle by the interior point
 /// (IPOPT's algorithm, `controller/src/nmpc/barrier.rs`) from the straight line, 59/60, 95/98
 /// held out and 193/196 on a second held-out set, all converged (the SQP from the same guess:
-/// 43/60, 60/98 and 133/196). Its misses are local minima of their own; one held-out problem (#46) ends at a line search that the restoration
+/// 42/60, 60/98 and 133/196). Its misses are local minima of their own; one held-out problem (#46) ends at a line search that the restoration
 /// by rollout cannot rescue, where IPOPT's restoration phase goes on, and is solved by the SQP.
 ///
 /// `qp_at_most` bounds the QP iterations (for the SQP, active-set rounds and interior-point

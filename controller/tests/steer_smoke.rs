@@ -4,6 +4,7 @@
 use nalgebra::SVector;
 use nrb_controller::{Nmpc, NmpcConfig, SolveStatus, Terminal};
 use nrb_core::Scenario;
+use nrb_core::math;
 
 fn scenario(name: &str) -> Scenario {
     let path = format!("{}/../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"));
@@ -79,8 +80,8 @@ fn bicycle_steers_from_nearly_at_rest() {
                 rng.uniform_in(-std::f64::consts::PI, std::f64::consts::PI),
             );
             let p = [
-                x0[0] + distance * bearing.cos(),
-                x0[1] + distance * bearing.sin(),
+                x0[0] + distance * math::cos(bearing),
+                x0[1] + distance * math::sin(bearing),
             ];
             if region.contains(p) {
                 break SVector::<f64, 4>::new(

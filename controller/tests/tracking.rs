@@ -5,6 +5,7 @@
 use nalgebra::SVector;
 use nrb_controller::{NmpcConfig, StopReason, Terminal, Tracker};
 use nrb_core::Scenario;
+use nrb_core::math;
 use nrb_sim::Plant;
 
 fn scenario(name: &str) -> Scenario {
@@ -118,7 +119,7 @@ fn a_wandering_reference_outside_the_world_keeps_the_solver_finite() {
     let mut x = SVector::<f64, 3>::new(4.0, 4.0, 0.0);
     let mut refs = vec![x];
     for k in 0..150 {
-        let u = [0.4, 0.4 * (k as f64 * 0.05).sin() - 0.3];
+        let u = [0.4, 0.4 * math::sin(k as f64 * 0.05) - 0.3];
         let mut next = [0.0; 3];
         s.robot().step(s.model.dt_s, x.as_slice(), &u, &mut next);
         x = SVector::from(next);

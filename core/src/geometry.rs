@@ -5,6 +5,7 @@
 //! Naming: a polygon holds `a_j · p ≤ b_j` for every face j on its inside (paper eq.
 //! obs_linear_inequalities), so a point is outside exactly when some face has `a_j · p > b_j`.
 
+use crate::math;
 use serde::Serialize;
 
 pub type Point = [f64; 2];
@@ -96,7 +97,7 @@ impl ConvexPolygon {
             .map(|i| {
                 let a = normals[i];
                 let b = normals[(i + 1) % n];
-                cross(a, b).atan2(dot(a, b))
+                math::atan2(cross(a, b), dot(a, b))
             })
             .sum();
         if (total_turn - 2.0 * std::f64::consts::PI).abs() > 1e-6 {

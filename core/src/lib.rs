@@ -1,6 +1,7 @@
 //! `nrb-core`: the shared mathematics of the NRB-RRT* stack — motion models ([`JointModel`]),
 //! sensors ([`SensorModel`]), seeded noise ([`Rng`], [`NoiseSampler`], [`JointNoise`]), convex
-//! geometry ([`ConvexPolygon`], [`Rect`]), risk ([`RiskAllocation`], the DR and Gaussian factors)
+//! geometry ([`ConvexPolygon`], [`Rect`]), elementary functions with the same bits on every host
+//! ([`math`]), risk ([`RiskAllocation`], the DR and Gaussian factors)
 //! and the validated [`Scenario`].
 //!
 //! A [`Scenario`] is parsed from TOML text and, once validated, is enough to build every other
@@ -13,6 +14,7 @@
 
 pub mod geometry;
 pub mod linalg;
+pub mod math;
 pub mod model;
 pub mod noise;
 pub mod risk;

@@ -5,6 +5,7 @@
 //! and preallocated dynamic callers alike evaluate the model without allocating. Jacobians are
 //! written column-major (nalgebra's layout): element (i, j) at `out[i + j * rows]`.
 
+use crate::math;
 use serde::Serialize;
 
 /// The robot's own dynamics (paper eqs. for the unicycle and the kinematic bicycle).
@@ -65,7 +66,7 @@ impl RobotModel {
             u: [u[0], u[1]],
             turn_rate_per_speed: match *self {
                 RobotModel::Unicycle => 0.0,
-                RobotModel::Bicycle { wheelbase_m } => u[1].tan() / wheelbase_m,
+                RobotModel::Bicycle { wheelbase_m } => math::tan(u[1]) / wheelbase_m,
             },
         }
     }
@@ -76,13 +77,13 @@ impl RobotModel {
         let u = p.u;
         match *self {
             RobotModel::Unicycle => {
-                let (s, c) = x[2].sin_cos();
+                let (s, c) = math::sin_cos(x[2]);
                 out[0] = x[0] + dt * u[0] * c;
                 out[1] = x[1] + dt * u[0] * s;
                 out[2] = x[2] + dt * u[1];
             }
             RobotModel::Bicycle { .. } => {
-                let (s, c) = x[2].sin_cos();
+                let (s, c) = math::sin_cos(x[2]);
                 out[0] = x[0] + dt * x[3] * c;
                 out[1] = x[1] + dt * x[3] * s;
                 out[2] = x[2] + dt * x[3] * p.turn_rate_per_speed;
@@ -101,17 +102,17 @@ impl RobotModel {
         }
         match *self {
             RobotModel::Unicycle => {
-                let (s, c) = x[2].sin_cos();
+                let (s, c) = math::sin_cos(x[2]);
                 out[2 * n] = -dt * u[0] * s;
                 out[1 + 2 * n] = dt * u[0] * c;
             }
             RobotModel::Bicycle { wheelbase_m } => {
-                let (s, c) = x[2].sin_cos();
+                let (s, c) = math::sin_cos(x[2]);
                 out[2 * n] = -dt * x[3] * s;
                 out[1 + 2 * n] = dt * x[3] * c;
                 out[3 * n] = dt * c;
                 out[1 + 3 * n] = dt * s;
-                out[2 + 3 * n] = dt * u[1].tan() / wheelbase_m;
+                out[2 + 3 * n] = dt * math::tan(u[1]) / wheelbase_m;
             }
         }
     }
@@ -130,7 +131,7 @@ impl RobotModel {
         let m = self.input_dim();
         let mut h = ContractedHessian::default();
         let (hxx, hux, huu) = (&mut h.xx, &mut h.ux, &mut h.uu);
-        let (s, c) = x[2].sin_cos();
+        let (s, c) = math::sin_cos(x[2]);
         match *self {
             RobotModel::Unicycle => {
                 // x⁺ = x + dt v cos θ, y⁺ = y + dt v sin θ.
@@ -144,11 +145,11 @@ impl RobotModel {
                 let psi_v = dt * (-lambda[0] * s + lambda[1] * c);
                 hxx[2 + 3 * n] = psi_v;
                 hxx[3 + 2 * n] = psi_v;
-                let sec = 1.0 / u[1].cos();
+                let sec = 1.0 / math::cos(u[1]);
                 let sec2 = sec * sec;
                 // ψ⁺ = ψ + dt v tan δ / L: (δ, v) and (δ, δ).
                 hux[1 + 3 * m] = lambda[2] * dt * sec2 / wheelbase_m;
-                huu[1 + m] = lambda[2] * dt * v * 2.0 * sec2 * u[1].tan() / wheelbase_m;
+                huu[1 + m] = lambda[2] * dt * v * 2.0 * sec2 * math::tan(u[1]) / wheelbase_m;
             }
         }
         h
@@ -156,7 +157,9 @@ impl RobotModel {
 
     /// Everything an SQP iteration needs of one stage at once — the step, both Jacobians and
     /// the contracted Hessian — with each trigonometric function evaluated once (separately,
-    /// the four calls evaluate `sin`/`cos` of the heading four times).
+    /// the four calls evaluate `sin`/`cos` of the heading four times). Its step is
+    /// [`RobotModel::step`]'s bit for bit: an SQP reads the defects at its iterate off the QP
+    /// built from it.
     pub fn linearize(&self, dt: f64, x: &[f64], u: &[f64], lambda: &[f64]) -> Linearization {
         let n = self.state_dim();
         let m = self.input_dim();
@@ -170,7 +173,7 @@ impl RobotModel {
             ju,
             hessian: h,
         } = &mut out;
-        let (s, c) = x[2].sin_cos();
+        let (s, c) = math::sin_cos(x[2]);
         match *self {
             RobotModel::Unicycle => {
                 step[0] = x[0] + dt * u[0] * c;
@@ -186,12 +189,13 @@ impl RobotModel {
             }
             RobotModel::Bicycle { wheelbase_m } => {
                 let v = x[3];
-                let cd = u[1].cos();
-                let tan = u[1].tan();
+                let cd = math::cos(u[1]);
+                let tan = math::tan(u[1]);
                 let sec2 = 1.0 / (cd * cd);
                 step[0] = x[0] + dt * v * c;
                 step[1] = x[1] + dt * v * s;
-                step[2] = x[2] + dt * v * tan / wheelbase_m;
+                // Associated as `step_prepared` does, so the two agree bit for bit.
+                step[2] = x[2] + dt * v * (tan / wheelbase_m);
                 step[3] = x[3] + dt * u[0];
                 jx[2 * n] = -dt * v * s;
                 jx[1 + 2 * n] = dt * v * c;
@@ -218,13 +222,13 @@ impl RobotModel {
         out[..n * 2].fill(0.0);
         match *self {
             RobotModel::Unicycle => {
-                let (s, c) = x[2].sin_cos();
+                let (s, c) = math::sin_cos(x[2]);
                 out[0] = dt * c;
                 out[1] = dt * s;
                 out[2 + n] = dt;
             }
             RobotModel::Bicycle { wheelbase_m } => {
-                let sec = 1.0 / u[1].cos();
+                let sec = 1.0 / math::cos(u[1]);
                 out[3] = dt;
                 out[2 + n] = dt * x[3] * sec * sec / wheelbase_m;
             }
@@ -477,7 +481,7 @@ mod tests {
     }
 
     proptest! {
-        /// `linearize` gives exactly what the four separate functions give.
+        /// `linearize` gives what the four separate functions give, its step bit for bit.
         #[test]
         fn linearize_equals_the_separate_functions(
             x in prop::array::uniform4(-3.0..3.0_f64),
@@ -497,7 +501,7 @@ mod tests {
                 let close = |a: &[f64], b: &[f64]| {
                     a.iter().zip(b).all(|(p, q)| (p - q).abs() <= 1e-14 * (1.0 + q.abs()))
                 };
-                prop_assert!(close(&f[..n], &f2[..n]));
+                prop_assert_eq!(&f[..n], &f2[..n]);
                 prop_assert!(close(&jx[..n * n], &jx2[..n * n]));
                 prop_assert!(close(&ju[..2 * n], &ju2[..2 * n]));
                 prop_assert!(close(&h.xx, &h2.xx) && close(&h.ux, &h2.ux) && close(&h.uu, &h2.uu));

@@ -4,6 +4,7 @@
 //! paper eq. (dr_constraint_tightening) with the obstacle's own covariance `Σc`, and its inverse,
 //! the least risk at which a step passes (docs/risk.md).
 
+use crate::math;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{ConvexPolygon, Point, Rect};
@@ -131,14 +132,14 @@ pub fn normal_quantile(p: f64) -> f64 {
             / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
     };
     let x = if p < P_LOW {
-        tail((-2.0 * p.ln()).sqrt())
+        tail((-2.0 * math::ln(p)).sqrt())
     } else if p <= 1.0 - P_LOW {
         let q = p - 0.5;
         let r = q * q;
         (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
             / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     } else {
-        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+        -tail((-2.0 * math::ln(1.0 - p)).sqrt())
     };
     // Halley refinement. For p near 1 the error is measured in the upper tail to keep precision.
     let e = if p > 0.5 {
@@ -146,7 +147,7 @@ pub fn normal_quantile(p: f64) -> f64 {
     } else {
         0.5 * libm::erfc(-x / std::f64::consts::SQRT_2) - p
     };
-    let u = e * (2.0 * std::f64::consts::PI).sqrt() * (0.5 * x * x).exp();
+    let u = e * (2.0 * std::f64::consts::PI).sqrt() * math::exp(0.5 * x * x);
     x - u / (1.0 + 0.5 * x * u)
 }
 

@@ -5,6 +5,8 @@
 //! same samples in every build, on every dependency upgrade, in one process or many. That is what the
 //! replay tests and the per-trial Monte Carlo seeds rely on.
 
+use crate::math;
+
 /// xoshiro256** (Blackman & Vigna), seeded through SplitMix64 so that any `u64` seed is usable.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Rng {
@@ -76,14 +78,14 @@ impl Rng {
             let b = 2.0 * self.uniform() - 1.0;
             let s = a * a + b * b;
             if s > 0.0 && s < 1.0 {
-                return a * (-2.0 * s.ln() / s).sqrt();
+                return a * (-2.0 * math::ln(s) / s).sqrt();
             }
         }
     }
 
     /// One draw of Exp(1).
     pub fn exponential(&mut self) -> f64 {
-        -self.uniform_open0().ln()
+        -math::ln(self.uniform_open0())
     }
 
     /// One draw of Gamma(shape, 1) for `shape ≥ 1` (Marsaglia and Tsang, 2000: exact by
@@ -100,7 +102,7 @@ impl Rng {
             }
             let v = v * v * v;
             let u = self.uniform_open0();
-            if u.ln() < 0.5 * x * x + d - d * v + d * v.ln() {
+            if math::ln(u) < 0.5 * x * x + d - d * v + d * math::ln(v) {
                 return d * v;
             }
         }

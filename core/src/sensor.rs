@@ -1,6 +1,7 @@
 //! Sensor models `S(Z)` of the paper: the full joint state (unicycle scenario), and range/bearing to
 //! a landmark plus distorted obstacle positions (bicycle scenario), with their exact Jacobians.
 
+use crate::math;
 use serde::Serialize;
 
 use crate::linalg::wrap_angle;
@@ -40,7 +41,7 @@ impl SensorModel {
         SensorModel::RangeBearing {
             landmark,
             distortion_rad,
-            obstacle_gains: [distortion_rad.cos(), distortion_rad.sin()],
+            obstacle_gains: [math::cos(distortion_rad), math::sin(distortion_rad)],
         }
     }
 
@@ -73,7 +74,7 @@ impl SensorModel {
                 let dx = z[0] - landmark[0];
                 let dy = z[1] - landmark[1];
                 out[0] = (dx * dx + dy * dy).sqrt();
-                out[1] = wrap_angle(dy.atan2(dx) - z[2]);
+                out[1] = wrap_angle(math::atan2(dy, dx) - z[2]);
                 let k = (z.len() - robot_dim) / 2;
                 for j in 0..k {
                     out[2 + 2 * j] = c * z[robot_dim + 2 * j];

@@ -6,6 +6,7 @@
 //! estimators). Axes in metres with ticks and a legend of what is drawn, unless `--bare`. Reads
 //! only the files, so it also draws plans and runs made elsewhere.
 
+use nrb_core::math;
 use std::path::Path;
 
 use anyhow::{Context, bail};
@@ -62,12 +63,15 @@ fn ellipse(c: (f64, f64), cov: [[f64; 2]; 2]) -> Vec<(f64, f64)> {
     let tr = 0.5 * (a + d);
     let disc = (0.25 * (a - d).powi(2) + b * b).sqrt();
     let (l1, l2) = ((tr + disc).max(0.0), (tr - disc).max(0.0));
-    let angle = 0.5 * (2.0 * b).atan2(a - d);
-    let (s, co) = angle.sin_cos();
+    let angle = 0.5 * math::atan2(2.0 * b, a - d);
+    let (s, co) = math::sin_cos(angle);
     (0..=48)
         .map(|k| {
             let t = k as f64 / 48.0 * std::f64::consts::TAU;
-            let (x, y) = (2.0 * l1.sqrt() * t.cos(), 2.0 * l2.sqrt() * t.sin());
+            let (x, y) = (
+                2.0 * l1.sqrt() * math::cos(t),
+                2.0 * l2.sqrt() * math::sin(t),
+            );
             (c.0 + co * x - s * y, c.1 + s * x + co * y)
         })
         .collect()
@@ -389,7 +393,7 @@ where
             start
                 .into_iter()
                 .chain([goal_centre])
-                .map(|p| (p.0 - c.0).hypot(p.1 - c.1))
+                .map(|p| math::hypot(p.0 - c.0, p.1 - c.1))
                 .fold(f64::INFINITY, f64::min)
         };
         let corners = [

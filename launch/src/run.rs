@@ -5,6 +5,7 @@
 //! finished. Afterwards iceoryx2's dead-node cleanup removes whatever the run left in shared
 //! memory.
 
+use nrb_core::math;
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::{Child, ExitStatus};
@@ -227,7 +228,7 @@ struct Live {
 fn dist_to_rect(r: &nrb_core::Rect, p: [f64; 2]) -> f64 {
     let dx = (r.x[0] - p[0]).max(p[0] - r.x[1]).max(0.0);
     let dy = (r.y[0] - p[1]).max(p[1] - r.y[1]).max(0.0);
-    dx.hypot(dy)
+    math::hypot(dx, dy)
 }
 
 impl Live {
@@ -479,7 +480,7 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
                 while let Some(t) = truth.try_recv()? {
                     let p = [t.z[0], t.z[1]];
                     if let Some(q) = live.last_pos {
-                        live.path_length += (p[0] - q[0]).hypot(p[1] - q[1]);
+                        live.path_length += math::hypot(p[0] - q[0], p[1] - q[1]);
                     }
                     live.last_pos = Some(p);
                 }

@@ -3,6 +3,7 @@
 //! Foxglove's 3D panel draws a run without any plug-in. [`Painter`] turns a run's message
 //! stream into these updates, for the recorder and the live Foxglove server alike.
 
+use nrb_core::math;
 use std::collections::BTreeMap;
 
 use nrb_bus::Message;
@@ -221,15 +222,15 @@ pub fn ellipse(c: [f64; 2], p: [f64; 4]) -> Vec<[f64; 2]> {
     let mean = 0.5 * (a + d);
     let r = (0.25 * (a - d) * (a - d) + b * b).sqrt();
     let (l1, l2) = ((mean + r).max(0.0), (mean - r).max(0.0));
-    let phi = 0.5 * (2.0 * b).atan2(a - d);
+    let phi = 0.5 * math::atan2(2.0 * b, a - d);
     let (s1, s2) = (2.0 * l1.sqrt(), 2.0 * l2.sqrt());
     (0..24)
         .map(|k| {
             let th = k as f64 * std::f64::consts::TAU / 24.0;
-            let (ex, ey) = (s1 * th.cos(), s2 * th.sin());
+            let (ex, ey) = (s1 * math::cos(th), s2 * math::sin(th));
             [
-                c[0] + ex * phi.cos() - ey * phi.sin(),
-                c[1] + ex * phi.sin() + ey * phi.cos(),
+                c[0] + ex * math::cos(phi) - ey * math::sin(phi),
+                c[1] + ex * math::sin(phi) + ey * math::cos(phi),
             ]
         })
         .collect()
@@ -300,13 +301,13 @@ pub fn robot(
         .map(|k| {
             let a = k as f64 * std::f64::consts::TAU / 24.0;
             [
-                x + s.robot_radius_m * a.cos(),
-                y + s.robot_radius_m * a.sin(),
+                x + s.robot_radius_m * math::cos(a),
+                y + s.robot_radius_m * math::sin(a),
             ]
         })
         .collect();
     let r = s.robot_radius_m.max(0.2);
-    let heading = [[x, y], [x + r * th.cos(), y + r * th.sin()]];
+    let heading = [[x, y], [x + r * math::cos(th), y + r * math::sin(th)]];
     let mut lines = vec![line(1, &disc, 0.03, ROBOT), line(0, &heading, 0.03, ROBOT)];
     if let Some((mean, cov)) = estimate {
         let n = mean.len();

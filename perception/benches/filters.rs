@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the filters' hot paths: one UKF predict+update for the unicycle (n = 5)
 //! and bicycle (n = 6) scenarios, the EKF for comparison, and a 30-step covariance propagation.
 
+use nrb_core::math;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -45,7 +46,7 @@ fn propagation(c: &mut Criterion) {
     let start = *f.estimate();
     let mut p = Propagator::new(f, &s.model, s.sensor);
     let inputs: Vec<f64> = (0..30)
-        .flat_map(|k| [0.4, 0.3 * (k as f64 * 0.2).sin()])
+        .flat_map(|k| [0.4, 0.3 * math::sin(k as f64 * 0.2)])
         .collect();
     let mut out = Vec::with_capacity(30);
     c.bench_function("ukf covariance propagation, 30 steps (unicycle)", |b| {

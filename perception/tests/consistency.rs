@@ -3,6 +3,7 @@
 //! scenario models, propagation is deterministic, and a broken covariance is an error, not a panic.
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use nrb_core::math;
 use nrb_core::scenario::UkfParams;
 use nrb_core::{JointModel, RobotModel, Scenario, SensorModel};
 use nrb_perception::{Decorrelated, Ekf, FilterError, Gaussian, Propagator, Stage, Ukf};
@@ -87,10 +88,10 @@ fn linear_case(cross_scale: f64) {
     };
     let mut y_prev = SVector::<f64, N>::zeros();
     for t in 0..100 {
-        let omega = 0.3 * (t as f64 * 0.1).cos();
+        let omega = 0.3 * math::cos(t as f64 * 0.1);
         // A deterministic, wandering measurement sequence: linearity, not realism, is the point.
         let y = SVector::<f64, N>::from_fn(|i, _| {
-            x0[i] + 0.05 * ((t * (i + 1)) as f64 * 0.37).sin() + 0.01 * t as f64
+            x0[i] + 0.05 * math::sin((t * (i + 1)) as f64 * 0.37) + 0.01 * t as f64
         });
         if t > 0 {
             let u = [0.0, omega];
@@ -243,7 +244,7 @@ fn bicycle_ukf_is_consistent() {
     let c = monte_carlo::<6, 4>(&s, 100, |t| {
         [
             if t < 20 { 0.5 } else { 0.0 },
-            0.1 * (t as f64 * 0.05).sin(),
+            0.1 * math::sin(t as f64 * 0.05),
         ]
     });
     check("bicycle", c, 6, 4);
@@ -261,7 +262,7 @@ fn unicycle_ukf_is_consistent_with_gaussian_noise() {
         .replace("measurement = 1e-7", "measurement = 1e-3");
     let s = Scenario::from_toml_str(&text, "unicycle-1e-3").unwrap();
     assert_eq!(s.noise.measurement[(0, 0)], 1e-3);
-    let c = monte_carlo::<5, 5>(&s, 100, |t| [0.4, 0.5 * (t as f64 * 0.07).sin()]);
+    let c = monte_carlo::<5, 5>(&s, 100, |t| [0.4, 0.5 * math::sin(t as f64 * 0.07)]);
     check("unicycle", c, 5, 5);
 }
 
@@ -272,7 +273,7 @@ fn propagation_is_deterministic_and_shrinks_the_start_covariance() {
     let start = *f.estimate();
     let mut p = Propagator::new(f, &s.model, s.sensor);
     let inputs: Vec<f64> = (0..30)
-        .flat_map(|k| [0.5, 0.2 * (k as f64).sin()])
+        .flat_map(|k| [0.5, 0.2 * math::sin(k as f64)])
         .collect();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     p.run(&start, &inputs, 2, &mut a).unwrap();
@@ -345,7 +346,7 @@ fn ekf_propagation_equals_the_ukf_where_linear_and_differs_on_the_bicycle() {
     let mut by_ukf = Propagator::new(ukf, &s.model, s.sensor);
     let mut by_ekf = Propagator::new(Ekf::<5, 5>::from_scenario(&s).unwrap(), &s.model, s.sensor);
     let turning: Vec<f64> = (0..30)
-        .flat_map(|k| [0.0, 0.3 * (k as f64 * 0.4).cos()])
+        .flat_map(|k| [0.0, 0.3 * math::cos(k as f64 * 0.4)])
         .collect();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     by_ukf.run(&start, &turning, 2, &mut a).unwrap();
@@ -367,7 +368,12 @@ fn ekf_propagation_equals_the_ukf_where_linear_and_differs_on_the_bicycle() {
     let mut by_ukf = Propagator::new(ukf, &s.model, s.sensor);
     let mut by_ekf = Propagator::new(Ekf::<6, 4>::from_scenario(&s).unwrap(), &s.model, s.sensor);
     let driving: Vec<f64> = (0..40)
-        .flat_map(|k| [if k < 20 { 1.0 } else { 0.0 }, 0.3 * (k as f64 * 0.2).sin()])
+        .flat_map(|k| {
+            [
+                if k < 20 { 1.0 } else { 0.0 },
+                0.3 * math::sin(k as f64 * 0.2),
+            ]
+        })
         .collect();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     by_ukf.run(&start, &driving, 2, &mut a).unwrap();

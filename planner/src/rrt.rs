@@ -23,6 +23,7 @@
 //! gathered by candidate index, so the tree is the same for any thread count.
 
 use nalgebra::SVector;
+use nrb_core::math;
 use nrb_core::scenario::{DistanceMetric, Neighbors, Resteer, Sampling, Scenario};
 use nrb_core::{CheckKind, Rect, Rng};
 use nrb_perception::Gaussian;
@@ -212,7 +213,7 @@ pub fn nonholonomic_distance(from: [f64; 3], to: [f64; 3], k_phi: f64, k_delta: 
     use nrb_core::linalg::wrap_angle;
     let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
     let r = (dx * dx + dy * dy).sqrt();
-    let los = dy.atan2(dx);
+    let los = math::atan2(dy, dx);
     let delta = wrap_angle(from[2] - los);
     let phi = wrap_angle(to[2] - los);
     (r * r + k_phi * k_phi * phi * phi).sqrt() + k_delta * delta.abs()
@@ -377,14 +378,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     /// The shrinking radius `min(γ (log n / n)^{1/(d+1)}, μ_max)` with d = 2.
     pub fn radius(&self) -> f64 {
         let n = self.node_count().max(2) as f64;
-        (self.gamma * (n.ln() / n).powf(1.0 / 3.0)).min(self.mu_max)
+        (self.gamma * math::powf(math::ln(n) / n, 1.0 / 3.0)).min(self.mu_max)
     }
 
     /// The k of the k-nearest form: `⌈e (1 + 1/d) log n⌉` with d = 2 (the dimension the radius
     /// form uses), the smallest k for which k-nearest RRT* is asymptotically optimal.
     pub fn k(&self) -> usize {
         let n = self.node_count().max(2) as f64;
-        (std::f64::consts::E * 1.5 * n.ln()).ceil() as usize
+        (std::f64::consts::E * 1.5 * math::ln(n)).ceil() as usize
     }
 
     /// NearNodes(target), sorted by id: within [`Planner::radius`], or the [`Planner::k`] nearest

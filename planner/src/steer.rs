@@ -8,6 +8,7 @@
 use nalgebra::SVector;
 use nrb_controller::{Nmpc, NmpcConfig, NmpcError, SolveStatus, Terminal};
 use nrb_core::Scenario;
+use nrb_core::math;
 use nrb_core::scenario::{CovarianceModel, PropagationEstimator, SteeringGuess, SteeringSolver};
 use nrb_perception::{Ekf, FilterError, Gaussian, PropagationFilter, Propagator, Ukf};
 
@@ -193,8 +194,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
                     c.r[(0, 0)],
                 );
                 edge.turn = Some(TurnBound {
-                    lateral: (dx * from[2].sin() - dy * from[2].cos()).abs(),
-                    along: (dx * from[2].cos() + dy * from[2].sin()).abs(),
+                    lateral: (dx * math::sin(from[2]) - dy * math::cos(from[2])).abs(),
+                    along: (dx * math::cos(from[2]) + dy * math::sin(from[2])).abs(),
                     rate_max: input_max(1),
                     effort: speed_effort(&swapped),
                 });
@@ -202,7 +203,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             nrb_core::RobotModel::Bicycle { wheelbase_m } => {
                 let steer_max = input_max(1);
                 if steer_max < std::f64::consts::FRAC_PI_2 {
-                    edge.kappa = steer_max.tan() / wheelbase_m;
+                    edge.kappa = math::tan(steer_max) / wheelbase_m;
                 }
                 edge.speed = from[3].abs();
                 edge.accel = input_max(0);

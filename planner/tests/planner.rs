@@ -5,6 +5,7 @@
 //! nodes, informed sampling and for the bicycle too, the same tree for any thread count, and a
 //! best cost that never increases.
 
+use nrb_core::math;
 use nrb_core::{Allocation, CheckKind, Scenario};
 use nrb_planner::{Planner, Steerer};
 
@@ -201,7 +202,7 @@ fn the_k_nearest_form_grows_its_own_tree() {
     let n = p.node_count();
     assert_eq!(
         p.k(),
-        (std::f64::consts::E * 1.5 * (n as f64).ln()).ceil() as usize
+        (std::f64::consts::E * 1.5 * math::ln(n as f64)).ceil() as usize
     );
     assert!(n > p.k(), "{n} nodes");
     let parents = p.nodes.iter().map(|n| n.parent).collect::<Vec<_>>();

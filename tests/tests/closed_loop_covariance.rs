@@ -6,6 +6,7 @@
 //! covariance does (which leaves out the tracking error).
 
 use nrb_core::Scenario;
+use nrb_core::math;
 use nrb_nodes::mission::{self, Estimator, Reference};
 use nrb_tests::nrb;
 use serde_json::Value;
@@ -117,7 +118,7 @@ fn the_closed_loop_model_predicts_the_true_spread_around_the_reference() {
         "the closed-loop model is off by {ratio_model}"
     );
     assert!(
-        (ratio_model.ln()).abs() < (ratio_estimate.ln()).abs(),
+        math::ln(ratio_model).abs() < math::ln(ratio_estimate).abs(),
         "the estimate's covariance ({ratio_estimate}) explains the spread better than the model ({ratio_model})"
     );
 }

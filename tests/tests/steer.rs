@@ -2,6 +2,7 @@
 //! here (not the library) re-verifies it: states follow the Euler dynamics of the inputs, inputs
 //! and positions respect their bounds, and the reported cost is the cost of those trajectories.
 
+use nrb_core::math;
 use nrb_tests::{nrb, nrb_ok};
 use serde_json::Value;
 
@@ -27,16 +28,16 @@ fn step(p: &Value, x: &[f64], u: &[f64]) -> Vec<f64> {
     let dt = p["dt"].as_f64().unwrap();
     match p["model"].as_str().unwrap() {
         "unicycle" => vec![
-            x[0] + dt * u[0] * x[2].cos(),
-            x[1] + dt * u[0] * x[2].sin(),
+            x[0] + dt * u[0] * math::cos(x[2]),
+            x[1] + dt * u[0] * math::sin(x[2]),
             x[2] + dt * u[1],
         ],
         _ => {
             let l = p["wheelbase"].as_f64().unwrap();
             vec![
-                x[0] + dt * x[3] * x[2].cos(),
-                x[1] + dt * x[3] * x[2].sin(),
-                x[2] + dt * x[3] * u[1].tan() / l,
+                x[0] + dt * x[3] * math::cos(x[2]),
+                x[1] + dt * x[3] * math::sin(x[2]),
+                x[2] + dt * x[3] * math::tan(u[1]) / l,
                 x[3] + dt * u[0],
             ]
         }

@@ -32,6 +32,7 @@
 //! this module's own.
 
 use nalgebra::{SMatrix, SVector};
+use nrb_core::math;
 
 use super::{Nmpc, SolveStatus};
 
@@ -326,10 +327,10 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                 theta += (b.trial_w[j] - b.trial_s[j]).abs();
             }
             if b.lo[j].is_finite() {
-                phi -= mu * (b.trial_s[j] - b.lo[j]).ln();
+                phi -= mu * math::ln(b.trial_s[j] - b.lo[j]);
             }
             if b.hi[j].is_finite() {
-                phi -= mu * (b.hi[j] - b.trial_s[j]).ln();
+                phi -= mu * math::ln(b.hi[j] - b.trial_s[j]);
             }
         }
         (theta, if phi.is_nan() { f64::INFINITY } else { phi })
@@ -700,7 +701,7 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             }
             // The monotone barrier update, as often as the barrier problem is solved well enough.
             while mu > tol / 10.0 && error(b, mu) <= KAPPA_EPSILON * mu {
-                mu = (tol / 10.0).max((KAPPA_MU * mu).min(mu.powf(THETA_MU)));
+                mu = (tol / 10.0).max((KAPPA_MU * mu).min(math::powf(mu, THETA_MU)));
                 b.filter.clear();
             }
             let tau = TAU_MIN.max(1.0 - mu);
@@ -761,7 +762,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
             let alpha_min = if slope < 0.0 {
                 let mut m = GAMMA_THETA.min(-GAMMA_PHI * theta / slope);
                 if theta <= theta_min {
-                    m = m.min(SWITCH_DELTA * theta.powf(S_THETA) / (-slope).powf(S_PHI));
+                    m = m
+                        .min(SWITCH_DELTA * math::powf(theta, S_THETA) / math::powf(-slope, S_PHI));
                 }
                 // At a feasible iterate (θ = 0) the formula gives 0, and halving would never
                 // stop short of it.
@@ -781,7 +783,8 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
                     return Verdict::Refused;
                 }
                 let switching = slope < 0.0
-                    && alpha * (-slope).powf(S_PHI) > SWITCH_DELTA * theta.powf(S_THETA);
+                    && alpha * math::powf(-slope, S_PHI)
+                        > SWITCH_DELTA * math::powf(theta, S_THETA);
                 if switching && theta <= theta_min {
                     if phi_t <= phi + ETA_PHI * alpha * slope {
                         Verdict::Armijo

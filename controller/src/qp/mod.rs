@@ -311,6 +311,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nrb_core::math;
 
     /// A double integrator with a box on the input and on the position: the QP solution must be
     /// feasible, satisfy the dynamics and meet the KKT conditions with non-negative multipliers.
@@ -380,16 +381,22 @@ mod tests {
                 st.a = SMatrix::<f64, 3, 3>::new(
                     1.0,
                     0.0,
-                    -0.2 * th.sin(),
+                    -0.2 * math::sin(th),
                     0.0,
                     1.0,
-                    0.2 * th.cos(),
+                    0.2 * math::cos(th),
                     0.0,
                     0.0,
                     1.0,
                 );
-                st.b =
-                    SMatrix::<f64, 3, 2>::new(0.2 * th.cos(), 0.0, 0.2 * th.sin(), 0.0, 0.0, 0.2);
+                st.b = SMatrix::<f64, 3, 2>::new(
+                    0.2 * math::cos(th),
+                    0.0,
+                    0.2 * math::sin(th),
+                    0.0,
+                    0.0,
+                    0.2,
+                );
                 st.c = SVector::<f64, 3>::new(0.01, -0.02, 0.0) * (k % 3) as f64;
                 st.q = SMatrix::<f64, 3, 3>::from_diagonal(&SVector::<f64, 3>::new(2.0, 2.0, 0.2));
                 st.r = SMatrix::<f64, 2, 2>::identity() * 2.0;

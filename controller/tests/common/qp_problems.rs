@@ -8,6 +8,7 @@ use clarabel::solver::{
 };
 use nalgebra::{DMatrix, SMatrix, SVector};
 use nrb_controller::qp::RiccatiQp;
+use nrb_core::math;
 
 /// A unicycle-like linearization along a turning path: heading couples into the position
 /// through the speed, input boxes tight enough to saturate, and (with `walls`) position bounds
@@ -24,15 +25,16 @@ pub fn unicycle_qp(n: usize, seed: u64, walls: bool) -> RiccatiQp<3, 2> {
         st.a = SMatrix::<f64, 3, 3>::new(
             1.0,
             0.0,
-            -0.2 * v * th.sin(),
+            -0.2 * v * math::sin(th),
             0.0,
             1.0,
-            0.2 * v * th.cos(),
+            0.2 * v * math::cos(th),
             0.0,
             0.0,
             1.0,
         );
-        st.b = SMatrix::<f64, 3, 2>::new(0.2 * th.cos(), 0.0, 0.2 * th.sin(), 0.0, 0.0, 0.2);
+        st.b =
+            SMatrix::<f64, 3, 2>::new(0.2 * math::cos(th), 0.0, 0.2 * math::sin(th), 0.0, 0.0, 0.2);
         st.c = SVector::<f64, 3>::new(
             rng.uniform_in(-0.02, 0.02),
             rng.uniform_in(-0.02, 0.02),

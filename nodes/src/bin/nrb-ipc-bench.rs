@@ -5,6 +5,7 @@
 //! trajectory and the time to move one through the gateway's code. The second process is this
 //! program with `--echo`.
 
+use nrb_core::math;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::process::{Child, Command};
@@ -366,7 +367,7 @@ fn gateway_form() -> anyhow::Result<()> {
     for (k, p) in m.points.iter_mut().enumerate() {
         let f = k as f64 * 1e-3;
         p.step = k as u64;
-        p.x = [f, 2.0 * f + 0.1, f.sin(), 0.0];
+        p.x = [f, 2.0 * f + 0.1, math::sin(f), 0.0];
         p.u = [0.3 + f, -0.2 * f];
         p.p_xy = [1e-4 * (1.0 + f), 1e-6, 1e-6, 2e-4 * (1.0 + f)];
     }

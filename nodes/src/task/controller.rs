@@ -7,6 +7,7 @@ use nrb_bus::InputStatus;
 use nrb_bus::msg::{ControlInput, MAX_REFERENCE, PlanRequest, StateEstimate, Trajectory};
 use nrb_controller::{NmpcConfig, SolveStatus, Terminal, Tracker};
 use nrb_core::Scenario;
+use nrb_core::math;
 
 use super::{END, TaskError};
 
@@ -58,7 +59,10 @@ impl<const NX: usize> Tracking<NX> {
     fn deviation(&self, e: &StateEstimate) -> Option<f64> {
         let (start, states) = self.current.as_ref()?;
         let k = (e.t as usize).saturating_sub(*start).min(states.len() - 1);
-        Some((e.mean[0] - states[k][0]).hypot(e.mean[1] - states[k][1]))
+        Some(math::hypot(
+            e.mean[0] - states[k][0],
+            e.mean[1] - states[k][1],
+        ))
     }
 
     fn control(&mut self, e: &StateEstimate) -> ControlInput {
