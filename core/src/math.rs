@@ -7,9 +7,10 @@
 //! (`GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA,-AVX2`, as on a CPU without them), came out different
 //! (`tests/tests/host_independence.rs`). Other C libraries and versions differ again. These are
 //! the `libm` crate's, a Rust port of musl's: no CPU dispatch (its only hardware paths, `sqrt` and
-//! `fma`, are exactly rounded whichever runs), and Rust never fuses a multiply and an add unasked,
-//! so one build gives one result everywhere. Their error is under one unit in the last place, as
-//! glibc's; `sincos` was also 1.4× faster than glibc's here (BENCHMARKS.md).
+//! `fma`, are exactly rounded whichever of their paths runs), and Rust never fuses a multiply and an
+//! add unasked, so one build gives one result on every host with SSE2 or NEON (every x86-64 and
+//! aarch64; 32-bit x86 without SSE2 gets x87 code for `exp`). Their error is under one unit in the
+//! last place, as glibc's; `sincos` was also about 1.3× faster than glibc's here (BENCHMARKS.md).
 //!
 //! `sqrt`, `abs`, `floor` and the like are exactly rounded by IEEE 754 and stay `f64`'s.
 

@@ -151,6 +151,20 @@ pub(crate) fn look(procs: &mut [Proc]) -> anyhow::Result<(Option<usize>, bool)> 
     Ok((failed.map(|(_, k)| k), all_done))
 }
 
+/// The child that ended badly first ([`look`]), given a moment to be seen: a child killed by a
+/// signal is reaped a little after the failures it caused elsewhere. `None` when all still run
+/// (or ended well) after it.
+fn child_failure(procs: &mut [Proc]) -> anyhow::Result<Option<usize>> {
+    let deadline = Instant::now() + Duration::from_millis(500);
+    loop {
+        let (failed_first, _) = look(procs)?;
+        if failed_first.is_some() || Instant::now() >= deadline {
+            return Ok(failed_first);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// `RunEnd::ProcessFailed` of `p`, which has ended.
 pub(crate) fn failed(p: &mut Proc) -> RunEnd {
     RunEnd::ProcessFailed {
@@ -532,6 +546,21 @@ pub fn run(s: &Scenario, o: &RunOptions) -> anyhow::Result<RunEnd> {
             },
         )
     })();
+    // A child killed while it made a service leaves it half made, and this process's own open
+    // of it then fails (iceoryx2's `HangsInCreation`): the child's end is the cause, so it is
+    // what the run reports. Looked for before `stop_all`, whose signals end the others too; not
+    // after a stop asked for, which ends the children as well.
+    let result = match result {
+        Err(e) if end.is_none() && !bus.termination_requested() => match child_failure(&mut procs)?
+        {
+            Some(k) => {
+                end = Some(failed(&mut procs[k]));
+                Ok(())
+            }
+            None => Err(e),
+        },
+        r => r,
+    };
     if !o.quiet {
         progress_line.update(true, || live.line(s));
         progress_line.finish();

@@ -36,8 +36,8 @@ fn probe(tunables: Option<&str>) -> Option<String> {
 }
 
 /// `nrb ARGS` (from the repository root, exit 0) as JSON on standard output, without the fields
-/// that are wall-clock times.
-fn run(args: &[&str], tunables: Option<&str>) -> Value {
+/// that are wall-clock times, written out again (so that `-0.0` and `0.0` differ).
+fn run(args: &[&str], tunables: Option<&str>) -> String {
     let mut c = Command::new(nrb_binary());
     c.args(args).current_dir(repo_root());
     if let Some(t) = tunables {
@@ -56,7 +56,7 @@ fn run(args: &[&str], tunables: Option<&str>) -> Value {
             o.remove(k);
         }
     }
-    v
+    serde_json::to_string(&v).expect("JSON")
 }
 
 #[test]
