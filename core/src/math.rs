@@ -75,6 +75,13 @@ pub fn powf(x: f64, y: f64) -> f64 {
     libm::pow(x, y)
 }
 
+/// The complementary error function `1 − erf x`, accurate in the far tail (the Gaussian risk
+/// bounds).
+#[inline]
+pub fn erfc(x: f64) -> f64 {
+    libm::erfc(x)
+}
+
 /// `√(x² + y²)` without overflow or underflow in between.
 #[inline]
 pub fn hypot(x: f64, y: f64) -> f64 {

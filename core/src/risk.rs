@@ -69,7 +69,7 @@ pub fn face_risk(kind: CheckKind, margin: f64, sigma: f64) -> f64 {
     let ratio = margin * (1.0 - RISK_MARGIN_SHRINK) / sigma;
     let risk = match kind {
         CheckKind::Dr => 1.0 / (1.0 + ratio * ratio),
-        CheckKind::Gaussian => 0.5 * libm::erfc(ratio / std::f64::consts::SQRT_2),
+        CheckKind::Gaussian => 0.5 * math::erfc(ratio / std::f64::consts::SQRT_2),
     };
     risk.max(MIN_RISK)
 }
@@ -85,7 +85,7 @@ pub fn passes(kind: CheckKind, alpha: f64, margin: f64, sigma: f64) -> bool {
 
 /// Standard normal CDF.
 pub fn normal_cdf(x: f64) -> f64 {
-    0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)
+    0.5 * math::erfc(-x / std::f64::consts::SQRT_2)
 }
 
 /// Standard normal quantile `Φ⁻¹(p)` for `p ∈ (0, 1)`: Acklam's rational approximation (relative
@@ -143,9 +143,9 @@ pub fn normal_quantile(p: f64) -> f64 {
     };
     // Halley refinement. For p near 1 the error is measured in the upper tail to keep precision.
     let e = if p > 0.5 {
-        -(0.5 * libm::erfc(x / std::f64::consts::SQRT_2) - (1.0 - p))
+        -(0.5 * math::erfc(x / std::f64::consts::SQRT_2) - (1.0 - p))
     } else {
-        0.5 * libm::erfc(-x / std::f64::consts::SQRT_2) - p
+        0.5 * math::erfc(-x / std::f64::consts::SQRT_2) - p
     };
     let u = e * (2.0 * std::f64::consts::PI).sqrt() * math::exp(0.5 * x * x);
     x - u / (1.0 + 0.5 * x * u)

@@ -4,9 +4,9 @@
 //! them gets, `GLIBC_TUNABLES`), give the same bits. Before `nrb_core::math` they did not: the
 //! unicycle's 300-iteration plan came out different.
 //!
-//! The test first shows that the switch changes the platform's functions here (Python's
-//! `math.sin` and `math.cos` over a sweep, which call glibc's); on a host where it does not
-//! (another C library, a CPU without FMA, no Python) there is nothing to compare and it says so.
+//! The test first shows that the switch changes the platform's functions here (`f64::sin` and
+//! `cos` over a sweep, `src/bin/platform-sin.rs`); on a host where it does not (another C
+//! library, a CPU without FMA) there is nothing to compare and it says so.
 
 use std::process::Command;
 
@@ -16,23 +16,16 @@ use serde_json::Value;
 /// What a CPU without FMA or AVX2 gets from glibc.
 const WITHOUT_FMA: &str = "glibc.cpu.hwcaps=-AVX2,-FMA";
 
-const PROBE: &str = "import math, hashlib
-h = hashlib.sha256()
-for i in range(200000):
-    x = (i - 100000) * 9.59e-4
-    h.update(math.sin(x).hex().encode()); h.update(math.cos(x).hex().encode())
-print(h.hexdigest())";
-
-fn probe(tunables: Option<&str>) -> Option<String> {
-    let mut c = Command::new("python3");
-    c.args(["-c", PROBE]);
+/// The hash of the platform's `sin` and `cos` over a sweep (`src/bin/platform-sin.rs`), run
+/// with `tunables` or without.
+fn probe(tunables: Option<&str>) -> String {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_platform-sin"));
     if let Some(t) = tunables {
         c.env("GLIBC_TUNABLES", t);
     }
-    let out = c.output().ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).into_owned())
+    let out = c.output().expect("the probe starts");
+    assert!(out.status.success(), "the probe failed");
+    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 /// `nrb ARGS` (from the repository root, exit 0) as JSON on standard output, without the fields
@@ -61,11 +54,10 @@ fn run(args: &[&str], tunables: Option<&str>) -> String {
 
 #[test]
 fn results_do_not_depend_on_the_c_librarys_build_of_the_elementary_functions() {
-    let (native, without) = (probe(None), probe(Some(WITHOUT_FMA)));
-    if native.is_none() || native == without {
+    if probe(None) == probe(Some(WITHOUT_FMA)) {
         eprintln!(
             "skipped: GLIBC_TUNABLES={WITHOUT_FMA} does not change the platform's sin and cos here \
-             (not glibc on a CPU with FMA, or no python3), so there is no other build to compare"
+             (not glibc on a CPU with FMA), so there is no other build to compare"
         );
         return;
     }
