@@ -35,7 +35,10 @@ pub(crate) fn convexify<const NX: usize, const NU: usize>(
             h[(NX + i, NX + j)] = r[(i, j)];
         }
     }
-    if nrb_core::linalg::SmallCholesky::new(&h).is_some() {
+    // On the stage's own block: the identity that pads it to `MAX_STAGE` cannot change the
+    // answer, but factorizing it too more than doubled the work of a stage (64 times that of
+    // the first stage's input block).
+    if nrb_core::linalg::SmallCholesky::leading_block_is_positive_definite(&h, NX + NU) {
         return;
     }
     let scale = h.amax().max(1.0);

@@ -29,17 +29,31 @@ impl<const D: usize> SmallCholesky<D> {
     #[inline]
     pub fn new(a: &SMatrix<f64, D, D>) -> Option<Self> {
         let mut l = SMatrix::<f64, D, D>::zeros();
-        for j in 0..D {
+        Self::factor_leading(a, D, &mut l).then_some(Self { l })
+    }
+
+    /// Whether the leading `n × n` block of `a` is positive definite: the factorization of
+    /// [`SmallCholesky::new`] on that block alone (for a matrix padded to a fixed size).
+    #[inline]
+    pub fn leading_block_is_positive_definite(a: &SMatrix<f64, D, D>, n: usize) -> bool {
+        Self::factor_leading(a, n.min(D), &mut SMatrix::zeros())
+    }
+
+    /// The factor of the leading `n × n` block into `l`; false at a pivot that is not positive
+    /// (or not finite).
+    #[inline(always)]
+    fn factor_leading(a: &SMatrix<f64, D, D>, n: usize, l: &mut SMatrix<f64, D, D>) -> bool {
+        for j in 0..n {
             let mut d = a[(j, j)];
             for k in 0..j {
                 d -= l[(j, k)] * l[(j, k)];
             }
             if !(d > 0.0 && d.is_finite()) {
-                return None;
+                return false;
             }
             let d = d.sqrt();
             l[(j, j)] = d;
-            for i in (j + 1)..D {
+            for i in (j + 1)..n {
                 let mut v = a[(i, j)];
                 for k in 0..j {
                     v -= l[(i, k)] * l[(j, k)];
@@ -47,7 +61,7 @@ impl<const D: usize> SmallCholesky<D> {
                 l[(i, j)] = v / d;
             }
         }
-        Some(Self { l })
+        true
     }
 
     /// A factor kept from [`SmallCholesky::new`] (`l` is its [`SmallCholesky::l`]).
@@ -266,6 +280,25 @@ mod tests {
         assert!(SmallCholesky::new(&indefinite).is_none());
         assert!(SmallCholesky::new(&SMatrix::<f64, 2, 2>::from_diagonal_element(0.0)).is_none());
         assert!(SmallCholesky::new(&SMatrix::<f64, 1, 1>::new(f64::NAN)).is_none());
+        // The leading block alone: what lies outside it does not count, what lies inside does.
+        assert!(!SmallCholesky::leading_block_is_positive_definite(
+            &indefinite,
+            5
+        ));
+        assert!(SmallCholesky::leading_block_is_positive_definite(
+            &indefinite,
+            4
+        ));
+        let mut inside = a;
+        inside[(1, 1)] = f64::NAN;
+        assert!(!SmallCholesky::leading_block_is_positive_definite(
+            &inside, 2
+        ));
+        assert!(SmallCholesky::leading_block_is_positive_definite(
+            &inside, 1
+        ));
+        // Over the whole matrix it is `new`'s answer.
+        assert!(SmallCholesky::leading_block_is_positive_definite(&a, 9));
     }
 
     #[test]
