@@ -218,6 +218,12 @@ pub fn announce_while_within(
     let ready = bus.sender(topic::READY)?;
     let deadline = Instant::now() + timeout;
     let mut seq = 0;
+    // Only a sim once seen and then gone ends the wait early. One not yet seen may still be on
+    // its way: started after this process by hand, or on another host, whose stand-in appears
+    // only once that host's token arrives (seconds on a loaded machine, minutes for a person
+    // walking to it). The barrier's timeout bounds that wait, and `nrb run` stops everyone at
+    // once when a process it started fails.
+    let mut sim_seen = false;
     while Instant::now() < deadline {
         bus.check_termination()?;
         ready.send(&Heartbeat {
@@ -235,11 +241,23 @@ pub fn announce_while_within(
         // A stop that came during the wait above is why the sim is gone: `nrb run` signals
         // every process at once, and the sim may exit before this one looks again.
         bus.check_termination()?;
-        if seq > 20 && !bus.missing(&[Role::Sim])?.is_empty() {
-            bail!("the sim is not running (run id {})", bus.run_id());
+        let sim_alive = bus.missing(&[Role::Sim])?.is_empty();
+        if sim_alive {
+            sim_seen = true;
+        } else if sim_seen {
+            bail!(
+                "the sim stopped before it said `go` (run id {})",
+                bus.run_id()
+            );
         }
     }
-    bail!("no `go` from the sim within {timeout:?}")
+    if sim_seen {
+        bail!("no `go` from the sim within {timeout:?}")
+    }
+    bail!(
+        "no `go` from the sim within {timeout:?}: no sim of run {} appeared",
+        bus.run_id()
+    )
 }
 
 /// The sim's side of the barrier: waits until every role in `expect` has announced itself, then

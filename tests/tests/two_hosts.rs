@@ -112,6 +112,11 @@ fn any_role_on_the_other_host_gives_the_same_streams() {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let a = host_a(&a_out, &endpoint, remote, &[]);
         let run_id = format!("run{}-", a.id());
+        if remote == "sim" {
+            // A person reaches the other host seconds after the first one started: the
+            // processes here wait for a sim they have not yet seen until the barrier's timeout.
+            std::thread::sleep(Duration::from_secs(3));
+        }
         let b = host_b(&b_out, &endpoint, remote, KEY);
         let (b_code, b_err) = finish(b, "nrb join");
         let (a_code, a_err) = finish(a, "nrb run");
