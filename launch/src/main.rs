@@ -156,7 +156,8 @@ enum Command {
         /// The processes to replay.
         #[arg(long, value_delimiter = ',', default_value = "perception,controller")]
         nodes: Vec<String>,
-        /// Where the replayed processes' logs go (default: a temporary directory).
+        /// Where the replayed processes' logs go (default: a temporary directory, removed when
+        /// every message was identical and named otherwise).
         #[arg(long)]
         logs: Option<PathBuf>,
     },
@@ -489,9 +490,17 @@ fn run(cli: Cli) -> Result<(), Failure> {
             Ok(())
         }
         Command::Replay { file, nodes, logs } => {
+            // Without `--logs` the logs go to a directory of this process's own, removed when
+            // every message was identical and kept (and named) when they are needed.
+            let temporary = logs.is_none();
             let logs = logs.unwrap_or_else(|| {
                 std::env::temp_dir().join(format!("nrb-replay-{}", std::process::id()))
             });
+            let keep_logs = |logs: &std::path::Path| {
+                if temporary && logs.exists() {
+                    eprintln!("the replayed processes' logs are in {}", logs.display());
+                }
+            };
             let roles = nodes
                 .iter()
                 .map(|n| match Role::from_name(n) {
@@ -509,8 +518,15 @@ fn run(cli: Cli) -> Result<(), Failure> {
             }
             let rec = replay::load(&file).map_err(Failure::BadInput)?;
             replay::check(&rec, &roles).map_err(Failure::BadInput)?;
-            match replay::replay(&rec, &roles, &logs).map_err(Failure::Internal)? {
+            let outcome = replay::replay(&rec, &roles, &logs);
+            if outcome.is_err() {
+                keep_logs(&logs);
+            }
+            match outcome.map_err(Failure::Internal)? {
                 Ok(n) => {
+                    if temporary && let Err(e) = std::fs::remove_dir_all(&logs) {
+                        eprintln!("warning: cannot remove {}: {e}", logs.display());
+                    }
                     let part = rec.truncated.as_ref().map_or(String::new(), |why| {
                         format!(" (of the part the recording holds: it is cut, {why})")
                     });
@@ -525,6 +541,7 @@ fn run(cli: Cli) -> Result<(), Failure> {
                         "divergence on {} at step {}, field {}: recorded {}, replayed {}",
                         d.topic, d.step, d.field, d.recorded, d.replayed
                     );
+                    keep_logs(&logs);
                     Err(Failure::Mission)
                 }
             }

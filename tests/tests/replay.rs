@@ -1,13 +1,15 @@
 //! `nrb replay` through the real binary: a recorded run replayed into fresh perception and
 //! controller processes is identical bit for bit (both together and each alone); a copy of the
 //! recording with one number changed is reported at exactly that topic, step and field; a
-//! damaged one is bad input naming what it lacks.
+//! damaged one is bad input naming what it lacks. Only a replay that diverged keeps its logs'
+//! temporary directory, and names it.
 
 use std::borrow::Cow;
 use std::io::BufWriter;
 use std::path::Path;
+use std::process::{Command, Stdio};
 
-use nrb_tests::{nrb, recorded_run};
+use nrb_tests::{nrb_binary, recorded_run, repo_root};
 use serde_json::Value;
 
 /// A copy of `src` where `field[index]` of the `topic` message at step `t` is increased by
@@ -46,14 +48,39 @@ fn modified_copy(
     assert_eq!(changed, 1);
 }
 
-fn replay(file: &Path, nodes: &str) -> (Option<i32>, String) {
-    let out = nrb(&["replay", file.to_str().unwrap(), "--nodes", nodes]);
+/// Runs `nrb replay` and says, besides its exit code and output, whether the temporary
+/// directory of its logs (`nrb-replay-PID`) is still there.
+fn replay_leaving(file: &Path, nodes: &str) -> (Option<i32>, String, bool) {
+    let child = Command::new(nrb_binary())
+        .args(["replay", file.to_str().unwrap(), "--nodes", nodes])
+        .current_dir(repo_root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let logs = std::env::temp_dir().join(format!("nrb-replay-{}", child.id()));
+    let out = child.wait_with_output().unwrap();
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    (out.status.code(), text)
+    let left = logs.exists();
+    if left {
+        assert!(
+            text.contains(&format!("logs are in {}", logs.display())),
+            "{} left unnamed: {text}",
+            logs.display()
+        );
+        assert!(logs.join("scenario.toml").exists(), "{text}");
+        std::fs::remove_dir_all(&logs).unwrap();
+    }
+    (out.status.code(), text, left)
+}
+
+fn replay(file: &Path, nodes: &str) -> (Option<i32>, String) {
+    let (code, text, _) = replay_leaving(file, nodes);
+    (code, text)
 }
 
 #[test]
@@ -61,14 +88,16 @@ fn a_replayed_run_is_identical_and_a_changed_number_is_found() {
     let dir = recorded_run("replay-a", &[]);
     let file = dir.join("run.mcap");
     for nodes in ["perception,controller", "perception", "controller"] {
-        let (code, text) = replay(&file, nodes);
+        let (code, text, left) = replay_leaving(&file, nodes);
         assert_eq!(code, Some(0), "{nodes}: {text}");
         assert!(text.contains("all identical"), "{nodes}: {text}");
+        assert!(!left, "{nodes}: an identical replay left its logs: {text}");
     }
     let changed = dir.join("changed.mcap");
     modified_copy(&file, &changed, "/perception/estimate", 10, "mean", 0, 1e-6);
-    let (code, text) = replay(&changed, "perception,controller");
+    let (code, text, left) = replay_leaving(&changed, "perception,controller");
     assert_eq!(code, Some(1), "{text}");
+    assert!(left, "a divergent replay removed its logs: {text}");
     assert!(
         text.contains("divergence on /perception/estimate at step 10, field mean[0]"),
         "{text}"
