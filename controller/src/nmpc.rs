@@ -380,6 +380,23 @@ impl<const NX: usize, const NU: usize> Nmpc<NX, NU> {
         }
     }
 
+    /// The rollout from `x0` of the inputs `input(k)` (clamped into their bounds) as a solution
+    /// of its own, with no iteration: the target becomes the rollout's last state, and the
+    /// objective is evaluated on it. Returns the objective and how far the states leave their
+    /// box (0 inside). The planner re-steers a rewired node's descendants so
+    /// (`planner.resteer = "rollout"`): their starts moved a little, and the manoeuvre moves
+    /// with them.
+    pub fn roll_out(
+        &mut self,
+        x0: &SVector<f64, NX>,
+        input: impl FnMut(usize) -> SVector<f64, NU>,
+    ) -> (f64, f64) {
+        self.initialize_rollout(x0, input);
+        let end = self.x[self.horizon];
+        self.set_target(&end);
+        (self.stage_cost(&self.x, &self.u), self.bound_violation())
+    }
+
     /// Receding-horizon warm start: drops the first stage and repeats the last.
     pub fn shift_warm_start(&mut self) {
         self.multipliers.rotate_left(1);

@@ -243,13 +243,16 @@ fn the_resteer_start_defaults_by_model() {
     );
     assert_eq!(
         load("scenarios/bicycle.toml").unwrap().planner.resteer,
-        Resteer::Warm
+        Resteer::Rollout
     );
     let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
     let named = text.replacen("[planner]\n", "[planner]\nresteer = \"warm\"\n", 1);
     assert_ne!(named, text);
     let s = Scenario::from_toml_str(&named, "named").unwrap();
     assert_eq!(s.planner.resteer, Resteer::Warm);
+    let named = text.replacen("[planner]\n", "[planner]\nresteer = \"rollout\"\n", 1);
+    let s = Scenario::from_toml_str(&named, "named").unwrap();
+    assert_eq!(s.planner.resteer, Resteer::Rollout);
     let unknown = text.replacen("[planner]\n", "[planner]\nresteer = \"lukewarm\"\n", 1);
     let err = Scenario::from_toml_str(&unknown, "unknown").unwrap_err();
     assert!(err.to_string().contains("lukewarm"), "{err}");

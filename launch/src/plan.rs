@@ -142,7 +142,8 @@ pub struct Args {
     #[arg(long, value_parser = parse_named::<nrb_core::scenario::Neighbors>)]
     pub neighbors: Option<nrb_core::scenario::Neighbors>,
     /// Where a rewired node's descendants are re-steered from: `cold` (the scenario's steering
-    /// guess) or `warm` (their old inputs) (default: the scenario's `planner.resteer`).
+    /// guess), `warm` (their old inputs) or `rollout` (their old inputs rolled out from the new
+    /// start, no solve) (default: the scenario's `planner.resteer`).
     #[arg(long, value_parser = parse_named::<nrb_core::scenario::Resteer>)]
     pub resteer: Option<nrb_core::scenario::Resteer>,
     /// Where samples are drawn once a path exists: `uniform` (everywhere) or `informed` (only

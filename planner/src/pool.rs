@@ -35,6 +35,12 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     pub target: SVector<f64, NX>,
     /// The inputs the solve starts from ([`Steerer::solve`]); `None`: cold.
     pub warm_start: Option<Vec<[f64; 2]>>,
+    /// `warm_start` is rolled out instead of solved from ([`Steerer::roll_out`]); an edge
+    /// that then leaves the world or fails the check is steered cold to `target` instead.
+    pub rollout: bool,
+    /// With `rollout`: a rolled-out edge must end in this region (the goal region, for a node
+    /// in it), or it is steered cold to `target` instead.
+    pub end_in: Option<nrb_core::Rect>,
     pub base_cost: f64,
     pub step: usize,
     /// The risk the path to the start node has used.
@@ -71,6 +77,8 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
             start_closed,
             target,
             warm_start: None,
+            rollout: false,
+            end_in: None,
             base_cost,
             step,
             spent,
@@ -171,7 +179,32 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
             return Steered::Skipped;
         }
     }
-    let Some(mut edge) = steerer.solve(&job.start, &job.target, job.warm_start.as_deref()) else {
+    let check = |edge: &Edge<NX, NZ>| {
+        edge_feasible(
+            checker,
+            job.step,
+            job.start.mean.as_slice(),
+            job.spent,
+            edge,
+        )
+    };
+    // Re-steers, the only rolled-out jobs, have no cost limit: the edge is always propagated.
+    if job.rollout
+        && let Some(inputs) = job.warm_start.as_deref()
+        && let Some(mut edge) = steerer.roll_out(&job.start, inputs)
+        && steerer.propagate(&job.start, job.start_closed.as_ref(), &mut edge)
+        && job.end_in.is_none_or(|r| {
+            let end = &edge.terminal().mean;
+            r.contains([end[0], end[1]])
+        })
+    {
+        let verdict = check(&edge);
+        if verdict.is_ok() {
+            return Steered::Checked(edge, verdict);
+        }
+    }
+    let warm_start = job.warm_start.as_deref().filter(|_| !job.rollout);
+    let Some(mut edge) = steerer.solve(&job.start, &job.target, warm_start) else {
         return Steered::Failed;
     };
     let limit = if job.cutoff_is_cost {
@@ -185,13 +218,7 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     if !steerer.propagate(&job.start, job.start_closed.as_ref(), &mut edge) {
         return Steered::Failed;
     }
-    let verdict = edge_feasible(
-        checker,
-        job.step,
-        job.start.mean.as_slice(),
-        job.spent,
-        &edge,
-    );
+    let verdict = check(&edge);
     Steered::Checked(edge, verdict)
 }
 
@@ -222,6 +249,8 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
             (None, None) => true,
             _ => false,
         }
+        && a.rollout == b.rollout
+        && a.end_in == b.end_in
         && a.step == b.step
         && a.spent.bits() == b.spent.bits()
         && match (&a.start_closed, &b.start_closed) {

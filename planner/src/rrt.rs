@@ -5,11 +5,14 @@
 //! Invariant: every live node holds exactly what [`Steerer::steer`] produces from its parent's
 //! stored terminal distribution to its stored target from the edge's stored initial guess
 //! (`Edge::warm_start`: `None`, the scenario's guess, or after a warm re-steer the inputs of the
-//! edge it replaced), and that edge passes [`RiskChecker`]. A rewire re-steers and re-checks the
-//! whole subtree, whose starts moved by what their parents' ends moved; with
-//! `planner.resteer = "warm"` each descendant from the rollout of its old inputs, a guess near
-//! the new optimum that keeps the old manoeuvre, where a cold solve chooses it afresh (the SQP
-//! iterations each takes, and the trees: BENCHMARKS.md). A rewire is dropped if any descendant
+//! edge it replaced), or for a rolled-out edge (`Edge::rolled_out`) what [`Steerer::roll_out`]
+//! makes of those inputs from there, propagated; and that edge passes [`RiskChecker`]. A rewire
+//! re-steers and re-checks the whole subtree, whose starts moved by what their parents' ends
+//! moved; with `planner.resteer = "warm"` each descendant from the rollout of its old inputs, a
+//! guess near the new optimum that keeps the old manoeuvre, where a cold solve chooses it afresh
+//! (the SQP iterations each takes, and the trees: BENCHMARKS.md); with `"rollout"` by that
+//! rollout alone, no solve, its target moved to where the inputs now lead (steered cold to its
+//! target where the rollout leaves the world or fails the check). A rewire is dropped if any descendant
 //! becomes infeasible or the best goal cost would rise, so the best cost never increases. (A
 //! re-steered node other than the best may end just outside the goal region, so the goal-node
 //! count can dip.)
@@ -1093,7 +1096,9 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                 let parent = n.parent.expect("non-root");
                 Job {
                     rank: depth as f64,
-                    warm_start: (self.resteer == Resteer::Warm).then(|| edge.inputs.clone()),
+                    warm_start: (self.resteer != Resteer::Cold).then(|| edge.inputs.clone()),
+                    rollout: self.resteer == Resteer::Rollout,
+                    end_in: n.in_goal.then_some(self.goal),
                     ..self.job(id, parent, edge.target, f64::INFINITY)
                 }
             })

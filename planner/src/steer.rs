@@ -30,7 +30,11 @@ pub struct Edge<const NX: usize, const NZ: usize> {
     pub warm_start: Option<Vec<[f64; 2]>>,
     /// ΔJ: the steering objective of the edge.
     pub cost: f64,
+    /// The solve's status; `Converged` for a rolled-out edge, which has no solve.
     pub status: SolveStatus,
+    /// Made by [`Steerer::roll_out`] (`planner.resteer = "rollout"`): the rollout of
+    /// `warm_start` from the edge's start, its target the rollout's end, not a solve.
+    pub rolled_out: bool,
 }
 
 impl<const NX: usize, const NZ: usize> Edge<NX, NZ> {
@@ -273,6 +277,34 @@ impl<const NX: usize, const NZ: usize, const P: usize> Steerer<NX, NZ, P> {
             warm_start: warm_start.map(<[_]>::to_vec),
             cost: report.cost,
             status: report.status,
+            rolled_out: false,
+        })
+    }
+
+    /// The edge of `inputs` from the distribution `from` with no solve: their rollout from its
+    /// mean (clamped into the input bounds), the target moved to the rollout's end, the cost the
+    /// steering objective on it ([`Nmpc::roll_out`]); no distributions yet. `None` when the
+    /// inputs do not cover the horizon or the rollout leaves the states' box (the world).
+    pub fn roll_out(&mut self, from: &Gaussian<NZ>, inputs: &[[f64; 2]]) -> Option<Edge<NX, NZ>> {
+        if inputs.len() != self.nmpc.horizon() {
+            return None;
+        }
+        let x0 = SVector::<f64, NX>::from_fn(|i, _| from.mean[i]);
+        let (cost, outside) = self
+            .nmpc
+            .roll_out(&x0, |k| SVector::<f64, 2>::new(inputs[k][0], inputs[k][1]));
+        if outside > 1e-6 || !cost.is_finite() {
+            return None;
+        }
+        Some(Edge {
+            target: self.nmpc.states()[self.nmpc.horizon()],
+            distributions: Vec::new(),
+            closed_loop: Vec::new(),
+            inputs: self.nmpc.inputs().iter().map(|u| [u[0], u[1]]).collect(),
+            warm_start: Some(inputs.to_vec()),
+            cost,
+            status: SolveStatus::Converged,
+            rolled_out: true,
         })
     }
 

@@ -1,13 +1,13 @@
 //! NRB-RRT* properties on a small world: the tree invariant (every node is exactly what steering
 //! from its parent's terminal distribution to its target gives from the edge's own initial guess,
-//! cold or, once re-steered, its old inputs; DR-feasible, and its path's risk
+//! cold or, once re-steered, its old inputs, or their rollout; DR-feasible, and its path's risk
 //! the parent's plus its edge's, within β), under every risk allocation, both forms of near
 //! nodes, informed sampling and for the bicycle too, the same tree for any thread count, and a
 //! best cost that never increases.
 
 use nrb_core::math;
 use nrb_core::{Allocation, CheckKind, Scenario};
-use nrb_planner::{Planner, Steerer};
+use nrb_planner::{Edge, Planner, Steerer};
 
 fn fixture() -> Scenario {
     let path = format!(
@@ -51,52 +51,100 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     tree_invariant(&k_nearest());
     tree_invariant(&warm(k_nearest()));
     tree_invariant(&warm(closed_loop()));
+    tree_invariant(&rolled_out(k_nearest()));
+    tree_invariant(&rolled_out(closed_loop()));
     // Long enough to find a path and reject draws after it.
     let mut informed = fixture();
     informed.planner.sampling = nrb_core::scenario::Sampling::Informed;
     tree_invariant_of::<3, 5, 5>(&informed, 3, 150);
 }
 
-/// The bicycle's tree, with its default warm re-steers (four states, the joint state of six).
+/// The bicycle's tree, with its default rolled-out re-steers and with warm ones (four states,
+/// the joint state of six).
 #[test]
 fn the_bicycles_nodes_are_what_steering_from_their_parents_gives() {
     let s = scenario("bicycle");
-    assert_eq!(s.planner.resteer, nrb_core::scenario::Resteer::Warm);
+    assert_eq!(s.planner.resteer, nrb_core::scenario::Resteer::Rollout);
     tree_invariant_of::<4, 6, 4>(&s, 7, 80);
+    tree_invariant_of::<4, 6, 4>(&warm(s), 7, 80);
 }
 
-/// A warm re-steer starts from the inputs the node held before it: one iteration at a time, each
-/// edge that changed with a warm start is compared with the node's inputs of the iteration
-/// before. A node re-steered twice in one iteration (below two rewired nodes of one rewire loop,
-/// or rewired itself and then below another) starts its second from its first new edge, so some
-/// differ (10 of 57 here); inputs taken from anywhere else would match none.
-#[test]
-fn a_warm_resteer_starts_from_the_inputs_it_replaces() {
-    let mut p = P::new(&warm(k_nearest()), CheckKind::Dr, 3, 2).unwrap();
-    let mut before: Vec<Vec<[f64; 2]>> = Vec::new();
-    let (mut changed, mut matched) = (0, 0);
+/// Runs 150 iterations on `s` (seed 3), one at a time, and hands `f` each node whose edge an
+/// iteration made again (its inputs or its end changed) with the inputs it held before.
+fn each_remade_edge(s: &Scenario, mut f: impl FnMut(usize, &Edge<3, 5>, &[[f64; 2]])) {
+    let mut p = P::new(s, CheckKind::Dr, 3, 2).unwrap();
+    let mut before: Vec<(Vec<[f64; 2]>, Vec<f64>)> = Vec::new();
     for _ in 0..150 {
         p.iterate();
-        for (id, old) in before.iter().enumerate().skip(1) {
+        for (id, (old, end)) in before.iter().enumerate().skip(1) {
             let edge = p.nodes[id].edge.as_ref().unwrap();
-            if let Some(w) = edge.warm_start.as_ref().filter(|_| edge.inputs != *old) {
-                changed += 1;
-                matched += usize::from(w == old);
+            if edge.inputs != *old || edge.terminal().mean.as_slice() != end.as_slice() {
+                f(id, edge, old);
             }
         }
         before = p
             .nodes
             .iter()
-            .map(|n| n.edge.as_ref().map_or(Vec::new(), |e| e.inputs.clone()))
+            .map(|n| match &n.edge {
+                Some(e) => (e.inputs.clone(), e.terminal().mean.as_slice().to_vec()),
+                None => (Vec::new(), Vec::new()),
+            })
             .collect();
     }
+}
+
+/// A warm re-steer starts from the inputs the node held before it: each edge that changed with a
+/// warm start is compared with the node's inputs of the iteration before. A node re-steered
+/// twice in one iteration (below two rewired nodes of one rewire loop, or rewired itself and
+/// then below another) starts its second from its first new edge, so some differ (10 of 57
+/// here); inputs taken from anywhere else would match none.
+#[test]
+fn a_warm_resteer_starts_from_the_inputs_it_replaces() {
+    let (mut changed, mut matched) = (0, 0);
+    each_remade_edge(&warm(k_nearest()), |_, edge, old| {
+        if let Some(w) = edge.warm_start.as_ref().filter(|_| edge.inputs != *old) {
+            changed += 1;
+            matched += usize::from(w == old);
+        }
+    });
     assert!(changed > 0, "no warm re-steer");
     assert!(matched * 4 >= changed * 3, "{matched} of {changed}");
+}
+
+/// A rolled-out re-steer is made from the inputs the node held before it (as a warm one, a
+/// node made twice in one iteration starts its second from its first) and keeps them, clamped
+/// into their bounds, which they already are: no solve. Its target moves to where they now lead,
+/// the deterministic rollout's end, near the filter's propagated mean.
+#[test]
+fn a_rolled_out_resteer_keeps_its_inputs() {
+    let (mut rolled, mut matched) = (0, 0);
+    each_remade_edge(&rolled_out(k_nearest()), |id, edge, old| {
+        if !edge.rolled_out {
+            return;
+        }
+        rolled += 1;
+        matched += usize::from(edge.warm_start.as_deref() == Some(old));
+        assert_eq!(Some(&edge.inputs), edge.warm_start.as_ref(), "node {id}");
+        let end = edge.terminal().mean;
+        assert!(
+            math::hypot(end[0] - edge.target[0], end[1] - edge.target[1]) < 0.05,
+            "node {id}: target {:?}, mean {end:?}",
+            edge.target
+        );
+    });
+    assert!(rolled > 0, "no rolled-out re-steer");
+    assert!(matched * 4 >= rolled * 3, "{matched} of {rolled}");
 }
 
 /// Descendants re-steered from their old inputs (`planner.resteer = "warm"`).
 fn warm(mut s: Scenario) -> Scenario {
     s.planner.resteer = nrb_core::scenario::Resteer::Warm;
+    s
+}
+
+/// Descendants rolled out from their new starts (`planner.resteer = "rollout"`).
+fn rolled_out(mut s: Scenario) -> Scenario {
+    s.planner.resteer = nrb_core::scenario::Resteer::Rollout;
     s
 }
 
@@ -137,27 +185,46 @@ fn tree_invariant_of<const NX: usize, const NZ: usize, const NP: usize>(
     if s.planner.sampling == nrb_core::scenario::Sampling::Informed {
         assert!(p.stats.rejected_samples > 0, "{:?}", p.stats);
     }
-    if s.planner.resteer == nrb_core::scenario::Resteer::Warm {
-        assert!(
-            warm > 0 && warm <= p.stats.resteer_calls,
-            "{warm} warm-started edges, {} re-steers",
+    let rolled = p.nodes[1..]
+        .iter()
+        .filter(|n| n.edge.as_ref().unwrap().rolled_out)
+        .count();
+    match s.planner.resteer {
+        nrb_core::scenario::Resteer::Cold => {
+            assert_eq!(warm, 0, "cold re-steers keep no warm start");
+        }
+        nrb_core::scenario::Resteer::Warm => assert!(
+            warm > 0 && warm <= p.stats.resteer_calls && rolled == 0,
+            "{warm} warm-started edges, {rolled} rolled out, {} re-steers",
             p.stats.resteer_calls
-        );
-    } else {
-        assert_eq!(warm, 0, "cold re-steers keep no warm start");
+        ),
+        // Each edge kept a warm start only by a rollout (a failed one is steered cold).
+        nrb_core::scenario::Resteer::Rollout => assert!(
+            rolled > 0 && rolled == warm && rolled <= p.stats.resteer_calls,
+            "{warm} warm-started edges, {rolled} rolled out, {} re-steers",
+            p.stats.resteer_calls
+        ),
     }
     for id in 1..p.nodes.len() {
         let node = &p.nodes[id];
         let parent = &p.nodes[node.parent.unwrap()];
         let edge = node.edge.as_ref().unwrap();
-        let again = fresh
-            .steer(
-                &parent.terminal,
-                parent.closed_loop.as_ref(),
-                &edge.target,
-                edge.warm_start.as_deref(),
-            )
-            .expect("steerable");
+        let again = if edge.rolled_out {
+            let mut e = fresh
+                .roll_out(&parent.terminal, edge.warm_start.as_deref().unwrap())
+                .expect("inside the world");
+            assert!(fresh.propagate(&parent.terminal, parent.closed_loop.as_ref(), &mut e));
+            e
+        } else {
+            fresh
+                .steer(
+                    &parent.terminal,
+                    parent.closed_loop.as_ref(),
+                    &edge.target,
+                    edge.warm_start.as_deref(),
+                )
+                .expect("steerable")
+        };
         assert_eq!(
             &again, edge,
             "node {id}: stored edge differs from re-steering"
@@ -186,6 +253,7 @@ fn same_tree_and_counters_for_any_thread_count() {
     same_tree_for_any_thread_count(&closed_loop());
     same_tree_for_any_thread_count(&k_nearest());
     same_tree_for_any_thread_count(&warm(k_nearest()));
+    same_tree_for_any_thread_count(&rolled_out(k_nearest()));
 }
 
 /// The k-nearest form's k is `⌈e (1 + 1/d) log n⌉` (d = 2), and its near nodes grow a tree of
@@ -279,6 +347,7 @@ fn pruning_by_the_cost_bound_changes_nothing_but_the_work() {
     let mut informed = fixture();
     informed.planner.sampling = nrb_core::scenario::Sampling::Informed;
     pruning_changes_nothing_but_the_work::<3, 5, 5>(&informed, 3, 150);
+    pruning_changes_nothing_but_the_work::<3, 5, 5>(&rolled_out(fixture()), 5, 150);
 }
 
 /// The bicycle's bound over the speed profile prunes the most.
@@ -332,7 +401,8 @@ fn a_subtree_resteered_in_phases_changes_nothing_but_the_work() {
     phases_change_nothing_but_the_work(&s, 1, 500);
     s.planner.neighbors = nrb_core::scenario::Neighbors::KNearest;
     phases_change_nothing_but_the_work(&s, 1, 500);
-    phases_change_nothing_but_the_work(&warm(s), 1, 500);
+    phases_change_nothing_but_the_work(&warm(s.clone()), 1, 500);
+    phases_change_nothing_but_the_work(&rolled_out(s), 1, 500);
 }
 
 /// Informed sampling (`planner.sampling = "informed"`) grows the uniform tree until a goal node

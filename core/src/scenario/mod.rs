@@ -352,20 +352,29 @@ pub enum Resteer {
     /// From the rollout of the edge's old inputs: fewer SQP iterations (the bicycle's about a
     /// sixth), the manoeuvre kept, an edge that depends on the one it replaced.
     Warm,
+    /// No solve: the old inputs rolled out and propagated from the new start, the edge's target
+    /// moved to where they now lead (a start that moved a little moves the manoeuvre with it,
+    /// at nearly its old cost); one that then leaves the world's box or fails the check is
+    /// steered cold to its target instead.
+    Rollout,
 }
 
-named_enum!(Resteer, [(Cold, "cold"), (Warm, "warm")]);
+named_enum!(
+    Resteer,
+    [(Cold, "cold"), (Warm, "warm"), (Rollout, "rollout")]
+);
 
 impl Resteer {
     /// The default where a scenario names none, by what was measured for each model (BENCHMARKS.md,
-    /// issue 17): warm for the bicycle, whose cold solves take about 19 SQP iterations against a
-    /// warm re-steer's 3.4 (plans 14–40% faster on six seeds, best costs within 2% either way);
-    /// cold for the unicycle, whose cold solves are cheap (5.3 against 3.2) and whose warm trees
-    /// reached the small fixture's goal on half as many seeds (16 against 31 of 160).
+    /// issue 17): rolled out for the bicycle, whose cold solves take about 19 SQP iterations and
+    /// warm re-steers 3.4, and whose rolled-out plans were faster on 10 and cheaper on 11 of 12
+    /// plans against warm ones (300 and 1000 iterations); cold for the unicycle, whose cold solves
+    /// are cheap (5.3 against 3.2) and whose warm and rolled-out trees reached the small
+    /// fixture's goal on fewer seeds (16 and 8 against 31 of 160).
     pub const fn default_for(robot: RobotModel) -> Self {
         match robot {
             RobotModel::Unicycle => Resteer::Cold,
-            RobotModel::Bicycle { .. } => Resteer::Warm,
+            RobotModel::Bicycle { .. } => Resteer::Rollout,
         }
     }
 }
