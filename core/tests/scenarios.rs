@@ -243,7 +243,7 @@ fn the_resteer_start_defaults_by_model() {
     );
     assert_eq!(
         load("scenarios/bicycle.toml").unwrap().planner.resteer,
-        Resteer::Rollout
+        Resteer::Warm
     );
     let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
     let named = text.replacen("[planner]\n", "[planner]\nresteer = \"warm\"\n", 1);
