@@ -36,7 +36,8 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     /// The inputs the solve starts from ([`Steerer::solve`]); `None`: cold.
     pub warm_start: Option<Vec<[f64; 2]>>,
     /// `warm_start` is rolled out instead of solved from ([`Steerer::roll_out`]); an edge
-    /// that then leaves the world or fails the check is steered cold to `target` instead.
+    /// that then leaves the world, ends outside `end_in` or fails the check is steered cold to
+    /// `target` instead.
     pub rollout: bool,
     /// With `rollout`: a rolled-out edge must end in this region (the goal region, for a node
     /// in it), or it is steered cold to `target` instead.

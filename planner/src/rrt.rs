@@ -12,7 +12,8 @@
 //! guess near the new optimum that keeps the old manoeuvre, where a cold solve chooses it afresh
 //! (the SQP iterations each takes, and the trees: BENCHMARKS.md); with `"rollout"` by that
 //! rollout alone, no solve, its target moved to where the inputs now lead (steered cold to its
-//! target where the rollout leaves the world or fails the check). A rewire is dropped if any descendant
+//! target where the rollout leaves the world, ends outside the goal region a goal node was in,
+//! or fails the check). A rewire is dropped if any descendant
 //! becomes infeasible or the best goal cost would rise, so the best cost never increases. (A
 //! re-steered node other than the best may end just outside the goal region, so the goal-node
 //! count can dip.)

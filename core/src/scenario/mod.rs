@@ -354,8 +354,8 @@ pub enum Resteer {
     Warm,
     /// No solve: the old inputs rolled out and propagated from the new start, the edge's target
     /// moved to where they now lead (a start that moved a little moves the manoeuvre with it,
-    /// at nearly its old cost); one that then leaves the world's box or fails the check is
-    /// steered cold to its target instead.
+    /// at nearly its old cost); one that then leaves the world's box, ends outside the goal
+    /// region a goal node was in, or fails the check is steered cold to its target instead.
     Rollout,
 }
 
