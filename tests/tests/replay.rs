@@ -1,8 +1,8 @@
 //! `nrb replay` through the real binary: a recorded run replayed into fresh perception and
 //! controller processes is identical bit for bit (both together and each alone); a copy of the
 //! recording with one number changed is reported at exactly that topic, step and field; a
-//! damaged one is bad input naming what it lacks. Only a replay that diverged keeps its logs'
-//! temporary directory, and names it.
+//! damaged one is bad input naming what it lacks. Only a replay that diverged (or failed) keeps
+//! its logs' temporary directory, and names it.
 
 use std::borrow::Cow;
 use std::io::BufWriter;
