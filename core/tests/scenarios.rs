@@ -232,7 +232,7 @@ fn the_sqp_iteration_cap_is_a_key_of_each_nmpc() {
     }
 }
 
-/// `planner.resteer` defaults by model (cold for the unicycle, warm for the bicycle), can be
+/// `planner.resteer` defaults by model (cold for the unicycle, rolled out for the bicycle), can be
 /// named, and an unknown name is refused with its key.
 #[test]
 fn the_resteer_start_defaults_by_model() {
@@ -243,7 +243,7 @@ fn the_resteer_start_defaults_by_model() {
     );
     assert_eq!(
         load("scenarios/bicycle.toml").unwrap().planner.resteer,
-        Resteer::Warm
+        Resteer::Rollout
     );
     let text = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
     let named = text.replacen("[planner]\n", "[planner]\nresteer = \"warm\"\n", 1);

@@ -59,14 +59,14 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     tree_invariant_of::<3, 5, 5>(&informed, 3, 150);
 }
 
-/// The bicycle's tree, with its default warm re-steers and rolled-out ones (four states, the
-/// joint state of six).
+/// The bicycle's tree, with its default rolled-out re-steers and with warm ones (four states,
+/// the joint state of six).
 #[test]
 fn the_bicycles_nodes_are_what_steering_from_their_parents_gives() {
     let s = scenario("bicycle");
-    assert_eq!(s.planner.resteer, nrb_core::scenario::Resteer::Warm);
+    assert_eq!(s.planner.resteer, nrb_core::scenario::Resteer::Rollout);
     tree_invariant_of::<4, 6, 4>(&s, 7, 80);
-    tree_invariant_of::<4, 6, 4>(&rolled_out(s), 7, 80);
+    tree_invariant_of::<4, 6, 4>(&warm(s), 7, 80);
 }
 
 /// Runs 150 iterations on `s` (seed 3), one at a time, and hands `f` each node whose edge an

@@ -444,13 +444,13 @@ fn closed_loop_dr_plans_pass_the_check_on_the_deviation_covariance() {
     assert!(deviation > estimate, "{deviation} vs {estimate}");
 }
 
-/// `--resteer` overrides the scenario's `planner.resteer` (the bicycle's default is `warm`), the
-/// JSON says which, every plan passes the independent check, and the flag reaches the planner:
-/// the three make descendants of rewired nodes differently, so the trees differ.
+/// `--resteer` overrides the scenario's `planner.resteer` (the bicycle's default is `rollout`),
+/// the JSON says which, every plan passes the independent check, and the flag reaches the
+/// planner: the three make descendants of rewired nodes differently, so the trees differ.
 #[test]
 fn the_resteer_flag_reaches_the_planner() {
-    let warm = plan_file_with("scenarios/bicycle.toml", &[]);
-    let rollout = plan_file_with("scenarios/bicycle.toml", &["--resteer", "rollout"]);
+    let rollout = plan_file_with("scenarios/bicycle.toml", &[]);
+    let warm = plan_file_with("scenarios/bicycle.toml", &["--resteer", "warm"]);
     let cold = plan_file_with("scenarios/bicycle.toml", &["--resteer", "cold"]);
     assert_eq!(rollout["resteer"], "rollout");
     assert_eq!(warm["resteer"], "warm");

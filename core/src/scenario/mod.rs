@@ -366,17 +366,18 @@ named_enum!(
 
 impl Resteer {
     /// The default where a scenario names none, by what was measured for each model (BENCHMARKS.md,
-    /// issue 17): warm for the bicycle, whose cold solves take about 19 SQP iterations against a
-    /// warm re-steer's 3.4 (plans 14–40% faster on six seeds, best costs within 2% either way);
-    /// cold for the unicycle, whose cold solves are cheap (5.3 against 3.2) and whose warm and
-    /// rolled-out trees reached the small fixture's goal on fewer seeds (16 and 8 against 31 of
-    /// 160). Rolled out, the bicycle's plans were faster and cheaper still, but its certificate
-    /// rows changed (a DR plan along the street's edge): not the default until they are
-    /// understood.
+    /// issue 17): rolled out for the bicycle, whose cold solves take about 19 SQP iterations and
+    /// warm re-steers 3.4, and whose rolled-out plans were faster on 10 and cheaper on 11 of 12
+    /// plans against warm ones (300 and 1000 iterations); cold for the unicycle, whose cold solves
+    /// are cheap (5.3 against 3.2) and whose warm and rolled-out trees reached the small
+    /// fixture's goal on fewer seeds (16 and 8 against 31 of 160). Where the bicycle's risk
+    /// budget binds (the certificate's β = 0.1), its rolled-out tree finds a DR plan that the
+    /// warm one did not, kept so far from the parked car that it runs 0.10 m (1.4 σ) from the
+    /// street's far side, which the paper checks on the mean only (docs/results.md).
     pub const fn default_for(robot: RobotModel) -> Self {
         match robot {
             RobotModel::Unicycle => Resteer::Cold,
-            RobotModel::Bicycle { .. } => Resteer::Warm,
+            RobotModel::Bicycle { .. } => Resteer::Rollout,
         }
     }
 }
