@@ -232,6 +232,42 @@ fn the_sqp_iteration_cap_is_a_key_of_each_nmpc() {
     }
 }
 
+/// `planner.rollout_reach_m` is a positive distance that applies only to rolled-out re-steers:
+/// taken with `resteer = "rollout"` (the bicycle's default), refused with its key otherwise or
+/// when not positive; absent, there is no bound.
+#[test]
+fn the_rollout_reach_needs_rolled_out_resteers() {
+    let bicycle = std::fs::read_to_string(repo().join("scenarios/bicycle.toml")).unwrap();
+    assert_eq!(
+        load("scenarios/bicycle.toml")
+            .unwrap()
+            .planner
+            .rollout_reach_m,
+        None
+    );
+    let with =
+        |text: &str, keys: &str| text.replacen("[planner]\n", &format!("[planner]\n{keys}\n"), 1);
+    let s = Scenario::from_toml_str(&with(&bicycle, "rollout_reach_m = 2.5"), "reach").unwrap();
+    assert_eq!(s.planner.rollout_reach_m, Some(2.5));
+    for (keys, kind) in [
+        ("rollout_reach_m = 0.0", ErrorKind::InvalidValue),
+        ("rollout_reach_m = -1.0", ErrorKind::InvalidValue),
+        ("rollout_reach_m = nan", ErrorKind::NonFinite),
+        (
+            "rollout_reach_m = 1.0\nresteer = \"warm\"",
+            ErrorKind::InvalidValue,
+        ),
+    ] {
+        let err = Scenario::from_toml_str(&with(&bicycle, keys), "bad").unwrap_err();
+        assert_eq!(err.path, "planner.rollout_reach_m", "{keys}: {err}");
+        assert_eq!(err.kind, kind, "{err}");
+    }
+    let unicycle = std::fs::read_to_string(repo().join("scenarios/unicycle.toml")).unwrap();
+    let err =
+        Scenario::from_toml_str(&with(&unicycle, "rollout_reach_m = 1.0"), "cold").unwrap_err();
+    assert!(err.to_string().contains("cold"), "{err}");
+}
+
 /// `planner.resteer` defaults by model (cold for the unicycle, rolled out for the bicycle), can be
 /// named, and an unknown name is refused with its key.
 #[test]

@@ -146,6 +146,11 @@ pub struct Args {
     /// start, no solve) (default: the scenario's `planner.resteer`).
     #[arg(long, value_parser = parse_named::<nrb_core::scenario::Resteer>)]
     pub resteer: Option<nrb_core::scenario::Resteer>,
+    /// With rolled-out re-steers: how far (m) a node may end from the target it was made for
+    /// before it is steered back there cold (default: the scenario's `planner.rollout_reach_m`,
+    /// or no bound).
+    #[arg(long, value_name = "M")]
+    pub rollout_reach: Option<f64>,
     /// Where samples are drawn once a path exists: `uniform` (everywhere) or `informed` (only
     /// where a node cheaper than the best goal node could be made) (default: the scenario's
     /// `planner.sampling`).
@@ -179,6 +184,7 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         estimator,
         neighbors,
         resteer,
+        rollout_reach,
         sampling,
         edge_solver,
         threads,
@@ -204,6 +210,26 @@ pub fn command(a: &Args) -> Result<(), Failure> {
     }
     if let Some(r) = resteer {
         s.planner.resteer = r;
+        // A scenario's bound on rolled-out nodes means nothing to other re-steers (the JSON's
+        // `rollout_reach_m` then says null).
+        if r != nrb_core::scenario::Resteer::Rollout {
+            s.planner.rollout_reach_m = None;
+        }
+    }
+    if let Some(m) = rollout_reach {
+        if m.is_nan() || m <= 0.0 {
+            return Err(Failure::BadInput(anyhow::anyhow!(
+                "--rollout-reach: expected a positive distance in metres, found {m}"
+            )));
+        }
+        if s.planner.resteer != nrb_core::scenario::Resteer::Rollout {
+            return Err(Failure::BadInput(anyhow::anyhow!(
+                "--rollout-reach applies only to rolled-out re-steers (--resteer rollout); \
+                 they are \"{}\" here",
+                s.planner.resteer.name()
+            )));
+        }
+        s.planner.rollout_reach_m = Some(m);
     }
     if let Some(r) = sampling {
         s.planner.sampling = r;

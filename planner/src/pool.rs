@@ -42,6 +42,9 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     /// With `rollout`: a rolled-out edge must end in this region (the goal region, for a node
     /// in it), or it is steered cold to `target` instead.
     pub end_in: Option<nrb_core::Rect>,
+    /// With `rollout`: a rolled-out edge must end within this distance of this state's
+    /// position (the node's anchor), or it is steered cold to that state instead of `target`.
+    pub end_near: Option<(SVector<f64, NX>, f64)>,
     pub base_cost: f64,
     pub step: usize,
     /// The risk the path to the start node has used.
@@ -80,6 +83,7 @@ impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
             warm_start: None,
             rollout: false,
             end_in: None,
+            end_near: None,
             base_cost,
             step,
             spent,
@@ -198,6 +202,10 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
             let end = &edge.terminal().mean;
             r.contains([end[0], end[1]])
         })
+        && job.end_near.is_none_or(|(a, reach)| {
+            let end = &edge.terminal().mean;
+            nrb_core::math::hypot(end[0] - a[0], end[1] - a[1]) <= reach
+        })
     {
         let verdict = check(&edge);
         if verdict.is_ok() {
@@ -205,7 +213,9 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
         }
     }
     let warm_start = job.warm_start.as_deref().filter(|_| !job.rollout);
-    let Some(mut edge) = steerer.solve(&job.start, &job.target, warm_start) else {
+    // A node whose rollout went too far is steered back to where it was made.
+    let target = job.end_near.map_or(job.target, |(anchor, _)| anchor);
+    let Some(mut edge) = steerer.solve(&job.start, &target, warm_start) else {
         return Steered::Failed;
     };
     let limit = if job.cutoff_is_cost {
@@ -252,6 +262,13 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
         }
         && a.rollout == b.rollout
         && a.end_in == b.end_in
+        && match (&a.end_near, &b.end_near) {
+            (Some((x, r)), Some((y, s))) => {
+                bits(x.as_slice(), y.as_slice()) && r.to_bits() == s.to_bits()
+            }
+            (None, None) => true,
+            _ => false,
+        }
         && a.step == b.step
         && a.spent.bits() == b.spent.bits()
         && match (&a.start_closed, &b.start_closed) {

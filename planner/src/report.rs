@@ -83,8 +83,11 @@ pub struct PlanReport {
     pub estimator: &'static str,
     /// `radius` or `k_nearest`: how the near nodes were chosen.
     pub neighbors: &'static str,
-    /// `cold` or `warm`: where the re-steering of rewired nodes' descendants started.
+    /// `cold`, `warm` or `rollout`: how rewired nodes' descendants were made again.
     pub resteer: &'static str,
+    /// With `rollout`: how far a node could end from the target it was made for
+    /// (`planner.rollout_reach_m`); `None` for no bound.
+    pub rollout_reach_m: Option<f64>,
     /// `uniform` or `informed`: where the samples were drawn once a path existed.
     pub sampling: &'static str,
     /// `sqp` or `interior_point`: the method of the cold edge solves (`planner.edge_solver`).
@@ -215,6 +218,7 @@ impl PlanReport {
             estimator: s.planner.estimator.name(),
             neighbors: s.planner.neighbors.name(),
             resteer: s.planner.resteer.name(),
+            rollout_reach_m: s.planner.rollout_reach_m,
             sampling: s.planner.sampling.name(),
             edge_solver: s.planner.edge_solver.name(),
             seed,

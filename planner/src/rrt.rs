@@ -60,6 +60,9 @@ pub struct Node<const NX: usize, const NZ: usize> {
     /// The iteration in which its re-steering after a rewire of an ancestor last failed
     /// (infeasible from the new start), if it has: the next rewire above it re-steers it first.
     pub resteer_failed: Option<usize>,
+    /// The target the node was made for (`None` for the root): with a bound on rolled-out
+    /// re-steers (`planner.rollout_reach_m`), how far the node has moved is measured from it.
+    pub anchor: Option<SVector<f64, NX>>,
 }
 
 impl<const NX: usize, const NZ: usize> Node<NX, NZ> {
@@ -76,6 +79,7 @@ impl<const NX: usize, const NZ: usize> Node<NX, NZ> {
             risk: self.risk,
             closed_loop: self.closed_loop,
             resteer_failed: self.resteer_failed,
+            anchor: self.anchor,
         }
     }
 }
@@ -196,6 +200,8 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     mu_max: f64,
     neighbors: Neighbors,
     resteer: Resteer,
+    /// `planner.rollout_reach_m`.
+    rollout_reach: Option<f64>,
     sampling: Sampling,
     /// Skip candidates by the edge cost's lower bound (on by default; the tree is the same
     /// either way, which a test checks with it off). Informed sampling uses the bounds either
@@ -265,6 +271,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             closed_loop: (s.planner.covariance == nrb_core::scenario::CovarianceModel::ClosedLoop)
                 .then(|| ClosedLoop::start(&start.covariance)),
             resteer_failed: None,
+            anchor: None,
         };
         let rejections = (0..s.obstacles.len())
             .map(Constraint::Obstacle)
@@ -287,6 +294,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             mu_max: p.mu_max,
             neighbors: p.neighbors,
             resteer: p.resteer,
+            rollout_reach: p.rollout_reach_m,
             sampling: p.sampling,
             prune_by_bound: true,
             resteer_in_phases: true,
@@ -769,6 +777,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         let in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
         let risk = self.nodes[parent].risk.then(risk);
         let closed_loop = edge.closed_loop.last().copied();
+        let anchor = Some(edge.target);
         self.nodes.push(Node {
             parent: Some(parent),
             children: Vec::new(),
@@ -780,6 +789,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             risk,
             closed_loop,
             resteer_failed: None,
+            anchor,
         });
         self.nodes[parent].children.push(id);
         self.grid.insert(id, [terminal.mean[0], terminal.mean[1]]);
@@ -1100,6 +1110,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                     warm_start: (self.resteer != Resteer::Cold).then(|| edge.inputs.clone()),
                     rollout: self.resteer == Resteer::Rollout,
                     end_in: n.in_goal.then_some(self.goal),
+                    end_near: self
+                        .rollout_reach
+                        .filter(|_| self.resteer == Resteer::Rollout)
+                        .zip(n.anchor)
+                        .map(|(r, a)| (a, r)),
                     ..self.job(id, parent, edge.target, f64::INFINITY)
                 }
             })

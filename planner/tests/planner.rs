@@ -53,6 +53,7 @@ fn every_node_is_what_steering_from_its_parent_gives_and_is_feasible() {
     tree_invariant(&warm(closed_loop()));
     tree_invariant(&rolled_out(k_nearest()));
     tree_invariant(&rolled_out(closed_loop()));
+    tree_invariant(&within_reach(rolled_out(k_nearest()), 0.2));
     // Long enough to find a path and reject draws after it.
     let mut informed = fixture();
     informed.planner.sampling = nrb_core::scenario::Sampling::Informed;
@@ -134,6 +135,59 @@ fn a_rolled_out_resteer_keeps_its_inputs() {
     });
     assert!(rolled > 0, "no rolled-out re-steer");
     assert!(matched * 4 >= rolled * 3, "{matched} of {rolled}");
+}
+
+/// With `planner.rollout_reach_m`, no rolled-out node ends farther than the reach from the target
+/// it was made for, at any iteration; without the bound the same world leaves rolled-out nodes
+/// farther away, so the bound is what holds them.
+#[test]
+fn a_rolled_out_node_stays_within_its_reach() {
+    let reach = 0.2;
+    let moved = |n: &nrb_planner::Node<3, 5>| {
+        let (end, a) = (n.terminal.mean, n.anchor.unwrap());
+        math::hypot(end[0] - a[0], end[1] - a[1])
+    };
+    let mut p = P::new(
+        &within_reach(rolled_out(k_nearest()), reach),
+        CheckKind::Dr,
+        3,
+        2,
+    )
+    .unwrap();
+    let mut rolled = 0;
+    for _ in 0..150 {
+        p.iterate();
+        for n in p.nodes.iter().skip(1) {
+            if n.edge.as_ref().unwrap().rolled_out {
+                rolled += 1;
+                assert!(
+                    moved(n) <= reach,
+                    "a rolled-out node {} m from its anchor",
+                    moved(n)
+                );
+            }
+        }
+    }
+    assert!(rolled > 0, "no rolled-out node");
+    let mut free = P::new(&rolled_out(k_nearest()), CheckKind::Dr, 3, 2).unwrap();
+    free.run(150, None, &mut |_| false);
+    let farthest = free
+        .nodes
+        .iter()
+        .skip(1)
+        .filter(|n| n.edge.as_ref().unwrap().rolled_out)
+        .map(moved)
+        .fold(0.0, f64::max);
+    assert!(
+        farthest > reach,
+        "unbounded, the farthest moved {farthest} m"
+    );
+}
+
+/// Rolled-out nodes held within `reach` of where they were made (`planner.rollout_reach_m`).
+fn within_reach(mut s: Scenario, reach: f64) -> Scenario {
+    s.planner.rollout_reach_m = Some(reach);
+    s
 }
 
 /// Descendants re-steered from their old inputs (`planner.resteer = "warm"`).
@@ -254,6 +308,7 @@ fn same_tree_and_counters_for_any_thread_count() {
     same_tree_for_any_thread_count(&k_nearest());
     same_tree_for_any_thread_count(&warm(k_nearest()));
     same_tree_for_any_thread_count(&rolled_out(k_nearest()));
+    same_tree_for_any_thread_count(&within_reach(rolled_out(k_nearest()), 0.2));
 }
 
 /// The k-nearest form's k is `⌈e (1 + 1/d) log n⌉` (d = 2), and its near nodes grow a tree of

@@ -468,6 +468,39 @@ fn the_resteer_flag_reaches_the_planner() {
     assert_ne!(rollout["cost"], warm["cost"]);
 }
 
+/// `--rollout-reach M` bounds how far rolled-out nodes move (the JSON's `rollout_reach_m`, null
+/// without it), changes the tree, passes the independent check, and is refused, naming the
+/// flag, with a non-positive distance or with re-steers that are not rolled out.
+#[test]
+fn the_rollout_reach_flag_reaches_the_planner() {
+    let args = [
+        "--resteer",
+        "rollout",
+        "--iterations",
+        "300",
+        "--goal-nodes",
+        "0",
+    ];
+    let free = plan_file_with("scenarios/unicycle.toml", &args);
+    let held = plan_file_with(
+        "scenarios/unicycle.toml",
+        &[&args[..], &["--rollout-reach", "0.5"]].concat(),
+    );
+    assert!(free["rollout_reach_m"].is_null());
+    assert_eq!(held["rollout_reach_m"], 0.5);
+    assert_ne!(free["cost"], held["cost"]);
+    verify(&held);
+    for bad in [
+        &["--resteer", "rollout", "--rollout-reach", "0"][..],
+        &["--resteer", "cold", "--rollout-reach", "1"][..],
+    ] {
+        let out = nrb(&[&["plan", "scenarios/unicycle.toml"][..], bad].concat());
+        assert_eq!(out.status.code(), Some(2), "{bad:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("--rollout-reach"), "{stderr}");
+    }
+}
+
 /// `--sampling informed` overrides the scenario's `planner.sampling` (`uniform`): the JSON says
 /// which, the informed plan redraws samples once its path exists (the uniform plan never does),
 /// its summary line says how many, and it passes the independent check.

@@ -471,6 +471,10 @@ pub struct PlannerSettings {
     /// Where a rewired node's descendants are re-steered from (default by model,
     /// [`Resteer::default_for`]).
     pub resteer: Resteer,
+    /// With rolled-out re-steers: how far a node's end may be from the target it was made for
+    /// (its anchor); a rollout that ends farther is steered cold to the anchor instead.
+    /// `None`: no bound.
+    pub rollout_reach_m: Option<f64>,
     /// Uniform throughout, or informed once a path exists (default `uniform`).
     pub sampling: Sampling,
     /// The method of the cold edge solves (new edges, cold re-steers; default `sqp`). A warm

@@ -169,6 +169,7 @@ pub(crate) struct RawPlanner {
     pub estimator: Option<PropagationEstimator>,
     pub neighbors: Option<Neighbors>,
     pub resteer: Option<Resteer>,
+    pub rollout_reach_m: Option<f64>,
     pub sampling: Option<Sampling>,
     pub edge_solver: Option<SteeringSolver>,
 }

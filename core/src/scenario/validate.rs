@@ -852,6 +852,20 @@ fn validate_planner(
     if let Some(t) = rp.time_budget_s {
         positive(cx, "planner.time_budget_s", t)?;
     }
+    let resteer = rp.resteer.unwrap_or(Resteer::default_for(robot));
+    if let Some(r) = rp.rollout_reach_m {
+        positive(cx, "planner.rollout_reach_m", r)?;
+        if resteer != Resteer::Rollout {
+            return Err(cx.err(
+                "planner.rollout_reach_m",
+                ErrorKind::InvalidValue,
+                format!(
+                    "applies only to rolled-out re-steers, and planner.resteer is \"{}\"",
+                    resteer.name()
+                ),
+            ));
+        }
+    }
     Ok(PlannerSettings {
         iterations: rp.iterations,
         gamma: rp.gamma,
@@ -870,7 +884,8 @@ fn validate_planner(
         covariance: rp.covariance.unwrap_or(CovarianceModel::Estimate),
         estimator: rp.estimator.unwrap_or(PropagationEstimator::Ukf),
         neighbors: rp.neighbors.unwrap_or(Neighbors::Radius),
-        resteer: rp.resteer.unwrap_or(Resteer::default_for(robot)),
+        resteer,
+        rollout_reach_m: rp.rollout_reach_m,
         sampling: rp.sampling.unwrap_or(Sampling::Uniform),
         edge_solver: rp.edge_solver.unwrap_or(SteeringSolver::Sqp),
     })
