@@ -146,9 +146,9 @@ pub struct Args {
     /// start, no solve) (default: the scenario's `planner.resteer`).
     #[arg(long, value_parser = parse_named::<nrb_core::scenario::Resteer>)]
     pub resteer: Option<nrb_core::scenario::Resteer>,
-    /// With rolled-out re-steers: how far (m) a node may end from the target it was made for
-    /// before it is steered back there cold (default: the scenario's `planner.rollout_reach_m`,
-    /// or no bound).
+    /// With rolled-out re-steers: how far (m) a node may end from the target it was made for; a
+    /// rollout that ends farther, or fails otherwise, is steered back there cold (default: the
+    /// scenario's `planner.rollout_reach_m`, or no bound).
     #[arg(long, value_name = "M")]
     pub rollout_reach: Option<f64>,
     /// Where samples are drawn once a path exists: `uniform` (everywhere) or `informed` (only
@@ -217,9 +217,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         }
     }
     if let Some(m) = rollout_reach {
-        if m.is_nan() || m <= 0.0 {
+        if !m.is_finite() || m <= 0.0 {
             return Err(Failure::BadInput(anyhow::anyhow!(
-                "--rollout-reach: expected a positive distance in metres, found {m}"
+                "--rollout-reach: expected a positive, finite distance in metres, found {m}"
             )));
         }
         if s.planner.resteer != nrb_core::scenario::Resteer::Rollout {

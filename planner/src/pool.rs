@@ -36,14 +36,15 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     /// The inputs the solve starts from ([`Steerer::solve`]); `None`: cold.
     pub warm_start: Option<Vec<[f64; 2]>>,
     /// `warm_start` is rolled out instead of solved from ([`Steerer::roll_out`]); an edge
-    /// that then leaves the world, ends outside `end_in` or fails the check is steered cold to
-    /// `target` instead.
+    /// that then leaves the world, ends outside `end_in` or beyond `end_near`, or fails the
+    /// check is steered cold to `target` instead (to the anchor with `end_near`).
     pub rollout: bool,
     /// With `rollout`: a rolled-out edge must end in this region (the goal region, for a node
     /// in it), or it is steered cold to `target` instead.
     pub end_in: Option<nrb_core::Rect>,
     /// With `rollout`: a rolled-out edge must end within this distance of this state's
-    /// position (the node's anchor), or it is steered cold to that state instead of `target`.
+    /// position (the node's anchor); a rollout that does not, or that fails otherwise, is
+    /// steered cold to that state instead of `target`.
     pub end_near: Option<(SVector<f64, NX>, f64)>,
     pub base_cost: f64,
     pub step: usize,
@@ -172,14 +173,12 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
     // Once the cutoff is known, the dearer bound the caller asks of each candidate: the same
     // question with the same numbers (`cutoff − base_cost`), so a job the caller needs is
     // never skipped.
+    // A node whose rollout went too far (or failed) is steered back to where it was made.
+    let target = job.end_near.map_or(job.target, |(anchor, _)| anchor);
     if job.cutoff_is_cost && job.prune_by_bound {
         let limit = cutoff();
         if limit.is_finite()
-            && steerer.cannot_cost_less(
-                job.start.mean.as_slice(),
-                &job.target,
-                limit - job.base_cost,
-            )
+            && steerer.cannot_cost_less(job.start.mean.as_slice(), &target, limit - job.base_cost)
         {
             return Steered::Skipped;
         }
@@ -213,8 +212,6 @@ fn run<const NX: usize, const NZ: usize, const P: usize>(
         }
     }
     let warm_start = job.warm_start.as_deref().filter(|_| !job.rollout);
-    // A node whose rollout went too far is steered back to where it was made.
-    let target = job.end_near.map_or(job.target, |(anchor, _)| anchor);
     let Some(mut edge) = steerer.solve(&job.start, &target, warm_start) else {
         return Steered::Failed;
     };

@@ -13,7 +13,8 @@
 //! (the SQP iterations each takes, and the trees: BENCHMARKS.md); with `"rollout"` by that
 //! rollout alone, no solve, its target moved to where the inputs now lead (steered cold to its
 //! target where the rollout leaves the world, ends outside the goal region a goal node was in,
-//! or fails the check). A rewire is dropped if any descendant
+//! ends farther than `planner.rollout_reach_m` from the target the node was made for, or fails
+//! the check; with a reach, to the target it was made for). A rewire is dropped if any descendant
 //! becomes infeasible or the best goal cost would rise, so the best cost never increases. (A
 //! re-steered node other than the best may end just outside the goal region, so the goal-node
 //! count can dip.)

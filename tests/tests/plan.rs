@@ -492,6 +492,7 @@ fn the_rollout_reach_flag_reaches_the_planner() {
     verify(&held);
     for bad in [
         &["--resteer", "rollout", "--rollout-reach", "0"][..],
+        &["--resteer", "rollout", "--rollout-reach", "inf"][..],
         &["--resteer", "cold", "--rollout-reach", "1"][..],
     ] {
         let out = nrb(&[&["plan", "scenarios/unicycle.toml"][..], bad].concat());

@@ -355,7 +355,9 @@ pub enum Resteer {
     /// No solve: the old inputs rolled out and propagated from the new start, the edge's target
     /// moved to where they now lead (a start that moved a little moves the manoeuvre with it,
     /// at nearly its old cost); one that then leaves the world's box, ends outside the goal
-    /// region a goal node was in, or fails the check is steered cold to its target instead.
+    /// region a goal node was in, ends farther than `planner.rollout_reach_m` from the target
+    /// the node was made for, or fails the check is steered cold to its target instead (to the
+    /// target it was made for, with a reach).
     Rollout,
 }
 
@@ -472,7 +474,8 @@ pub struct PlannerSettings {
     /// [`Resteer::default_for`]).
     pub resteer: Resteer,
     /// With rolled-out re-steers: how far a node's end may be from the target it was made for
-    /// (its anchor); a rollout that ends farther is steered cold to the anchor instead.
+    /// (its anchor); a rollout that ends farther, or fails otherwise, is steered cold to the
+    /// anchor instead.
     /// `None`: no bound.
     pub rollout_reach_m: Option<f64>,
     /// Uniform throughout, or informed once a path exists (default `uniform`).
