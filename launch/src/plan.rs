@@ -217,16 +217,9 @@ pub fn command(a: &Args) -> Result<(), Failure> {
         }
     }
     if let Some(m) = rollout_reach {
-        if !m.is_finite() || m <= 0.0 {
+        if let Some(why) = s.planner.resteer.reach_refusal(m) {
             return Err(Failure::BadInput(anyhow::anyhow!(
-                "--rollout-reach: expected a positive, finite distance in metres, found {m}"
-            )));
-        }
-        if s.planner.resteer != nrb_core::scenario::Resteer::Rollout {
-            return Err(Failure::BadInput(anyhow::anyhow!(
-                "--rollout-reach applies only to rolled-out re-steers (--resteer rollout); \
-                 they are \"{}\" here",
-                s.planner.resteer.name()
+                "--rollout-reach {m}: {why}"
             )));
         }
         s.planner.rollout_reach_m = Some(m);

@@ -382,6 +382,24 @@ impl Resteer {
             RobotModel::Bicycle { .. } => Resteer::Rollout,
         }
     }
+
+    /// Why `planner.rollout_reach_m = reach` cannot go with these re-steers, if it cannot: it is
+    /// a positive, finite distance, and only rolled-out re-steers have one. The one rule behind
+    /// validation and the `--rollout-reach` flag.
+    pub fn reach_refusal(self, reach: f64) -> Option<String> {
+        if !reach.is_finite() || reach <= 0.0 {
+            Some(format!(
+                "expected a positive, finite distance in metres, found {reach}"
+            ))
+        } else if self != Resteer::Rollout {
+            Some(format!(
+                "applies only to rolled-out re-steers (resteer = \"rollout\"), and they are \"{}\"",
+                self.name()
+            ))
+        } else {
+            None
+        }
+    }
 }
 
 /// Where the planner draws its samples once a path to the goal exists.

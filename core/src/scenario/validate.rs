@@ -853,18 +853,8 @@ fn validate_planner(
         positive(cx, "planner.time_budget_s", t)?;
     }
     let resteer = rp.resteer.unwrap_or(Resteer::default_for(robot));
-    if let Some(r) = rp.rollout_reach_m {
-        positive(cx, "planner.rollout_reach_m", r)?;
-        if resteer != Resteer::Rollout {
-            return Err(cx.err(
-                "planner.rollout_reach_m",
-                ErrorKind::InvalidValue,
-                format!(
-                    "applies only to rolled-out re-steers, and planner.resteer is \"{}\"",
-                    resteer.name()
-                ),
-            ));
-        }
+    if let Some(why) = rp.rollout_reach_m.and_then(|r| resteer.reach_refusal(r)) {
+        return Err(cx.err("planner.rollout_reach_m", ErrorKind::InvalidValue, why));
     }
     Ok(PlannerSettings {
         iterations: rp.iterations,
