@@ -21,6 +21,7 @@ pub use any::{PlanOptions, plan_scenario, supported};
 pub use check::{Constraint, PathRisk, RiskChecker, StepRisk, Violation};
 pub use closed_loop::{ClosedLoop, ClosedLoopError, ClosedLoopModel};
 pub use grid::Grid;
+pub use pool::WalkedResults;
 pub use report::{PlanReport, TrajectoryPoint, TreeNode};
 pub use rrt::{Node, PlanError, PlanStats, Planner, Rejections, StopReason, nonholonomic_distance};
 pub use steer::{Edge, SteerError, Steerer};

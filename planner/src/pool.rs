@@ -9,10 +9,12 @@
 //! (queued before the caller knows whether it needs them) carry a rank — a lower bound of their
 //! cost, or a depth in a subtree — and are skipped once the cutoff falls to it; the caller uses
 //! only results that it would have asked for anyway, so what was skipped depends on timing but
-//! no result the caller uses does.
+//! no result the caller uses does. A worker with an empty queue walks ([`Walk`]) later rewire
+//! candidates' subtrees while the calling thread re-steers an earlier one's; the caller takes a
+//! walked result only for a job that is bit for bit the one it asks for.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use crossbeam::channel::{Receiver, Sender, TryRecvError};
@@ -66,28 +68,57 @@ pub(crate) struct Job<const NX: usize, const NZ: usize> {
     pub speculation: Option<u64>,
 }
 
+/// Where an edge from a node starts: the node's terminal distribution (and closed-loop
+/// covariance), its cost, its absolute step and the risk its path uses.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Origin<const NZ: usize> {
+    pub terminal: Gaussian<NZ>,
+    pub closed_loop: Option<ClosedLoop<NZ>>,
+    pub cost: f64,
+    pub step: usize,
+    pub risk: PathRisk,
+}
+
+impl<const NZ: usize> Origin<NZ> {
+    /// The origin of a node whose edge from this one is `edge`, which uses `risk`: what the
+    /// planner stores in the node ([`crate::Planner`]'s `set_edge`), and where a prefetched
+    /// re-steer of one of its children starts ([`Walk`]).
+    pub fn below<const NX: usize>(&self, edge: &Edge<NX, NZ>, risk: PathRisk) -> Self {
+        Self {
+            terminal: *edge.terminal(),
+            closed_loop: edge.closed_loop.last().copied(),
+            cost: self.cost + edge.cost,
+            step: self.step + edge.distributions.len(),
+            risk: self.risk.then(risk),
+        }
+    }
+
+    /// Makes `job` start here.
+    fn start<const NX: usize>(&self, job: &mut Job<NX, NZ>) {
+        job.start = self.terminal;
+        job.start_closed = self.closed_loop;
+        job.base_cost = self.cost;
+        job.step = self.step;
+        job.spent = self.risk;
+    }
+}
+
 impl<const NX: usize, const NZ: usize> Job<NX, NZ> {
-    /// A job that is always run to the end: steered, propagated and checked.
-    pub fn full(
-        index: usize,
-        (start, start_closed): (Gaussian<NZ>, Option<ClosedLoop<NZ>>),
-        target: SVector<f64, NX>,
-        base_cost: f64,
-        step: usize,
-        spent: PathRisk,
-    ) -> Self {
+    /// A job from `from` to `target` that is always run to the end: steered, propagated and
+    /// checked.
+    pub fn full(index: usize, from: &Origin<NZ>, target: SVector<f64, NX>) -> Self {
         Self {
             index,
-            start,
-            start_closed,
+            start: from.terminal,
+            start_closed: from.closed_loop,
             target,
             warm_start: None,
             rollout: false,
             end_in: None,
             end_near: None,
-            base_cost,
-            step,
-            spent,
+            base_cost: from.cost,
+            step: from.step,
+            spent: from.risk,
             propagate_below: f64::INFINITY,
             rank: f64::NEG_INFINITY,
             cutoff_is_cost: false,
@@ -277,6 +308,140 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
         && a.propagate_below.to_bits() == b.propagate_below.to_bits()
 }
 
+/// The re-steers of a rewire candidate's subtree, walked ahead by an idle worker
+/// ([`Pool::walk`]) while the calling thread re-steers an earlier candidate's: its chains are
+/// sequential, and a worker with nothing else to do used to wait them out. The results go into
+/// the pool's cache, which [`Pool::submit_reusing`] takes from when the caller asks for exactly
+/// those jobs.
+#[derive(Debug)]
+pub(crate) struct Walk<const NX: usize, const NZ: usize> {
+    /// Where the subtree's root starts: its new edge's end.
+    pub root: Origin<NZ>,
+    /// Parents before children: each node's parent's place in this list (`None`: the root)
+    /// and its job, whose start the walk fills in from the parent's new end.
+    pub nodes: Vec<(Option<usize>, Job<NX, NZ>)>,
+}
+
+/// A worker's progress through a [`Walk`].
+struct Walking<const NX: usize, const NZ: usize> {
+    id: u64,
+    /// Set once the caller has reached the walk or moved on.
+    abandoned: Arc<AtomicBool>,
+    root: Origin<NZ>,
+    nodes: Vec<(Option<usize>, Option<Job<NX, NZ>>)>,
+    /// Each node's new end, once its re-steer succeeded.
+    ends: Vec<Option<Origin<NZ>>>,
+    next: usize,
+}
+
+impl<const NX: usize, const NZ: usize> Walking<NX, NZ> {
+    fn new((id, abandoned, walk): Queued<NX, NZ>) -> Self {
+        let n = walk.nodes.len();
+        Self {
+            id,
+            abandoned,
+            root: walk.root,
+            nodes: walk
+                .nodes
+                .into_iter()
+                .map(|(up, j)| (up, Some(j)))
+                .collect(),
+            ends: vec![None; n],
+            next: 0,
+        }
+    }
+
+    /// Runs the next node whose parent succeeded and that the caller has not queued itself,
+    /// and caches its result, or sends it through `finished` if the caller has come to wait
+    /// for it; false once the walk is over: every node run, or one failed (the rewire stops at
+    /// a failure too).
+    fn step<const P: usize>(
+        &mut self,
+        steerer: &mut Steerer<NX, NZ, P>,
+        checker: &RiskChecker,
+        cache: &std::sync::Mutex<Cache<NX, NZ>>,
+        finished: Option<&Sender<Done<NX, NZ>>>,
+    ) -> bool {
+        while self.next < self.nodes.len() {
+            let i = self.next;
+            self.next += 1;
+            let (up, job) = &mut self.nodes[i];
+            let from = match *up {
+                None => Some(self.root),
+                Some(u) => self.ends[u],
+            };
+            let (Some(from), Some(mut job)) = (from, job.take()) else {
+                continue;
+            };
+            from.start(&mut job);
+            {
+                let mut cache = lock(cache);
+                if self.id < cache.floor {
+                    return false;
+                }
+                if cache.taken.contains(&job.index) {
+                    continue;
+                }
+                cache.running = Some((self.id, job.clone(), false));
+            }
+            let result = run(steerer, checker, None, &job);
+            self.ends[i] = match &result {
+                Steered::Checked(e, Ok(risk)) => Some(from.below(e, *risk)),
+                _ => None,
+            };
+            let failed = self.ends[i].is_none();
+            let mut cache = lock(cache);
+            let awaited = cache.running.take().is_some_and(|(_, _, awaited)| awaited);
+            match finished.filter(|_| awaited) {
+                // The caller counts it as outstanding, so it must come back even if the
+                // caller has since moved on.
+                Some(finished) => {
+                    let _ = finished.send((Tag::Batch(job.index), Some(result)));
+                }
+                // A walk left since it began this job is done with (`Pool::finish_walk`
+                // dropped its results, and this one must not outlive them).
+                None if self.id >= cache.floor && !self.abandoned.load(Ordering::Acquire) => {
+                    cache.results.insert(job.index, (self.id, job, result));
+                }
+                None => {}
+            }
+            return !failed && self.next < self.nodes.len();
+        }
+        false
+    }
+}
+
+/// The cache's lock; a worker that panicked holding it left nothing half-written that matters
+/// (the caller learns of the panic from its result).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// What [`Pool::submit_reusing`] found in the cache.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WalkedResults {
+    pub reused: usize,
+    pub mismatched: usize,
+}
+
+/// A walk as queued: its id, its flag, the walk.
+type Queued<const NX: usize, const NZ: usize> = (u64, Arc<AtomicBool>, Walk<NX, NZ>);
+
+/// Results of walked re-steers, by node id, for the walks of the current rewire (ids from
+/// `floor` on).
+#[derive(Debug)]
+struct Cache<const NX: usize, const NZ: usize> {
+    floor: u64,
+    /// By node id: the walk's id, the job, its result.
+    results: std::collections::HashMap<usize, (u64, Job<NX, NZ>, Steered<NX, NZ>)>,
+    /// The walk a worker is running a job of, the job, and whether the caller waits for its
+    /// result (which then comes back as a batch result under its node's id).
+    running: Option<(u64, Job<NX, NZ>, bool)>,
+    /// Nodes whose re-steers the caller has queued itself: walks leave them, and so what is
+    /// below them.
+    taken: std::collections::HashSet<usize>,
+}
+
 /// A job queued ahead of the caller asking for it ([`Pool::speculate`]).
 #[derive(Debug)]
 struct Speculation<const NX: usize, const NZ: usize> {
@@ -303,7 +468,98 @@ pub(crate) struct Pool<const NX: usize, const NZ: usize, const P: usize> {
     live: Arc<AtomicU64>,
     /// Speculation ids are never reused, so a late result cannot pass for a newer one's.
     last_id: u64,
+    walks: Option<Sender<Queued<NX, NZ>>>,
+    cache: Arc<std::sync::Mutex<Cache<NX, NZ>>>,
+    /// The flags of the walks queued since the last [`Pool::forget_walks`], by id.
+    flags: Vec<(u64, Arc<AtomicBool>)>,
+    last_walk: u64,
+    /// Re-steers answered from a walk, and those a walk had run but not as the job asked for
+    /// (none, unless a walk's jobs are made differently from the rewire's).
+    pub walked: WalkedResults,
     handles: Vec<JoinHandle<()>>,
+}
+
+/// A steering thread: jobs from the queue first, walks when the queue is empty.
+struct Worker<const NX: usize, const NZ: usize, const P: usize> {
+    steerer: Steerer<NX, NZ, P>,
+    take: Receiver<Job<NX, NZ>>,
+    walks: Receiver<Queued<NX, NZ>>,
+    finished: Sender<Done<NX, NZ>>,
+    checker: Arc<RiskChecker>,
+    cutoff: Arc<AtomicU64>,
+    live: Arc<AtomicU64>,
+    cache: Arc<std::sync::Mutex<Cache<NX, NZ>>>,
+}
+
+impl<const NX: usize, const NZ: usize, const P: usize> Worker<NX, NZ, P> {
+    /// Ends when the pool drops its senders, or after a panic, which the caller learns of
+    /// from a result of `None`.
+    fn serve(mut self) {
+        let mut walking: Option<Walking<NX, NZ>> = None;
+        loop {
+            match self.take.try_recv() {
+                Ok(job) => {
+                    if !self.run_job(job) {
+                        return;
+                    }
+                    continue;
+                }
+                Err(TryRecvError::Disconnected) => return,
+                Err(TryRecvError::Empty) => {}
+            }
+            if walking.is_none() {
+                walking = self.walks.try_recv().ok().map(Walking::new);
+            }
+            if let Some(w) = &mut walking {
+                if w.abandoned.load(Ordering::Acquire) {
+                    walking = None;
+                    continue;
+                }
+                let (steerer, checker) = (&mut self.steerer, &self.checker);
+                let (cache, finished) = (&self.cache, &self.finished);
+                match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    w.step(steerer, checker, cache, Some(finished))
+                })) {
+                    Ok(true) => {}
+                    Ok(false) => walking = None,
+                    Err(_) => {
+                        let _ = self.finished.send((Tag::Speculation(0), None));
+                        return;
+                    }
+                }
+                continue;
+            }
+            crossbeam::channel::select! {
+                recv(self.take) -> job => match job {
+                    Ok(job) => {
+                        if !self.run_job(job) {
+                            return;
+                        }
+                    }
+                    Err(_) => return,
+                },
+                recv(self.walks) -> walk => match walk {
+                    Ok(queued) => walking = Some(Walking::new(queued)),
+                    Err(_) => return,
+                },
+            }
+        }
+    }
+
+    /// Runs a queued job and sends its result; false if this thread must end.
+    fn run_job(&mut self, job: Job<NX, NZ>) -> bool {
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run_queued(
+                &mut self.steerer,
+                &self.checker,
+                &self.cutoff,
+                &self.live,
+                &job,
+            )
+        }));
+        let panicked = result.is_err();
+        self.finished.send((job.tag(), result.ok())).is_ok() && !panicked
+    }
 }
 
 impl<const NX: usize, const NZ: usize, const P: usize> std::fmt::Debug for Pool<NX, NZ, P> {
@@ -324,30 +580,32 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
     ) -> Self {
         let (queue, take) = crossbeam::channel::unbounded::<Job<NX, NZ>>();
         let (finished, done) = crossbeam::channel::unbounded::<Done<NX, NZ>>();
+        let (walks, walks_in) = crossbeam::channel::unbounded::<Queued<NX, NZ>>();
         let cutoff = Arc::new(AtomicU64::new(f64::INFINITY.to_bits()));
         let live = Arc::new(AtomicU64::new(0));
+        let cache = Arc::new(std::sync::Mutex::new(Cache {
+            floor: 0,
+            results: std::collections::HashMap::new(),
+            running: None,
+            taken: std::collections::HashSet::new(),
+        }));
         let handles = others
             .into_iter()
             .enumerate()
-            .map(|(i, mut steerer)| {
-                let (take, finished) = (take.clone(), finished.clone());
-                let (checker, cutoff) = (Arc::clone(&checker), Arc::clone(&cutoff));
-                let live = Arc::clone(&live);
+            .map(|(i, steerer)| {
+                let worker = Worker {
+                    steerer,
+                    take: take.clone(),
+                    walks: walks_in.clone(),
+                    finished: finished.clone(),
+                    checker: Arc::clone(&checker),
+                    cutoff: Arc::clone(&cutoff),
+                    live: Arc::clone(&live),
+                    cache: Arc::clone(&cache),
+                };
                 std::thread::Builder::new()
                     .name(format!("nrb-steer-{}", i + 1))
-                    .spawn(move || {
-                        // Ends when the pool drops its sender.
-                        while let Ok(job) = take.recv() {
-                            let result =
-                                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                                    run_queued(&mut steerer, &checker, &cutoff, &live, &job)
-                                }));
-                            let panicked = result.is_err();
-                            if finished.send((job.tag(), result.ok())).is_err() || panicked {
-                                break;
-                            }
-                        }
-                    })
+                    .spawn(move || worker.serve())
                     .expect("spawning a steering thread")
             })
             .collect();
@@ -363,6 +621,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
             speculation: None,
             live,
             last_id: 0,
+            walks: Some(walks),
+            cache,
+            flags: Vec::new(),
+            last_walk: 0,
+            walked: WalkedResults::default(),
             handles,
         }
     }
@@ -396,6 +659,99 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
             self.outstanding += 1;
             queue.send(job).expect("the pool holds a receiver");
         }
+    }
+
+    /// [`Pool::submit`] for re-steers (each job indexed by its node's id): a job that a walk
+    /// has run already, exactly this job, gives that result instead of being queued; one that
+    /// a walk is running is waited for, and the walk left to this thread from there (a walk
+    /// caught up with is a chain, which this thread runs as fast without waking another).
+    pub fn submit_reusing(&mut self, jobs: impl IntoIterator<Item = Job<NX, NZ>>) {
+        if self.outstanding == 0 && self.ready.is_empty() {
+            self.set_cutoff(f64::INFINITY);
+        }
+        let mut fresh = Vec::new();
+        let mut caught_up = None;
+        {
+            let mut cache = lock(&self.cache);
+            for job in jobs {
+                match cache.results.remove(&job.index) {
+                    Some((_, walked, result)) if same_problem(&walked, &job) => {
+                        self.walked.reused += 1;
+                        self.ready.push_back((job.index, result));
+                        continue;
+                    }
+                    Some(_) => self.walked.mismatched += 1,
+                    None => {}
+                }
+                if let Some((walk, running, awaited)) = &mut cache.running
+                    && running.index == job.index
+                    && same_problem(running, &job)
+                {
+                    *awaited = true;
+                    caught_up = Some(*walk);
+                    self.walked.reused += 1;
+                    self.outstanding += 1;
+                    continue;
+                }
+                cache.taken.insert(job.index);
+                fresh.push(job);
+            }
+        }
+        if let Some(walk) = caught_up {
+            self.claim(walk);
+        }
+        self.submit(fresh);
+    }
+
+    /// Queues `walk` for an idle worker, behind the walks already queued; returns its id for
+    /// [`Pool::finish_walk`]. Nothing happens without workers.
+    pub fn walk(&mut self, walk: Walk<NX, NZ>) -> u64 {
+        self.last_walk += 1;
+        if let Some(walks) = self.walks.as_ref().filter(|_| !self.handles.is_empty()) {
+            let flag = Arc::new(AtomicBool::new(false));
+            self.flags.push((self.last_walk, Arc::clone(&flag)));
+            walks
+                .send((self.last_walk, flag, walk))
+                .expect("the pool holds a receiver");
+        }
+        self.last_walk
+    }
+
+    /// Runs `walk` to its end on the calling thread now (the tests' way of having every walk
+    /// done before its candidate is reached); returns its id.
+    pub fn walk_here(&mut self, walk: Walk<NX, NZ>) -> u64 {
+        self.last_walk += 1;
+        let mut walking = Walking::new((self.last_walk, Arc::new(AtomicBool::new(false)), walk));
+        while walking.step(&mut self.own, &self.checker, &self.cache, None) {}
+        self.last_walk
+    }
+
+    /// Workers leave walk `id` (what they ran of it stays cached): the caller has caught up
+    /// with it.
+    fn claim(&self, id: u64) {
+        if let Some((_, flag)) = self.flags.iter().find(|(i, _)| *i == id) {
+            flag.store(true, Ordering::Release);
+        }
+    }
+
+    /// The caller is done with walk `id`'s candidate: workers leave it and its results are
+    /// dropped (a later candidate in its subtree re-steers its nodes from elsewhere).
+    pub fn finish_walk(&mut self, id: u64) {
+        self.claim(id);
+        lock(&self.cache)
+            .results
+            .retain(|_, (walk, _, _)| *walk != id);
+    }
+
+    /// Every walk so far is abandoned and its cached results dropped (a rewire is over).
+    pub fn forget_walks(&mut self) {
+        for (_, flag) in self.flags.drain(..) {
+            flag.store(true, Ordering::Release);
+        }
+        let mut cache = lock(&self.cache);
+        cache.floor = self.last_walk + 1;
+        cache.results.clear();
+        cache.taken.clear();
     }
 
     /// The next result of a queued job, or `None` when none is outstanding. Results of
@@ -509,7 +865,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Drop for Pool<NX, NZ, P> 
     fn drop(&mut self) {
         // A queued speculation is not needed any more; the workers end once the queue is empty.
         self.live.store(0, Ordering::Release);
+        for (_, flag) in self.flags.drain(..) {
+            flag.store(true, Ordering::Release);
+        }
         self.queue = None;
+        self.walks = None;
         for h in self.handles.drain(..) {
             let _ = h.join();
         }

@@ -38,7 +38,7 @@ use std::sync::Arc;
 use crate::check::{Constraint, PathRisk, RiskChecker, Violation};
 use crate::closed_loop::ClosedLoop;
 use crate::grid::Grid;
-use crate::pool::{Job, Pool, Steered, Verdict, edge_feasible};
+use crate::pool::{Job, Origin, Pool, Steered, Verdict, Walk, WalkedResults, edge_feasible};
 use crate::steer::{Edge, SteerError, Steerer};
 
 /// A tree node (see the module docs for the invariant).
@@ -84,6 +84,18 @@ impl<const NX: usize, const NZ: usize> Node<NX, NZ> {
         }
     }
 }
+
+/// A node and its descendants, breadth first: their ids, depths below the node, and each
+/// one's parent's place in the list (the node's own is 0).
+struct Subtree {
+    ids: Vec<usize>,
+    depths: Vec<usize>,
+    up: Vec<usize>,
+}
+
+/// The re-steers a walk runs ahead at most ([`Planner::walk_ahead`]): the calling thread
+/// usually reaches the candidate before a worker has run that many.
+const WALK_NODES: usize = 64;
 
 /// How planning stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -212,6 +224,10 @@ pub struct Planner<const NX: usize, const NZ: usize, const P: usize> {
     /// first, and those that can keep the best goal cost from rising before the others (on by
     /// default; the tree is the same either way, which a test checks with it off).
     pub resteer_in_phases: bool,
+    /// Walks ([`Planner::walk_ahead`]) run to their end on the calling thread as they are
+    /// made, whatever the thread count (off by default: for the tests, which then know every
+    /// walked result is there when its candidate is reached).
+    pub walks_on_caller: bool,
     pub stats: PlanStats,
     /// Per obstacle, then the world, then the uniform allocation's horizon: the edges each
     /// rejected (counted with `stats.infeasible_edges`).
@@ -299,6 +315,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             sampling: p.sampling,
             prune_by_bound: true,
             resteer_in_phases: true,
+            walks_on_caller: false,
             stats: PlanStats::default(),
             rejections,
         })
@@ -306,6 +323,12 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 
     pub fn checker(&self) -> &RiskChecker {
         self.pool.checker()
+    }
+
+    /// Re-steers answered from walks so far, and walked results that were not the job asked
+    /// for ([`Pool::submit_reusing`]).
+    pub fn walked_results(&self) -> WalkedResults {
+        self.pool.walked
     }
 
     /// Steering threads, the calling one included.
@@ -472,17 +495,21 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         target: SVector<f64, NX>,
         propagate_below: f64,
     ) -> Job<NX, NZ> {
-        let n = &self.nodes[from];
         Job {
             propagate_below,
-            ..Job::full(
-                index,
-                (n.terminal, n.closed_loop),
-                target,
-                n.cost,
-                n.step,
-                n.risk,
-            )
+            ..Job::full(index, &self.origin(from), target)
+        }
+    }
+
+    /// Where an edge from node `id` starts.
+    fn origin(&self, id: usize) -> Origin<NZ> {
+        let n = &self.nodes[id];
+        Origin {
+            terminal: n.terminal,
+            closed_loop: n.closed_loop,
+            cost: n.cost,
+            step: n.step,
+            risk: n.risk,
         }
     }
 
@@ -638,7 +665,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         };
         let (parent, edge, cost, risk) =
             self.choose_parent(nearest, (edge, c, risk), target, &near, speculative);
-        let id = self.add_node(parent, edge, cost, risk);
+        let id = self.add_node(parent, edge, risk);
+        debug_assert_eq!(self.nodes[id].cost.to_bits(), cost.to_bits());
         self.rewire(id, &all_near);
     }
 
@@ -771,24 +799,23 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         best
     }
 
-    fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, cost: f64, risk: PathRisk) -> usize {
+    /// Adds the node that `edge` from `parent` (using `risk`) makes.
+    fn add_node(&mut self, parent: usize, edge: Edge<NX, NZ>, risk: PathRisk) -> usize {
         let id = self.nodes.len();
-        let terminal = *edge.terminal();
-        let step = self.nodes[parent].step + edge.distributions.len();
+        let end = self.origin(parent).below(&edge, risk);
+        let terminal = end.terminal;
         let in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
-        let risk = self.nodes[parent].risk.then(risk);
-        let closed_loop = edge.closed_loop.last().copied();
         let anchor = Some(edge.target);
         self.nodes.push(Node {
             parent: Some(parent),
             children: Vec::new(),
-            cost,
-            step,
+            cost: end.cost,
+            step: end.step,
             edge: Some(edge),
             terminal,
             in_goal,
-            risk,
-            closed_loop,
+            risk: end.risk,
+            closed_loop: end.closed_loop,
             resteer_failed: None,
             anchor,
         });
@@ -855,9 +882,13 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .map(|(j, &k)| self.job(j, new, targets[k], self.nodes[candidates[k]].cost))
             .collect();
         self.stats.steer_calls += jobs.len();
-        let mut batch = self.pool.batch(jobs).into_iter();
-        // The loop below re-steers subtrees, often chains that keep one thread busy.
+        // The batch and the loop below leave a worker idle (a batch of one job runs here; the
+        // loop re-steers subtrees, often chains that keep one thread busy): it takes the next
+        // iteration's nearest-node steer, then the later candidates' re-steers.
         self.speculate_next();
+        let batch = self.pool.batch(jobs);
+        let walks = self.walk_ahead(new, &candidates, &promising, &batch);
+        let mut batch = batch.into_iter();
         let mut promising = promising.into_iter().peekable();
         for k in 0..candidates.len() {
             let target_node = candidates[k];
@@ -888,8 +919,14 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             let Some((edge, Ok(risk))) = self.checked(new, result) else {
                 continue;
             };
+            // The candidate's walk goes on beside this thread's re-steers (those it has not
+            // run yet are this thread's), and ends with them.
             self.try_reparent(target_node, new, (edge, cost, risk));
+            if let Some(id) = walks[k] {
+                self.pool.finish_walk(id);
+            }
         }
+        self.pool.forget_walks();
     }
 
     /// Gives `node` the parent `parent` with `edge` (its new cost and the risk the edge uses),
@@ -903,47 +940,15 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     ) {
         let best_node = self.best_goal();
         let best_before = best_node.map(|g| self.nodes[g].cost);
-        // Snapshot of the subtree (node and descendants, breadth first, with their depths below
-        // `node` and their parents' places in it), to restore on failure.
-        let mut subtree = vec![node];
-        let mut depths = vec![0];
-        let mut up = vec![0];
-        let mut i = 0;
-        while i < subtree.len() {
-            let children = &self.nodes[subtree[i]].children;
-            subtree.extend(children.iter().copied());
-            depths.extend(std::iter::repeat_n(depths[i] + 1, children.len()));
-            up.extend(std::iter::repeat_n(i, children.len()));
-            i += 1;
-        }
+        // Snapshot of the subtree, to restore on failure.
+        let Subtree {
+            ids: subtree,
+            depths,
+            up,
+        } = self.subtree(node);
         let place: std::collections::HashMap<usize, usize> =
             subtree.iter().enumerate().map(|(k, &id)| (id, k)).collect();
-        // Which descendant fails is much the same from one rewire to the next: in 3000
-        // unicycle iterations (k-nearest) a node that had failed before failed again in 1,675
-        // of the 1,922 rewires undone for an infeasible descendant, and re-steering the paths
-        // to those nodes alone would have taken 9.7k of their 52k re-steers. So each node has
-        // a phase: 0 on the path to the one that failed last (the shallowest of those), 1 on
-        // the paths to the others that have failed, 2 the rest.
-        let mut phase = vec![2u8; subtree.len()];
-        let mut last: Option<(usize, usize)> = None;
-        for k in (1..subtree.len()).filter(|_| self.resteer_in_phases) {
-            if let Some(at) = self.nodes[subtree[k]].resteer_failed {
-                if last.is_none_or(|(a, _)| at > a) {
-                    last = Some((at, k));
-                }
-                let mut a = k;
-                while a != 0 && phase[a] == 2 {
-                    phase[a] = 1;
-                    a = up[a];
-                }
-            }
-        }
-        if let Some((_, mut a)) = last {
-            while a != 0 {
-                phase[a] = 0;
-                a = up[a];
-            }
-        }
+        let phase = self.resteer_phases(&subtree, &up);
         // The snapshot leaves the edges out, nearly all of a node's size (a distribution per
         // step): each edge that a re-steer replaces is kept aside instead, and the others stay
         // where they are.
@@ -957,7 +962,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 
         self.detach(node, old_parent);
         self.nodes[parent].children.push(node);
-        replaced[0] = self.set_edge(node, parent, edge, cost, risk);
+        replaced[0] = self.set_edge(node, parent, edge, risk);
+        debug_assert_eq!(self.nodes[node].cost.to_bits(), cost.to_bits());
         // Each descendant is re-steered from its parent's new terminal to its target as soon
         // as that parent is done, so branches run in parallel: first the paths to the nodes
         // that failed before, then the others. A node that fails ends the rewire; in its phase,
@@ -1009,7 +1015,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
                         let c = self.nodes[p].cost + e.cost;
                         // A node is re-steered at most once per rewire, so what it loses here is
                         // its edge from before the rewire, the one a rollback restores.
-                        let old = self.set_edge(id, p, e, c, risk);
+                        let old = self.set_edge(id, p, e, risk);
                         if replaced[k].is_none() {
                             replaced[k] = old;
                         }
@@ -1095,68 +1101,179 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
         self.stats.rejected_rewires += 1;
     }
 
-    /// Queues the re-steering of each `(node, depth)` (at `depth` below the rewired node) from
-    /// its parent's terminal (from its edge's inputs with `planner.resteer = "warm"`, the module
-    /// docs say why), each job under the node's id and skipped once the cutoff falls below its
-    /// depth.
+    /// Node `node` and its descendants, breadth first.
+    fn subtree(&self, node: usize) -> Subtree {
+        let mut t = Subtree {
+            ids: vec![node],
+            depths: vec![0],
+            up: vec![0],
+        };
+        let mut i = 0;
+        while i < t.ids.len() {
+            let children = &self.nodes[t.ids[i]].children;
+            t.ids.extend(children.iter().copied());
+            t.depths
+                .extend(std::iter::repeat_n(t.depths[i] + 1, children.len()));
+            t.up.extend(std::iter::repeat_n(i, children.len()));
+            i += 1;
+        }
+        t
+    }
+
+    /// The phase in which each node of a subtree (`ids`, `up` of a [`Subtree`]) is re-steered
+    /// after its root is rewired. Which descendant fails is much the same from one rewire to
+    /// the next: in 3000 unicycle iterations (k-nearest) a node that had failed before failed
+    /// again in 1,675 of the 1,922 rewires undone for an infeasible descendant, and
+    /// re-steering the paths to those nodes alone would have taken 9.7k of their 52k
+    /// re-steers. So each node has a phase: 0 on the path to the one that failed last (the
+    /// shallowest of those), 1 on the paths to the others that have failed, 2 the rest (all 2
+    /// without `resteer_in_phases`). A node's phase is never below its parent's.
+    fn resteer_phases(&self, ids: &[usize], up: &[usize]) -> Vec<u8> {
+        let mut phase = vec![2u8; ids.len()];
+        let mut last: Option<(usize, usize)> = None;
+        for k in (1..ids.len()).filter(|_| self.resteer_in_phases) {
+            if let Some(at) = self.nodes[ids[k]].resteer_failed {
+                if last.is_none_or(|(a, _)| at > a) {
+                    last = Some((at, k));
+                }
+                let mut a = k;
+                while a != 0 && phase[a] == 2 {
+                    phase[a] = 1;
+                    a = up[a];
+                }
+            }
+        }
+        if let Some((_, mut a)) = last {
+            while a != 0 {
+                phase[a] = 0;
+                a = up[a];
+            }
+        }
+        phase
+    }
+
+    /// The re-steer of node `id` (at `depth` below the rewired node) from its parent's terminal
+    /// (from its edge's inputs with `planner.resteer = "warm"`, the module docs say why), under
+    /// the node's id and skipped once the cutoff falls below its depth.
+    fn resteer_job(&self, id: usize, depth: usize) -> Job<NX, NZ> {
+        let n = &self.nodes[id];
+        let edge = n.edge.as_ref().expect("non-root");
+        let parent = n.parent.expect("non-root");
+        Job {
+            rank: depth as f64,
+            warm_start: (self.resteer != Resteer::Cold).then(|| edge.inputs.clone()),
+            rollout: self.resteer == Resteer::Rollout,
+            end_in: n.in_goal.then_some(self.goal),
+            end_near: self
+                .rollout_reach
+                .filter(|_| self.resteer == Resteer::Rollout)
+                .zip(n.anchor)
+                .map(|(r, a)| (a, r)),
+            ..self.job(id, parent, edge.target, f64::INFINITY)
+        }
+    }
+
+    /// Queues the re-steering of each `(node, depth)` ([`Planner::resteer_job`]); a walk's
+    /// result for exactly that job is taken instead.
     fn submit_resteers(&mut self, nodes: impl IntoIterator<Item = (usize, usize)>) {
         let jobs: Vec<Job<NX, NZ>> = nodes
             .into_iter()
-            .map(|(id, depth)| {
-                let n = &self.nodes[id];
-                let edge = n.edge.as_ref().expect("non-root");
-                let parent = n.parent.expect("non-root");
-                Job {
-                    rank: depth as f64,
-                    warm_start: (self.resteer != Resteer::Cold).then(|| edge.inputs.clone()),
-                    rollout: self.resteer == Resteer::Rollout,
-                    end_in: n.in_goal.then_some(self.goal),
-                    end_near: self
-                        .rollout_reach
-                        .filter(|_| self.resteer == Resteer::Rollout)
-                        .zip(n.anchor)
-                        .map(|(r, a)| (a, r)),
-                    ..self.job(id, parent, edge.target, f64::INFINITY)
-                }
-            })
+            .map(|(id, depth)| self.resteer_job(id, depth))
             .collect();
-        self.pool.submit(jobs);
+        self.pool.submit_reusing(jobs);
+    }
+
+    /// Walks ([`Walk`]) for the rewire candidates after the first that will be tried whatever
+    /// the rewires before them do: their edges from `new` (`results`, of the candidates at
+    /// `promising`) are feasible and cheaper now, and their subtrees hold no earlier tried
+    /// candidate and lie in none (a rewire changes only its own subtree). Each walk runs its
+    /// subtree's first [`WALK_NODES`] re-steers in the order the rewire asks for them. Returns
+    /// each candidate's walk id.
+    fn walk_ahead(
+        &mut self,
+        new: usize,
+        candidates: &[usize],
+        promising: &[usize],
+        results: &[Steered<NX, NZ>],
+    ) -> Vec<Option<u64>> {
+        let mut walks = vec![None; candidates.len()];
+        if self.pool.threads() < 2 && !self.walks_on_caller {
+            return walks;
+        }
+        let from = self.origin(new);
+        // The tried candidates so far, each with its ancestors.
+        let mut tried: Vec<(usize, Vec<usize>)> = Vec::new();
+        for (&k, result) in promising.iter().zip(results) {
+            let Steered::Checked(edge, Ok(risk)) = result else {
+                continue;
+            };
+            let node = candidates[k];
+            if from.cost + edge.cost >= self.nodes[node].cost {
+                continue;
+            }
+            let ancestors = self.ancestors(node);
+            let nested = tried
+                .iter()
+                .any(|(t, above)| ancestors.contains(t) || above.contains(&node));
+            let first = tried.is_empty();
+            tried.push((node, ancestors));
+            if first || nested || self.nodes[node].children.is_empty() {
+                continue;
+            }
+            let t = self.subtree(node);
+            let phase = self.resteer_phases(&t.ids, &t.up);
+            let root = from.below(edge, *risk);
+            let mut order: Vec<usize> = (1..t.ids.len()).collect();
+            order.sort_by_key(|&i| (phase[i], i));
+            let walk = self.walk_of(&t, &order, root);
+            walks[k] = Some(if self.walks_on_caller {
+                self.pool.walk_here(walk)
+            } else {
+                self.pool.walk(walk)
+            });
+        }
+        walks
+    }
+
+    /// The walk of the first [`WALK_NODES`] of subtree `t`'s nodes at places `order` (parents
+    /// before children, the root's children's parent being the root), from `root`.
+    fn walk_of(&self, t: &Subtree, order: &[usize], root: Origin<NZ>) -> Walk<NX, NZ> {
+        let mut place = vec![usize::MAX; t.ids.len()];
+        let mut nodes = Vec::with_capacity(order.len().min(WALK_NODES));
+        for (at, &i) in order.iter().take(WALK_NODES).enumerate() {
+            place[i] = at;
+            let up = (t.up[i] != 0).then(|| place[t.up[i]]);
+            nodes.push((up, self.resteer_job(t.ids[i], t.depths[i])));
+        }
+        Walk { root, nodes }
     }
 
     fn detach(&mut self, node: usize, parent: usize) {
         self.nodes[parent].children.retain(|&c| c != node);
     }
 
-    /// Sets node `id`'s parent link to `parent`, its `edge`, its new cost and the path risk
-    /// through `risk` (the callers move it between the parents' `children`); returns the edge it
-    /// replaced.
+    /// Sets node `id`'s parent link to `parent` and its `edge`, which uses `risk`, with the cost,
+    /// step and path risk that make (the callers move it between the parents' `children`);
+    /// returns the edge it replaced.
     fn set_edge(
         &mut self,
         id: usize,
         parent: usize,
         edge: Edge<NX, NZ>,
-        cost: f64,
         risk: PathRisk,
     ) -> Option<Edge<NX, NZ>> {
-        let terminal = *edge.terminal();
-        let risk = self.nodes[parent].risk.then(risk);
+        let end = self.origin(parent).below(&edge, risk);
         let n = &mut self.nodes[id];
-        n.risk = risk;
-        n.closed_loop = edge.closed_loop.last().copied();
+        n.risk = end.risk;
+        n.closed_loop = end.closed_loop;
         n.parent = Some(parent);
-        n.cost = cost;
-        n.terminal = terminal;
-        n.in_goal = self.goal.contains([terminal.mean[0], terminal.mean[1]]);
-        let old = n.edge.replace(edge);
-        let step = self.nodes[parent].step
-            + self.nodes[id]
-                .edge
-                .as_ref()
-                .expect("set")
-                .distributions
-                .len();
-        self.nodes[id].step = step;
-        old
+        n.cost = end.cost;
+        n.terminal = end.terminal;
+        n.step = end.step;
+        n.in_goal = self
+            .goal
+            .contains([end.terminal.mean[0], end.terminal.mean[1]]);
+        n.edge.replace(edge)
     }
 
     /// Runs `iterate` until `iterations`, `goal_nodes` goal nodes, or `should_stop()`.

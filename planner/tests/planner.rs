@@ -7,7 +7,7 @@
 
 use nrb_core::math;
 use nrb_core::{Allocation, CheckKind, Scenario};
-use nrb_planner::{Edge, Planner, Steerer};
+use nrb_planner::{Edge, Planner, Steerer, WalkedResults};
 
 fn fixture() -> Scenario {
     let path = format!(
@@ -644,5 +644,33 @@ fn edges_past_the_longest_reference_are_refused_as_too_long() {
         };
         assert!(too_long(REFERENCE_STEPS - 8), "{allocation:?}");
         assert!(!too_long(REFERENCE_STEPS - 9), "{allocation:?}");
+    }
+}
+
+/// A walk (a later rewire candidate's re-steers run ahead by an idle worker) makes exactly the
+/// jobs its rewire asks for: with every walk run on the calling thread as it is made, so that
+/// its results are there when the candidate is reached, walked results answer re-steers, none
+/// was made differently from the job asked for, and the tree is the one without walks.
+#[test]
+fn walked_resteers_are_the_jobs_their_rewires_ask_for() {
+    for s in [k_nearest(), rolled_out(k_nearest()), fixture()] {
+        let grow = |on_caller| {
+            let mut p = P::new(&s, CheckKind::Dr, 5, 1).unwrap();
+            p.walks_on_caller = on_caller;
+            p.run(150, None, &mut |_| false);
+            let tree: Vec<_> = p
+                .nodes
+                .iter()
+                .map(|n| (n.parent, n.cost.to_bits(), n.risk.bits()))
+                .collect();
+            (tree, p.stats, p.walked_results())
+        };
+        let (tree, stats, none) = grow(false);
+        assert_eq!(none, WalkedResults::default(), "one thread walks nothing");
+        let (walked_tree, walked_stats, walked) = grow(true);
+        assert!(walked.reused > 0, "{walked:?} of {stats:?}");
+        assert_eq!(walked.mismatched, 0, "{walked:?}");
+        assert_eq!(tree, walked_tree);
+        assert_eq!(stats, walked_stats);
     }
 }
