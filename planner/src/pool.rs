@@ -379,10 +379,15 @@ impl<const NX: usize, const NZ: usize> Walking<NX, NZ> {
                 if self.id < cache.floor {
                     return false;
                 }
-                if cache.taken.contains(&job.index) {
+                // A node the caller queued itself, or that a walk of an earlier rewire is still
+                // running (one that the caller has moved on from finishes its job first), is
+                // left, with what is below it.
+                if cache.taken.contains(&job.index) || cache.running.contains_key(&job.index) {
                     continue;
                 }
-                cache.running = Some((self.id, job.clone(), false));
+                cache
+                    .running
+                    .insert(job.index, (self.id, job.clone(), false));
             }
             let result = run(steerer, checker, None, &job);
             self.ends[i] = match &result {
@@ -391,7 +396,10 @@ impl<const NX: usize, const NZ: usize> Walking<NX, NZ> {
             };
             let failed = self.ends[i].is_none();
             let mut cache = lock(cache);
-            let awaited = cache.running.take().is_some_and(|(_, _, awaited)| awaited);
+            let awaited = cache
+                .running
+                .remove(&job.index)
+                .is_some_and(|(_, _, awaited)| awaited);
             match finished.filter(|_| awaited) {
                 // The caller counts it as outstanding, so it must come back even if the
                 // caller has since moved on.
@@ -434,9 +442,10 @@ struct Cache<const NX: usize, const NZ: usize> {
     floor: u64,
     /// By node id: the walk's id, the job, its result.
     results: std::collections::HashMap<usize, (u64, Job<NX, NZ>, Steered<NX, NZ>)>,
-    /// The walk a worker is running a job of, the job, and whether the caller waits for its
-    /// result (which then comes back as a batch result under its node's id).
-    running: Option<(u64, Job<NX, NZ>, bool)>,
+    /// By node id, the jobs workers' walks are running: the walk's id, the job, and whether the
+    /// caller waits for its result (which then comes back as a batch result under its node's
+    /// id). One entry per walking worker.
+    running: std::collections::HashMap<usize, (u64, Job<NX, NZ>, bool)>,
     /// Nodes whose re-steers the caller has queued itself: walks leave them, and so what is
     /// below them.
     taken: std::collections::HashSet<usize>,
@@ -586,7 +595,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
         let cache = Arc::new(std::sync::Mutex::new(Cache {
             floor: 0,
             results: std::collections::HashMap::new(),
-            running: None,
+            running: std::collections::HashMap::new(),
             taken: std::collections::HashSet::new(),
         }));
         let handles = others
@@ -683,8 +692,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
                     Some(_) => self.walked.mismatched += 1,
                     None => {}
                 }
-                if let Some((walk, running, awaited)) = &mut cache.running
-                    && running.index == job.index
+                if let Some((walk, running, awaited)) = cache.running.get_mut(&job.index)
                     && same_problem(running, &job)
                 {
                     *awaited = true;

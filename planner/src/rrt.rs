@@ -826,6 +826,11 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
 
     /// Lines 17–22: try `new` as the parent of each near node (ancestors of `new` excluded).
     fn rewire(&mut self, new: usize, near: &[usize]) {
+        // What follows leaves a worker idle (the lower bounds of the candidates are computed
+        // here, a batch of one job runs here, the loop re-steers subtrees, often chains that
+        // keep one thread busy): it takes the next iteration's nearest-node steer, then the
+        // later candidates' re-steers.
+        self.speculate_next();
         let ancestors = self.ancestors(new);
         // ΔJ ≥ 0: only nodes costlier than `new` can be improved through it.
         let new_cost = self.nodes[new].cost;
@@ -841,7 +846,6 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             })
             .collect();
         if candidates.is_empty() {
-            self.speculate_next();
             return;
         }
         let targets: Vec<SVector<f64, NX>> = candidates
@@ -882,10 +886,6 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             .map(|(j, &k)| self.job(j, new, targets[k], self.nodes[candidates[k]].cost))
             .collect();
         self.stats.steer_calls += jobs.len();
-        // The batch and the loop below leave a worker idle (a batch of one job runs here; the
-        // loop re-steers subtrees, often chains that keep one thread busy): it takes the next
-        // iteration's nearest-node steer, then the later candidates' re-steers.
-        self.speculate_next();
         let batch = self.pool.batch(jobs);
         let walks = self.walk_ahead(new, &candidates, &promising, &batch);
         let mut batch = batch.into_iter();
