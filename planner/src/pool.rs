@@ -315,7 +315,7 @@ fn same_problem<const NX: usize, const NZ: usize>(a: &Job<NX, NZ>, b: &Job<NX, N
 /// those jobs.
 #[derive(Debug)]
 pub(crate) struct Walk<const NX: usize, const NZ: usize> {
-    /// Where the subtree's root starts: its new edge's end.
+    /// Where the root's children start: the end of the root's new edge.
     pub root: Origin<NZ>,
     /// Parents before children: each node's parent's place in this list (`None`: the root)
     /// and its job, whose start the walk fills in from the parent's new end.
@@ -325,7 +325,8 @@ pub(crate) struct Walk<const NX: usize, const NZ: usize> {
 /// A worker's progress through a [`Walk`].
 struct Walking<const NX: usize, const NZ: usize> {
     id: u64,
-    /// Set once the caller has reached the walk or moved on.
+    /// Set once the caller has caught up with the walk (waited for a job it was running) or is
+    /// done with its candidate or its rewire: the walk ends after its current job.
     abandoned: Arc<AtomicBool>,
     root: Origin<NZ>,
     nodes: Vec<(Option<usize>, Option<Job<NX, NZ>>)>,
@@ -351,10 +352,11 @@ impl<const NX: usize, const NZ: usize> Walking<NX, NZ> {
         }
     }
 
-    /// Runs the next node whose parent succeeded and that the caller has not queued itself,
-    /// and caches its result, or sends it through `finished` if the caller has come to wait
-    /// for it; false once the walk is over: every node run, or one failed (the rewire stops at
-    /// a failure too).
+    /// Runs the next node whose parent succeeded, that the caller has not queued itself and
+    /// that no stale walk is running, and caches its result (unless the walk was left
+    /// meanwhile), or sends it through `finished` if the caller has come to wait for it; false
+    /// once the walk is over: every node run, one failed (the rewire stops at a failure too),
+    /// or its rewire is over (`floor`).
     fn step<const P: usize>(
         &mut self,
         steerer: &mut Steerer<NX, NZ, P>,
@@ -482,8 +484,8 @@ pub(crate) struct Pool<const NX: usize, const NZ: usize, const P: usize> {
     /// The flags of the walks queued since the last [`Pool::forget_walks`], by id.
     flags: Vec<(u64, Arc<AtomicBool>)>,
     last_walk: u64,
-    /// Re-steers answered from a walk, and those a walk had run but not as the job asked for
-    /// (none, unless a walk's jobs are made differently from the rewire's).
+    /// Re-steers answered from a walk, and those a walk had run or was running but not as the
+    /// job asked for (none, unless a walk's jobs are made differently from the rewire's).
     pub walked: WalkedResults,
     handles: Vec<JoinHandle<()>>,
 }
@@ -679,7 +681,7 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
             self.set_cutoff(f64::INFINITY);
         }
         let mut fresh = Vec::new();
-        let mut caught_up = None;
+        let mut caught_up = Vec::new();
         {
             let mut cache = lock(&self.cache);
             for job in jobs {
@@ -692,20 +694,21 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
                     Some(_) => self.walked.mismatched += 1,
                     None => {}
                 }
-                if let Some((walk, running, awaited)) = cache.running.get_mut(&job.index)
-                    && same_problem(running, &job)
-                {
-                    *awaited = true;
-                    caught_up = Some(*walk);
-                    self.walked.reused += 1;
-                    self.outstanding += 1;
-                    continue;
+                if let Some((walk, running, awaited)) = cache.running.get_mut(&job.index) {
+                    if same_problem(running, &job) {
+                        *awaited = true;
+                        caught_up.push(*walk);
+                        self.walked.reused += 1;
+                        self.outstanding += 1;
+                        continue;
+                    }
+                    self.walked.mismatched += 1;
                 }
                 cache.taken.insert(job.index);
                 fresh.push(job);
             }
         }
-        if let Some(walk) = caught_up {
+        for walk in caught_up {
             self.claim(walk);
         }
         self.submit(fresh);
@@ -734,8 +737,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
         self.last_walk
     }
 
-    /// Workers leave walk `id` (what they ran of it stays cached): the caller has caught up
-    /// with it.
+    /// Workers leave walk `id` after their current job (what they ran before it stays
+    /// cached): the caller has caught up with it.
     fn claim(&self, id: u64) {
         if let Some((_, flag)) = self.flags.iter().find(|(i, _)| *i == id) {
             flag.store(true, Ordering::Release);

@@ -919,8 +919,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
             let Some((edge, Ok(risk))) = self.checked(new, result) else {
                 continue;
             };
-            // The candidate's walk goes on beside this thread's re-steers (those it has not
-            // run yet are this thread's), and ends with them.
+            // The candidate's walk goes on beside this thread's re-steers (a node it has not
+            // started when this thread queues it is this thread's), and ends with them.
             self.try_reparent(target_node, new, (edge, cost, risk));
             if let Some(id) = walks[k] {
                 self.pool.finish_walk(id);
@@ -1187,8 +1187,8 @@ impl<const NX: usize, const NZ: usize, const P: usize> Planner<NX, NZ, P> {
     /// the rewires before them do: their edges from `new` (`results`, of the candidates at
     /// `promising`) are feasible and cheaper now, and their subtrees hold no earlier tried
     /// candidate and lie in none (a rewire changes only its own subtree). Each walk runs its
-    /// subtree's first [`WALK_NODES`] re-steers in the order the rewire asks for them. Returns
-    /// each candidate's walk id.
+    /// subtree's first [`WALK_NODES`] re-steers in about the order the rewire asks for them
+    /// (by phase, then breadth first). Returns each candidate's walk id.
     fn walk_ahead(
         &mut self,
         new: usize,
