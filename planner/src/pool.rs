@@ -485,7 +485,9 @@ pub(crate) struct Pool<const NX: usize, const NZ: usize, const P: usize> {
     flags: Vec<(u64, Arc<AtomicBool>)>,
     last_walk: u64,
     /// Re-steers answered from a walk, and those a walk had run or was running but not as the
-    /// job asked for (none, unless a walk's jobs are made differently from the rewire's).
+    /// job asked for: none with every walk run on the calling thread, unless a walk's jobs are
+    /// made differently from the rewire's (with workers, a walk of an earlier rewire may still
+    /// be running a node from its old start).
     pub walked: WalkedResults,
     handles: Vec<JoinHandle<()>>,
 }
@@ -874,11 +876,10 @@ impl<const NX: usize, const NZ: usize, const P: usize> Pool<NX, NZ, P> {
 
 impl<const NX: usize, const NZ: usize, const P: usize> Drop for Pool<NX, NZ, P> {
     fn drop(&mut self) {
-        // A queued speculation is not needed any more; the workers end once the queue is empty.
+        // A queued speculation or walk is not needed any more; the workers end once the queue
+        // is empty.
         self.live.store(0, Ordering::Release);
-        for (_, flag) in self.flags.drain(..) {
-            flag.store(true, Ordering::Release);
-        }
+        self.forget_walks();
         self.queue = None;
         self.walks = None;
         for h in self.handles.drain(..) {
